@@ -1,0 +1,163 @@
+"""TOML → validated config: named files in configs/, `extends`, `--set` overrides, dumps."""
+
+import tomllib
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+import tomli_w
+from pydantic import BaseModel, ValidationError
+
+from eleg_cli.config.schema import Config, Profile
+from eleg_cli.errors import ConfigError
+
+PACKAGE_CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
+
+
+def config_dirs() -> list[Path]:
+    """Where named configs are looked up: ./configs first, then the configs shipped with eleg."""
+    dirs = [Path.cwd() / "configs", PACKAGE_CONFIG_DIR]
+    return [d for i, d in enumerate(dirs) if d.is_dir() and d.resolve() not in map(Path.resolve, dirs[:i])]
+
+
+def find_config(name_or_path: str) -> Path:
+    """A config given as a path, or as a name of a file in a configs directory (`mono`)."""
+    path = Path(name_or_path)
+    if path.suffix == ".toml" or path.parent != Path("."):
+        if not path.is_file():
+            raise ConfigError(str(path), "no such config file")
+        return path
+    for d in config_dirs():
+        candidate = d / f"{name_or_path}.toml"
+        if candidate.is_file():
+            return candidate
+    known = sorted({p.stem for d in config_dirs() for p in d.glob("*.toml") if p.stem != "base"})
+    raise ConfigError(
+        name_or_path, f"no config of that name; known: {', '.join(known) or 'none'} (or give a path)"
+    )
+
+
+def read_toml(path: Path) -> dict[str, Any]:
+    """Parse one TOML file, with the file and line in the error."""
+    try:
+        with path.open("rb") as f:
+            return tomllib.load(f)
+    except FileNotFoundError:
+        raise ConfigError(str(path), "no such file") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(str(path), f"malformed TOML: {e}") from None
+
+
+def deep_merge(base: dict, top: dict) -> dict:
+    """Tables merge key by key; any other value in `top` replaces the one in `base`."""
+    out = dict(base)
+    for k, v in top.items():
+        out[k] = deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def read_with_extends(path: Path, _seen: tuple[Path, ...] = ()) -> dict[str, Any]:
+    """A TOML file merged on top of the files its `extends` names (relative to it)."""
+    if path.resolve() in _seen:
+        raise ConfigError(str(path), "extends itself (a cycle)", key="extends")
+    data = read_toml(path)
+    parents = data.pop("extends", [])
+    if isinstance(parents, str):
+        parents = [parents]
+    if not isinstance(parents, list) or not all(isinstance(p, str) for p in parents):
+        raise ConfigError(str(path), "expected a file name or a list of file names", key="extends")
+    merged: dict[str, Any] = {}
+    for parent in parents:
+        merged = deep_merge(merged, read_with_extends(path.parent / parent, (*_seen, path.resolve())))
+    return deep_merge(merged, data)
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """`a.b.c=value` → (['a','b','c'], value); the value is read as TOML, else as a string."""
+    key, sep, raw = text.partition("=")
+    key = key.strip()
+    if not sep or not key or any(not part for part in key.split(".")):
+        raise ConfigError("--set", f"expected dotted.key=value, got '{text}'")
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    return key.split("."), value
+
+
+def apply_overrides(data: dict, overrides: Iterable[str]) -> dict:
+    """Set each dotted key; intermediate tables are created so the schema can name bad keys."""
+    data = deep_merge({}, data)
+    for text in overrides:
+        parts, value = parse_override(text)
+        node = data
+        for p in parts[:-1]:
+            nxt = node.setdefault(p, {})
+            if not isinstance(nxt, dict):
+                raise ConfigError("--set", f"'{p}' is a value, not a table", key=".".join(parts))
+            node = nxt
+        node[parts[-1]] = value
+    return data
+
+
+def validate(model: type[BaseModel], data: dict, source: str):
+    """Build a schema object; the first problem becomes a ConfigError naming file and key."""
+    try:
+        return model.model_validate(data)
+    except ValidationError as e:
+        err = e.errors()[0]
+        key = ".".join(str(p) for p in err["loc"]) or None
+        msg = err["msg"]
+        if err["type"] == "extra_forbidden":
+            msg = "unknown key"
+        elif err["type"] == "missing":
+            msg = "required key is missing"
+        elif "input" in err and not isinstance(err["input"], dict):
+            msg = f"{msg} (got {err['input']!r})"
+        more = f" (+{e.error_count() - 1} more problems)" if e.error_count() > 1 else ""
+        raise ConfigError(source, msg + more, key=key) from None
+
+
+def load_config(
+    name_or_path: str, overrides: Iterable[str] = (), esb_file: str | None = None
+) -> tuple[Config, Path]:
+    """The validated config and its file; an `esb_file` (from `eleg optimize`) replaces [esb]."""
+    path = find_config(name_or_path)
+    data = read_with_extends(path)
+    data.setdefault("name", path.stem)
+    if esb_file is not None:
+        esb_data = read_toml(Path(esb_file))
+        if "esb" not in esb_data:
+            raise ConfigError(esb_file, "expected an [esb.<motor>] table", key="esb")
+        data["esb"] = esb_data["esb"]
+    overrides = list(overrides)
+    data = apply_overrides(data, overrides)
+    source = str(path) + (f" (with --set {', '.join(overrides)})" if overrides else "")
+    return validate(Config, data, source), path
+
+
+def resolve_profile_path(config: Config, config_path: Path, profile: str | None) -> Path:
+    """--profile (a path or a name in configs/profiles), else the config's simulation.profile."""
+    if profile is not None:
+        p = Path(profile)
+        if p.is_file():
+            return p
+        for d in config_dirs():
+            for candidate in (d / "profiles" / f"{profile}.toml", d / "profiles" / profile):
+                if candidate.is_file():
+                    return candidate
+        raise ConfigError(profile, "no such profile file (or name in configs/profiles)")
+    p = config_path.parent / config.simulation.profile
+    if not p.is_file():
+        raise ConfigError(str(config_path), f"profile file {p} does not exist", "simulation.profile")
+    return p
+
+
+def load_profile(path: Path) -> Profile:
+    """The validated motion profile in `path`."""
+    return validate(Profile, read_toml(path), str(path))
+
+
+def dump_toml(model: BaseModel) -> str:
+    """The object as TOML with every default applied (for the run directory's config.toml)."""
+    return tomli_w.dumps(model.model_dump(mode="json", exclude_none=True))

@@ -1,0 +1,276 @@
+"""Validated, frozen configuration objects. Every physical value comes from `configs/`.
+
+Field names carry their units. Nothing here has a default for a physical parameter: the named
+parameter sets in `configs/` hold the numbers (with their sources), the code holds none.
+"""
+
+import math
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+Positive = Annotated[float, Field(gt=0)]
+NonNegative = Annotated[float, Field(ge=0)]
+Pair = tuple[float, float]
+Vec3 = tuple[float, float, float]
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+def _ordered(pair: Pair, what: str) -> Pair:
+    if not pair[0] < pair[1]:
+        raise ValueError(f"{what} must be [low, high] with low < high, got {list(pair)}")
+    return pair
+
+
+class Simulation(Strict):
+    control_period_s: Positive
+    integrator: Literal["semi-implicit-euler", "rk4"]
+    substeps: Annotated[int, Field(ge=1, le=1000)]
+    profile: str  # path of the motion profile, relative to the configs directory
+
+
+class Foot(Strict):
+    mass_kg: Positive
+    inertia_kgm2: Positive
+    length_m: Positive  # heel to toe (l1)
+    heel_m: Positive  # heel behind the foot CoM
+    toe_m: Positive  # toe ahead of the foot CoM
+    ankle_m: NonNegative  # ankle behind the foot CoM (r1)
+
+    @model_validator(mode="after")
+    def _foot_closes(self):
+        if not math.isclose(self.heel_m + self.toe_m, self.length_m, rel_tol=1e-6):
+            raise ValueError(
+                f"heel_m + toe_m = {self.heel_m + self.toe_m} must equal length_m = {self.length_m}"
+            )
+        return self
+
+
+class Link(Strict):
+    length_m: Positive
+    mass_kg: Positive
+    inertia_kgm2: Positive
+    com_m: NonNegative  # CoM from the proximal joint along the link
+
+
+class JointLimits(Strict):
+    ankle: Pair
+    knee: Pair
+    hip: Pair
+
+    @field_validator("ankle", "knee", "hip")
+    @classmethod
+    def _order(cls, v: Pair) -> Pair:
+        return _ordered(v, "a joint limit")
+
+
+class Leg(Strict):
+    gravity_mps2: Positive
+    joint_damping_Nms_per_rad: NonNegative
+    foot: Foot
+    shank: Link
+    thigh: Link
+    trunk: Link
+    joint_limits_deg: JointLimits
+
+
+class Contact(Strict):
+    stiffness_N_per_m: Positive
+    damping_Ns_per_m: NonNegative
+    coulomb_N: NonNegative
+    coulomb_slope_s_per_m: Positive
+    viscous_per_load_s_per_m: NonNegative
+
+
+class PowerBranch(Strict):
+    motor: str
+    gear_ratio: Positive
+    torque_constant_Nm_per_A: Positive
+    resistance_ohm: Positive
+    rotor_inertia_kgm2: Positive
+    motor_damping_Nms_per_rad: NonNegative
+    current_max_A: Positive
+    voltage_max_V: Positive
+    spring_stiffness_Nm_per_rad: Positive
+    spring_damping_Nms_per_rad: NonNegative
+
+
+class EsbMotor(Strict):
+    motor: str
+    gear_ratio: Positive
+    screw_lead_m: Positive
+    torque_constant_Nm_per_A: Positive
+    resistance_ohm: Positive
+    rotor_inertia_kgm2: Positive
+    motor_damping_Nms_per_rad: NonNegative
+    current_max_A: Positive
+    voltage_max_V: Positive
+
+    @property
+    def ratio_rad_per_m(self) -> float:
+        """Combined gearbox and ball-screw ratio r_m2 = gear · 2π / lead."""
+        return self.gear_ratio * 2.0 * math.pi / self.screw_lead_m
+
+
+class Tendon(Strict):
+    damping_Ns_per_m: NonNegative  # d_p of the elastic material, shared by every tendon
+
+
+class Esb(Strict):
+    description: str = ""
+    topology_m_per_rad: Vec3  # signed pulley radii [ankle, knee, hip]
+    stiffness_N_per_m: Positive
+    pretension_range_m: Pair
+
+    @field_validator("pretension_range_m")
+    @classmethod
+    def _order(cls, v: Pair) -> Pair:
+        return _ordered(v, "pretension_range_m")
+
+    @field_validator("topology_m_per_rad")
+    @classmethod
+    def _spans_a_joint(cls, v: Vec3) -> Vec3:
+        if v[2] != 0.0:
+            raise ValueError("the hip has no energy storage branch: topology hip entry must be 0")
+        if v[0] == 0.0 and v[1] == 0.0:
+            raise ValueError("a tendon must span the ankle or the knee (all radii are 0)")
+        return v
+
+
+class Impedance(Strict):
+    stiffness_Nm_per_rad: Positive
+    damping_Nms_per_rad: NonNegative
+    velocity_filter_Hz: Positive
+
+
+class SeaControl(Strict):
+    gain_Nm_per_rad: Positive  # motor shaft N m per rad of joint-side deflection error
+    damping_s: NonNegative
+    rate_filter_Hz: Positive
+
+
+class PretensionControl(Strict):
+    gain: NonNegative  # γ in m s⁻¹ per (N · N m)
+    torque_weights: Vec3
+    min_elongation_m: NonNegative
+    range_margin_m: NonNegative
+
+    @field_validator("torque_weights")
+    @classmethod
+    def _nonneg(cls, v: Vec3) -> Vec3:
+        if min(v) < 0:
+            raise ValueError(f"torque_weights must be ≥ 0, got {list(v)}")
+        return v
+
+
+class EsbMotorControl(Strict):
+    gain_Nm_per_m: Positive  # motor shaft N m per m of slider error
+    damping_s: NonNegative
+    rate_filter_Hz: Positive
+
+
+class Control(Strict):
+    impedance: Impedance
+    sea: SeaControl
+    pretension: PretensionControl
+    esb_motor: EsbMotorControl
+
+
+ESB_MOTOR_NAMES = ("ankle", "knee")
+
+
+class Config(Strict):
+    """A complete, runnable eLeg configuration."""
+
+    name: str
+    description: str = ""
+    simulation: Simulation
+    leg: Leg
+    contact: Contact
+    power_branch: PowerBranch
+    esb_motor: EsbMotor
+    tendon: Tendon
+    control: Control
+    esb: dict[str, Esb] = Field(default_factory=dict)
+
+    @field_validator("esb")
+    @classmethod
+    def _known_motors(cls, v: dict[str, Esb]) -> dict[str, Esb]:
+        for key in v:
+            if key not in ESB_MOTOR_NAMES:
+                raise ValueError(
+                    f"unknown ESB '{key}': each ESB is named after the motor that drives it, "
+                    f"one of {', '.join(ESB_MOTOR_NAMES)}"
+                )
+        return v
+
+    @model_validator(mode="after")
+    def _ranges_fit_margin(self):
+        margin = self.control.pretension.range_margin_m
+        for name, e in self.esb.items():
+            lo, hi = e.pretension_range_m
+            if hi - lo <= 2 * margin:
+                raise ValueError(
+                    f"esb.{name}.pretension_range_m {list(e.pretension_range_m)} is not wider "
+                    f"than twice control.pretension.range_margin_m = {margin}"
+                )
+        return self
+
+
+class HoldSegment(Strict):
+    kind: Literal["hold"]
+    duration_s: Positive
+    label: str = ""
+
+
+class MoveSegment(Strict):
+    kind: Literal["move"]
+    duration_s: Positive
+    to: str | None = None  # a pose name; omitted: arrive on the next segment's start state
+    label: str = ""
+
+
+class EllipseSegment(Strict):
+    kind: Literal["ellipse"]
+    duration_s: Positive
+    center_m: Pair
+    amplitude_m: Pair
+    phase_rad: Pair
+    angular_frequency_radps: Positive
+    label: str = ""
+
+
+Segment = Annotated[HoldSegment | MoveSegment | EllipseSegment, Field(discriminator="kind")]
+
+
+class Profile(Strict):
+    """A motion of the hip relative to the ankle (m), trunk upright."""
+
+    name: str
+    description: str = ""
+    start: str
+    poses: dict[str, Pair]
+    segments: list[Segment] = Field(min_length=1)
+
+    @model_validator(mode="after")
+    def _consistent(self):
+        if self.start not in self.poses:
+            raise ValueError(f"start pose '{self.start}' is not in [poses]")
+        for i, seg in enumerate(self.segments):
+            if isinstance(seg, MoveSegment):
+                if seg.to is None:
+                    nxt = self.segments[i + 1] if i + 1 < len(self.segments) else None
+                    if not isinstance(nxt, EllipseSegment):
+                        raise ValueError(
+                            f"segments[{i}]: a move without 'to' must be followed by an ellipse"
+                        )
+                elif seg.to not in self.poses:
+                    raise ValueError(f"segments[{i}].to: unknown pose '{seg.to}'")
+        return self
+
+    @property
+    def duration_s(self) -> float:
+        return float(sum(s.duration_s for s in self.segments))

@@ -1,0 +1,97 @@
+"""The 1 kHz eLeg controller: impedance → torque distribution → SEA and ESB motor currents.
+
+One implementation, called per tick by the simulator and (later) by the hardware loop. It sees
+only measurements: joint and base angles, motor and slider positions, tendon forces.
+"""
+
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from eleg_cli.control.esb import esb_motor_torque
+from eleg_cli.control.impedance import impedance_torque
+from eleg_cli.control.pretension import update_pretension
+from eleg_cli.control.sea import sea_motor_torque
+from eleg_cli.model.actuators import esb_joint_torques
+from eleg_cli.model.leg import gravity_force
+
+
+class ControlParams(NamedTuple):
+    """Gains and the controller's knowledge of the actuators (SI; per-joint arrays of 3)."""
+
+    period_s: float
+    kp: np.ndarray  # N m/rad
+    kd: np.ndarray  # N m s/rad
+    impedance_filter_a: float
+    pb_stiffness: float  # k_pb the SEA loop assumes (N m/rad)
+    pb_gear_ratio: float
+    pb_torque_constant: float  # N m/A
+    sea_gain: float  # k_m, motor shaft N m per rad of deflection error
+    sea_damping_s: float  # d_m (s)
+    sea_filter_a: float
+    topology: np.ndarray  # T the pretension law uses (n_esb × 3, m/rad)
+    stiffness_hat: np.ndarray  # k̂_p per ESB (N/m)
+    torque_weights: np.ndarray  # diag W (3)
+    pretension_gain: float  # γ (m s⁻¹ per N N m)
+    min_elongation_m: float
+    pretension_lo: np.ndarray  # commanded range, margin applied (m)
+    pretension_hi: np.ndarray
+    esb_ratio: float  # r_m2 (rad/m)
+    esb_torque_constant: float  # N m/A
+    esb_gain: float  # k_pp, motor shaft N m per m
+    esb_damping_s: float  # d_pp (s)
+    esb_filter_a: float
+
+
+class ControllerState(NamedTuple):
+    """Filter and integrator states, mutated in place each tick."""
+
+    velocity_error_filt: np.ndarray  # (3) rad/s
+    deflection_rate_filt: np.ndarray  # (3) rad/s
+    pretension_ref: np.ndarray  # (n_esb) m
+    slider_error_prev: np.ndarray  # (n_esb) m
+    slider_error_rate_filt: np.ndarray  # (n_esb) m/s
+
+
+def initial_controller_state(pretension_m: np.ndarray) -> ControllerState:
+    """State at rest: filters at zero, p_ref(0) = p(0)."""
+    n = pretension_m.shape[0]
+    return ControllerState(
+        np.zeros(3), np.zeros(3), pretension_m.astype(float).copy(), np.zeros(n), np.zeros(n)
+    )
+
+
+@njit(cache=True)
+def control_tick(q, qd_joints, theta_m, thetad_m, p, force_meas, q_ref, qd_ref, cp, lp, cs):
+    """Motor current commands for one tick.
+
+    q: measured [x1, y1, θ1, q1, q2, q3]; theta_m/thetad_m: PB motor angle/rate after the gear
+    (rad, rad/s); p: slider positions (m); force_meas: tendon forces (N).
+    Returns (i_pb_cmd (3) A, i_esb_cmd (n) A, τ_ref (3) N m, measured τ_esb (3) N m).
+    """
+    q_joints = q[3:]
+    G_joints = gravity_force(q, lp)[3:]
+    tau_ref = impedance_torque(
+        q_joints, qd_joints, q_ref, qd_ref, G_joints, cp.kp, cp.kd, cs.velocity_error_filt,
+        cp.impedance_filter_a,
+    )
+    tau_esb = esb_joint_torques(force_meas, cp.topology)
+    # torque distribution: the slow ESBs give what they give, the SEAs close the loop
+    tau_pb_ref = tau_ref - tau_esb
+    tau_m1 = sea_motor_torque(
+        tau_pb_ref, theta_m - q_joints, thetad_m - qd_joints, cp.pb_stiffness, cp.pb_gear_ratio,
+        cp.sea_gain, cp.sea_damping_s, cs.deflection_rate_filt, cp.sea_filter_a,
+    )
+    i_pb = tau_m1 / cp.pb_torque_constant
+    update_pretension(
+        cs.pretension_ref, tau_pb_ref, q_joints, cp.topology, cp.stiffness_hat,
+        cp.torque_weights, cp.pretension_gain, cp.period_s, cp.min_elongation_m,
+        cp.pretension_lo, cp.pretension_hi,
+    )
+    tau_m2 = esb_motor_torque(
+        cs.pretension_ref, p, force_meas, cp.esb_ratio, cp.esb_gain, cp.esb_damping_s,
+        cs.slider_error_prev, cs.slider_error_rate_filt, cp.esb_filter_a, cp.period_s,
+    )
+    i_esb = tau_m2 / cp.esb_torque_constant
+    return i_pb, i_esb, tau_ref, tau_esb

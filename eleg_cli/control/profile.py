@@ -1,0 +1,154 @@
+"""Motion profiles from data: hip paths (holds, quintic moves, ellipses) and joint references.
+
+MODEL.md 6: every move is a quintic in hip space matching position, velocity and acceleration
+at both ends; joint references come from two-link inverse kinematics with the trunk upright.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from eleg_cli.config.schema import EllipseSegment, HoldSegment, MoveSegment, Profile
+
+
+@dataclass(frozen=True)
+class References:
+    """Sampled references, one row per control tick."""
+
+    t_s: np.ndarray  # (n,)
+    hip_m: np.ndarray  # (n, 2) hip relative to the ankle
+    q_ref_rad: np.ndarray  # (n, 3)
+    qd_ref_radps: np.ndarray  # (n, 3)
+    segment_starts_s: np.ndarray  # start time of each segment
+    segment_labels: tuple[str, ...]
+
+
+class ProfileError(ValueError):
+    """A profile that cannot be followed (out of reach of the leg)."""
+
+
+def _quintic(p0, v0, a0, p1, v1, a1, T):
+    """Coefficients c0..c5 (per axis, shape (6, 2)) of the quintic joining two states in T s."""
+    A = np.array([[T**3, T**4, T**5], [3 * T**2, 4 * T**3, 5 * T**4], [6 * T, 12 * T**2, 20 * T**3]])
+    rhs = np.stack([p1 - p0 - v0 * T - 0.5 * a0 * T**2, v1 - v0 - a0 * T, a1 - a0])
+    c345 = np.linalg.solve(A, rhs)
+    return np.vstack([p0, v0, 0.5 * a0, c345])
+
+
+def _poly_eval(c, tau):
+    """Position, velocity, acceleration of polynomial coefficients c (6, 2) at local times tau."""
+    powers = np.arange(6)
+    tt = tau[:, None] ** powers[None, :]
+    pos = tt @ c
+    dc = c[1:] * powers[1:, None]
+    vel = (tau[:, None] ** powers[None, :5]) @ dc
+    ddc = dc[1:] * powers[1:5, None]
+    acc = (tau[:, None] ** powers[None, :4]) @ ddc
+    return pos, vel, acc
+
+
+def _ellipse_eval(seg: EllipseSegment, tau):
+    c, a, ph = (np.asarray(x, dtype=float) for x in (seg.center_m, seg.amplitude_m, seg.phase_rad))
+    w = seg.angular_frequency_radps
+    arg = w * tau[:, None] + ph[None, :]
+    return c + a * np.sin(arg), a * w * np.cos(arg), -a * w * w * np.sin(arg)
+
+
+def _segment_evaluator(profile: Profile, i: int, start_state):
+    """A function tau ↦ (pos, vel, acc) for segment i entered with start_state."""
+    seg = profile.segments[i]
+    p0, v0, a0 = start_state
+    if isinstance(seg, HoldSegment):
+        return lambda tau: (
+            np.broadcast_to(p0, (tau.size, 2)).copy(), np.zeros((tau.size, 2)), np.zeros((tau.size, 2))
+        )
+    if isinstance(seg, EllipseSegment):
+        return lambda tau: _ellipse_eval(seg, tau)
+    assert isinstance(seg, MoveSegment)
+    if seg.to is not None:
+        target = (np.asarray(profile.poses[seg.to], dtype=float), np.zeros(2), np.zeros(2))
+    else:
+        nxt = profile.segments[i + 1]
+        p1, v1, a1 = _ellipse_eval(nxt, np.zeros(1))
+        target = (p1[0], v1[0], a1[0])
+    c = _quintic(p0, v0, a0, *target, seg.duration_s)
+    return lambda tau: _poly_eval(c, tau)
+
+
+def hip_path(profile: Profile, period_s: float, duration_s: float | None = None):
+    """Hip position and velocity (m, m/s) at ticks t = k·Ts over the profile (or its first part)."""
+    total = profile.duration_s if duration_s is None else min(duration_s, profile.duration_s)
+    n = int(round(total / period_s))
+    t = np.arange(n) * period_s
+    pos = np.empty((n, 2))
+    vel = np.empty((n, 2))
+    state = (np.asarray(profile.poses[profile.start], dtype=float), np.zeros(2), np.zeros(2))
+    starts = []
+    t0 = 0.0
+    for i, seg in enumerate(profile.segments):
+        evaluate = _segment_evaluator(profile, i, state)
+        starts.append(t0)
+        t1 = t0 + seg.duration_s
+        sel = (t >= t0 - 1e-12) & (t < t1 - 1e-12)
+        if sel.any():
+            p, v, _ = evaluate(t[sel] - t0)
+            pos[sel] = p
+            vel[sel] = v
+        pe, ve, ae = evaluate(np.array([seg.duration_s]))
+        state = (pe[0], ve[0], ae[0])
+        t0 = t1
+    labels = tuple(_label(s) for s in profile.segments)
+    return t, pos, vel, np.array(starts), labels
+
+
+def _label(seg) -> str:
+    if seg.label:
+        return seg.label
+    if isinstance(seg, MoveSegment):
+        return f"move to {seg.to}" if seg.to else "move onto the next segment"
+    return seg.kind
+
+
+def inverse_kinematics(hip_m, hip_vel_mps, shank_m: float, thigh_m: float):
+    """Joint angles and rates (rad, rad/s) that put the hip at hip_m with the trunk upright.
+
+    Two-link IK with the foot flat: q2 from the law of cosines, q1 = β − (shank's angle off the
+    hip line), q3 = −(q1 + q2); rates from the inverse of the analytic Jacobian ∂h/∂(q1, q2).
+    """
+    hx, hy = hip_m[:, 0], hip_m[:, 1]
+    r2 = hx**2 + hy**2
+    cos_q2 = (r2 - shank_m**2 - thigh_m**2) / (2 * shank_m * thigh_m)
+    bad = np.flatnonzero((cos_q2 > 1.0) | (cos_q2 < -1.0))
+    if bad.size:
+        k = bad[0]
+        raise ProfileError(
+            f"hip position ({hx[k]:.4f}, {hy[k]:.4f}) m is out of reach of the leg "
+            f"(shank + thigh = {shank_m + thigh_m} m)"
+        )
+    q2 = np.arccos(cos_q2)
+    beta = np.arctan2(-hx, hy)
+    q1 = beta - np.arctan2(thigh_m * np.sin(q2), shank_m + thigh_m * np.cos(q2))
+    q3 = -(q1 + q2)
+    # h = l2 u(q1) + l3 u(q1 + q2), u(φ) = (−sin φ, cos φ)
+    c1, s1 = np.cos(q1), np.sin(q1)
+    c12, s12 = np.cos(q1 + q2), np.sin(q1 + q2)
+    j11 = -shank_m * c1 - thigh_m * c12
+    j12 = -thigh_m * c12
+    j21 = -shank_m * s1 - thigh_m * s12
+    j22 = -thigh_m * s12
+    det = j11 * j22 - j12 * j21
+    vx, vy = hip_vel_mps[:, 0], hip_vel_mps[:, 1]
+    q1d = (j22 * vx - j12 * vy) / det
+    q2d = (-j21 * vx + j11 * vy) / det
+    q = np.column_stack([q1, q2, q3])
+    qd = np.column_stack([q1d, q2d, -(q1d + q2d)])
+    return q, qd
+
+
+def sample_references(
+    profile: Profile, period_s: float, shank_m: float, thigh_m: float, duration_s=None
+) -> References:
+    """Joint references at every control tick of the profile."""
+    t, hip, hip_vel, starts, labels = hip_path(profile, period_s, duration_s)
+    q, qd = inverse_kinematics(hip, hip_vel, shank_m, thigh_m)
+    return References(t, hip, q, qd, starts, labels)

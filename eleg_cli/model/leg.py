@@ -1,0 +1,226 @@
+"""Rigid-body leg: kinematics, M(q), G(q), C(q, q̇)q̇ and heel/toe contact (MODEL.md 1–2).
+
+q = [x1, y1, θ1, q1, q2, q3]: foot CoM (floating base), foot pitch, ankle, knee, hip (rad).
+All functions are numba-compiled so that the simulator and the controllers share them.
+"""
+
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+N_Q = 6
+N_JOINTS = 3
+JOINT_NAMES = ("ankle", "knee", "hip")
+CONTACT_NAMES = ("heel", "toe")
+
+
+class LegParams(NamedTuple):
+    """Constants of the leg (SI units). Arrays are float64."""
+
+    g: float  # m/s²
+    l2: float  # shank length, ankle to knee (m)
+    l3: float  # thigh length, knee to hip (m)
+    r1: float  # foot CoM ahead of the ankle along the sole (m)
+    r2: float  # shank CoM from the ankle (m)
+    r3: float  # thigh CoM from the knee (m)
+    r4: float  # trunk CoM from the hip (m)
+    r_heel: float  # heel behind the foot CoM (m)
+    r_toe: float  # toe ahead of the foot CoM (m)
+    masses: np.ndarray  # [m1..m4] (kg)
+    inertias: np.ndarray  # [J1..J4] about each CoM (kg m²)
+    joint_damping: float  # d (N m s/rad)
+    contact_stiffness: float  # K_f (N/m)
+    contact_damping: float  # D_f (N s/m)
+    coulomb_force: float  # F_C (N)
+    coulomb_slope: float  # tanh slope (s/m)
+    viscous_per_load: float  # c_v (s/m)
+    q_min: np.ndarray  # joint lower limits [q1, q2, q3] (rad)
+    q_max: np.ndarray  # joint upper limits (rad)
+
+
+@njit(cache=True)
+def link_chain(q, qd, lp):
+    """Stacked link CoM poses' Jacobian J = ∂X/∂q (12×6) and the bias J̇q̇ (12).
+
+    X = [x1, y1, θ1, x2, y2, φ2, x3, y3, φ3, x4, y4, φ4]; a link at angle φ runs along
+    u(φ) = (−sin φ, cos φ) from its proximal joint.
+    """
+    J = np.zeros((12, N_Q))
+    bias = np.zeros(12)
+    th1 = q[2]
+    c1 = np.cos(th1)
+    s1 = np.sin(th1)
+    # absolute angles and rates of shank, thigh, trunk
+    phi = np.empty(3)
+    phid = np.empty(3)
+    phi[0] = th1 + q[3]
+    phi[1] = phi[0] + q[4]
+    phi[2] = phi[1] + q[5]
+    phid[0] = qd[2] + qd[3]
+    phid[1] = phid[0] + qd[4]
+    phid[2] = phid[1] + qd[5]
+    # foot
+    J[0, 0] = 1.0
+    J[1, 1] = 1.0
+    J[2, 2] = 1.0
+    # segment lengths from the ankle out to each CoM: shank [r2], thigh [l2, r3], trunk [l2, l3, r4]
+    seg = np.zeros((3, 3))
+    seg[0, 0] = lp.r2
+    seg[1, 0] = lp.l2
+    seg[1, 1] = lp.r3
+    seg[2, 0] = lp.l2
+    seg[2, 1] = lp.l3
+    seg[2, 2] = lp.r4
+    for link in range(3):
+        row = 3 + 3 * link
+        # ankle = foot CoM − r1 (cos θ1, sin θ1)
+        J[row, 0] = 1.0
+        J[row + 1, 1] = 1.0
+        J[row, 2] = lp.r1 * s1
+        J[row + 1, 2] = -lp.r1 * c1
+        bx = lp.r1 * c1 * qd[2] ** 2
+        by = lp.r1 * s1 * qd[2] ** 2
+        for k in range(link + 1):
+            a = seg[link, k]
+            ck = np.cos(phi[k])
+            sk = np.sin(phi[k])
+            # φ_k depends on θ1 and the joints q1..q_{k+1}
+            for j in range(2, 4 + k):
+                J[row, j] += -a * ck
+                J[row + 1, j] += -a * sk
+            bx += a * sk * phid[k] ** 2
+            by += -a * ck * phid[k] ** 2
+        bias[row] = bx
+        bias[row + 1] = by
+        for j in range(2, 4 + link):
+            J[row + 2, j] = 1.0
+    return J, bias
+
+
+@njit(cache=True)
+def link_mass_diagonal(lp):
+    """diag(Mc) = [m1, m1, J1, ..., m4, m4, J4]."""
+    mc = np.empty(12)
+    for k in range(4):
+        mc[3 * k] = lp.masses[k]
+        mc[3 * k + 1] = lp.masses[k]
+        mc[3 * k + 2] = lp.inertias[k]
+    return mc
+
+
+@njit(cache=True)
+def mass_matrix(q, lp):
+    """M(q) = Jᵀ Mc J (6×6, kg and kg m²)."""
+    J, _ = link_chain(q, np.zeros(N_Q), lp)
+    mc = link_mass_diagonal(lp)
+    return J.T @ (mc[:, None] * J)
+
+
+@njit(cache=True)
+def gravity_force(q, lp):
+    """Generalized gravity force G(q) = Jᵀ Gc (N, N m); gravity compensation commands −G."""
+    J, _ = link_chain(q, np.zeros(N_Q), lp)
+    gc = np.zeros(12)
+    for k in range(4):
+        gc[3 * k + 1] = -lp.masses[k] * lp.g
+    return J.T @ gc
+
+
+@njit(cache=True)
+def potential_energy(q, lp):
+    """Gravitational potential energy Σ m g y (J), for checking G = −∇V."""
+    ys = link_com_heights(q, lp)
+    v = 0.0
+    for k in range(4):
+        v += lp.masses[k] * lp.g * ys[k]
+    return v
+
+
+@njit(cache=True)
+def link_com_heights(q, lp):
+    """y of the foot, shank, thigh and trunk CoM (m)."""
+    ys = np.empty(4)
+    ya = q[1] - lp.r1 * np.sin(q[2])
+    p2 = q[2] + q[3]
+    p3 = p2 + q[4]
+    p4 = p3 + q[5]
+    ys[0] = q[1]
+    ys[1] = ya + lp.r2 * np.cos(p2)
+    ys[2] = ya + lp.l2 * np.cos(p2) + lp.r3 * np.cos(p3)
+    ys[3] = ya + lp.l2 * np.cos(p2) + lp.l3 * np.cos(p3) + lp.r4 * np.cos(p4)
+    return ys
+
+
+@njit(cache=True)
+def leg_dynamics_terms(q, qd, lp):
+    """M(q), G(q) and the Coriolis/centrifugal force C(q, q̇)q̇ = Jᵀ Mc J̇q̇ in one pass."""
+    J, bias = link_chain(q, qd, lp)
+    mc = link_mass_diagonal(lp)
+    M = J.T @ (mc[:, None] * J)
+    gc = np.zeros(12)
+    for k in range(4):
+        gc[3 * k + 1] = -lp.masses[k] * lp.g
+    G = J.T @ gc
+    Cqd = J.T @ (mc * bias)
+    return M, G, Cqd
+
+
+@njit(cache=True)
+def contact_points(q, qd, lp):
+    """Heel and toe positions, velocities and J_GRF (4×6) rows [x_heel, y_heel, x_toe, y_toe]."""
+    c1 = np.cos(q[2])
+    s1 = np.sin(q[2])
+    Jc = np.zeros((4, N_Q))
+    # signed distance of each contact from the foot CoM along the sole
+    offs = np.array([-lp.r_heel, lp.r_toe])
+    pos = np.empty(4)
+    for i in range(2):
+        d = offs[i]
+        Jc[2 * i, 0] = 1.0
+        Jc[2 * i, 2] = -d * s1
+        Jc[2 * i + 1, 1] = 1.0
+        Jc[2 * i + 1, 2] = d * c1
+        pos[2 * i] = q[0] + d * c1
+        pos[2 * i + 1] = q[1] + d * s1
+    vel = Jc @ qd
+    return pos, vel, Jc
+
+
+@njit(cache=True)
+def contact_forces(pos, vel, lp):
+    """Heel/toe ground reaction forces [Fx_heel, Fy_heel, Fx_toe, Fy_toe] (N), MODEL.md 2.3.
+
+    Also returns the slopes −∂Fx/∂ẋ and −∂Fy/∂ẏ, which the integrator treats implicitly.
+    """
+    F = np.zeros(4)
+    slope = np.zeros(4)
+    for i in range(2):
+        y = pos[2 * i + 1]
+        if y <= 0.0:
+            yd = vel[2 * i + 1]
+            xd = vel[2 * i]
+            fy = lp.contact_stiffness * (-y)
+            if yd < 0.0:
+                fy += lp.contact_damping * (-yd)
+                slope[2 * i + 1] = lp.contact_damping
+            th = np.tanh(lp.coulomb_slope * xd)
+            F[2 * i] = -lp.coulomb_force * th - lp.viscous_per_load * fy * xd
+            F[2 * i + 1] = fy
+            slope[2 * i] = (
+                lp.coulomb_force * lp.coulomb_slope * (1.0 - th * th) + lp.viscous_per_load * fy
+            )
+    return F, slope
+
+
+@njit(cache=True)
+def ankle_position(q, lp):
+    """Ankle (x, y) in the world (m)."""
+    return q[0] - lp.r1 * np.cos(q[2]), q[1] - lp.r1 * np.sin(q[2])
+
+
+@njit(cache=True)
+def leg_kinetic_energy(q, qd, lp):
+    """½ q̇ᵀ M q̇ (J)."""
+    M = mass_matrix(q, lp)
+    return 0.5 * qd @ (M @ qd)

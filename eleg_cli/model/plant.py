@@ -1,0 +1,171 @@
+"""The whole plant: leg + power branches + energy storage branches, and its integrators.
+
+Generalized positions pos = [q (6), θ_m (3), p (n_esb)], velocities vel of the same layout.
+The motor currents are inputs held over a step. `plant_terms` returns the mass matrix, the
+force vector and the Jacobian of the damping-like forces, which the semi-implicit step treats
+implicitly: (M + h D) Δv = h f (MODEL.md 7).
+"""
+
+import numpy as np
+from numba import njit
+
+from eleg_cli.model.actuators import tendon_elongations, tendon_forces
+from eleg_cli.model.leg import (
+    N_JOINTS,
+    N_Q,
+    contact_forces,
+    contact_points,
+    leg_dynamics_terms,
+    potential_energy,
+)
+
+SCHEME_SEMI_IMPLICIT = 0
+SCHEME_RK4 = 1
+
+
+def state_size(n_esb: int) -> int:
+    """Number of generalized coordinates of a plant with n_esb energy storage branches."""
+    return N_Q + N_JOINTS + n_esb
+
+
+@njit(cache=True)
+def plant_terms(pos, vel, i_pb, i_esb, lp, ap):
+    """Mass matrix M, force f and damping Jacobian D = −∂f/∂v (damping-like part) of the plant."""
+    n_esb = ap.topology.shape[0]
+    n = N_Q + N_JOINTS + n_esb
+    q = pos[:N_Q]
+    qd = vel[:N_Q]
+    M = np.zeros((n, n))
+    D = np.zeros((n, n))
+    f = np.zeros(n)
+
+    M6, G, Cqd = leg_dynamics_terms(q, qd, lp)
+    M[:N_Q, :N_Q] = M6
+    f[:N_Q] = G - Cqd
+    for j in range(N_JOINTS):
+        f[3 + j] -= lp.joint_damping * qd[3 + j]
+        D[3 + j, 3 + j] += lp.joint_damping
+
+    cpos, cvel, Jc = contact_points(q, qd, lp)
+    F_grf, slope = contact_forces(cpos, cvel, lp)
+    f[:N_Q] += Jc.T @ F_grf
+    for r in range(4):
+        if slope[r] > 0.0:
+            for a in range(N_Q):
+                for b in range(N_Q):
+                    D[a, b] += slope[r] * Jc[r, a] * Jc[r, b]
+
+    # power branches: rotor at index 6 + j, in joint coordinates after the gear
+    r2 = ap.pb_gear_ratio * ap.pb_gear_ratio
+    rotor_inertia = ap.pb_rotor_inertia * r2
+    rotor_damping = ap.pb_motor_damping * r2
+    for j in range(N_JOINTS):
+        m = N_Q + j
+        qj = 3 + j
+        M[m, m] = rotor_inertia
+        tau = ap.pb_stiffness * (pos[m] - q[qj]) + ap.pb_damping * (vel[m] - qd[qj])
+        f[qj] += tau
+        f[m] += ap.pb_torque_constant * ap.pb_gear_ratio * i_pb[j] - rotor_damping * vel[m] - tau
+        D[m, m] += rotor_damping + ap.pb_damping
+        D[qj, qj] += ap.pb_damping
+        D[m, qj] -= ap.pb_damping
+        D[qj, m] -= ap.pb_damping
+
+    # energy storage branches: slider at index 9 + e
+    if n_esb > 0:
+        s2 = ap.esb_ratio * ap.esb_ratio
+        slider_mass = ap.esb_rotor_inertia * s2
+        slider_damping = ap.esb_motor_damping * s2
+        p = pos[N_Q + N_JOINTS :]
+        pd = vel[N_Q + N_JOINTS :]
+        elong, elong_rate = tendon_elongations(p, pd, q[3:], qd[3:], ap.topology)
+        F = tendon_forces(elong, elong_rate, ap.tendon_stiffness, ap.tendon_damping)
+        for e in range(n_esb):
+            s = N_Q + N_JOINTS + e
+            M[s, s] = slider_mass
+            for j in range(N_JOINTS):
+                f[3 + j] -= ap.topology[e, j] * F[e]
+            f[s] += ap.esb_torque_constant * ap.esb_ratio * i_esb[e] - slider_damping * vel[s] - F[e]
+            D[s, s] += slider_damping
+            if F[e] > 0.0:
+                # d_p w wᵀ with w = ∂Δ/∂(q, p)
+                w = np.zeros(n)
+                w[3:6] = ap.topology[e]
+                w[s] = 1.0
+                for a in range(n):
+                    for b in range(n):
+                        D[a, b] += ap.tendon_damping[e] * w[a] * w[b]
+    return M, f, D
+
+
+@njit(cache=True)
+def step_semi_implicit(pos, vel, i_pb, i_esb, h, lp, ap):
+    """One semi-implicit Euler step in place: damping implicit, springs and gravity explicit."""
+    M, f, D = plant_terms(pos, vel, i_pb, i_esb, lp, ap)
+    dv = np.linalg.solve(M + h * D, h * f)
+    vel += dv
+    pos += h * vel
+
+
+@njit(cache=True)
+def _acceleration(pos, vel, i_pb, i_esb, lp, ap):
+    M, f, _ = plant_terms(pos, vel, i_pb, i_esb, lp, ap)
+    return np.linalg.solve(M, f)
+
+
+@njit(cache=True)
+def step_rk4(pos, vel, i_pb, i_esb, h, lp, ap):
+    """One classic RK4 step in place; the reference integrator (use h ≤ 0.1 ms)."""
+    a1 = _acceleration(pos, vel, i_pb, i_esb, lp, ap)
+    p2 = pos + 0.5 * h * vel
+    v2 = vel + 0.5 * h * a1
+    a2 = _acceleration(p2, v2, i_pb, i_esb, lp, ap)
+    p3 = pos + 0.5 * h * v2
+    v3 = vel + 0.5 * h * a2
+    a3 = _acceleration(p3, v3, i_pb, i_esb, lp, ap)
+    p4 = pos + h * v3
+    v4 = vel + h * a3
+    a4 = _acceleration(p4, v4, i_pb, i_esb, lp, ap)
+    pos += h / 6.0 * (vel + 2.0 * v2 + 2.0 * v3 + v4)
+    vel += h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+
+
+@njit(cache=True)
+def advance(pos, vel, i_pb, i_esb, period, scheme, substeps, lp, ap):
+    """Advance the plant by one control period with the currents held, in `substeps` steps."""
+    h = period / substeps
+    for _ in range(substeps):
+        if scheme == SCHEME_RK4:
+            step_rk4(pos, vel, i_pb, i_esb, h, lp, ap)
+        else:
+            step_semi_implicit(pos, vel, i_pb, i_esb, h, lp, ap)
+
+
+@njit(cache=True)
+def mechanical_energy(pos, vel, lp, ap):
+    """Kinetic + gravitational + elastic energy stored in the plant (J), contact springs included."""
+    n_esb = ap.topology.shape[0]
+    q = pos[:N_Q]
+    qd = vel[:N_Q]
+    M6, _, _ = leg_dynamics_terms(q, qd, lp)
+    e = 0.5 * qd @ (M6 @ qd)
+    e += potential_energy(q, lp)
+    cpos, _, _ = contact_points(q, qd, lp)
+    for i in range(2):
+        y = cpos[2 * i + 1]
+        if y < 0.0:
+            e += 0.5 * lp.contact_stiffness * y * y
+    r2 = ap.pb_gear_ratio * ap.pb_gear_ratio
+    for j in range(N_JOINTS):
+        m = N_Q + j
+        e += 0.5 * ap.pb_rotor_inertia * r2 * vel[m] ** 2
+        e += 0.5 * ap.pb_stiffness * (pos[m] - q[3 + j]) ** 2
+    if n_esb > 0:
+        s2 = ap.esb_ratio * ap.esb_ratio
+        p = pos[N_Q + N_JOINTS :]
+        elong = p + ap.topology @ q[3:]
+        for e_i in range(n_esb):
+            e += 0.5 * ap.esb_rotor_inertia * s2 * vel[N_Q + N_JOINTS + e_i] ** 2
+            if elong[e_i] > 0.0:
+                e += 0.5 * ap.tendon_stiffness[e_i] * elong[e_i] ** 2
+    return e
