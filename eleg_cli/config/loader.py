@@ -17,7 +17,11 @@ PACKAGE_CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
 def config_dirs() -> list[Path]:
     """Where named configs are looked up: ./configs first, then the configs shipped with eleg."""
     dirs = [Path.cwd() / "configs", PACKAGE_CONFIG_DIR]
-    return [d for i, d in enumerate(dirs) if d.is_dir() and d.resolve() not in map(Path.resolve, dirs[:i])]
+    return [
+        d
+        for i, d in enumerate(dirs)
+        if d.is_dir() and d.resolve() not in map(Path.resolve, dirs[:i])
+    ]
 
 
 def find_config(name_or_path: str) -> Path:
@@ -33,7 +37,8 @@ def find_config(name_or_path: str) -> Path:
             return candidate
     known = sorted({p.stem for d in config_dirs() for p in d.glob("*.toml") if p.stem != "base"})
     raise ConfigError(
-        name_or_path, f"no config of that name; known: {', '.join(known) or 'none'} (or give a path)"
+        name_or_path,
+        f"no config of that name; known: {', '.join(known) or 'none'} (or give a path)",
     )
 
 
@@ -52,7 +57,9 @@ def deep_merge(base: dict, top: dict) -> dict:
     """Tables merge key by key; any other value in `top` replaces the one in `base`."""
     out = dict(base)
     for k, v in top.items():
-        out[k] = deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+        out[k] = (
+            deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+        )
     return out
 
 
@@ -68,7 +75,9 @@ def read_with_extends(path: Path, _seen: tuple[Path, ...] = ()) -> dict[str, Any
         raise ConfigError(str(path), "expected a file name or a list of file names", key="extends")
     merged: dict[str, Any] = {}
     for parent in parents:
-        merged = deep_merge(merged, read_with_extends(path.parent / parent, (*_seen, path.resolve())))
+        merged = deep_merge(
+            merged, read_with_extends(path.parent / parent, (*_seen, path.resolve()))
+        )
     return deep_merge(merged, data)
 
 
@@ -149,7 +158,9 @@ def resolve_profile_path(config: Config, config_path: Path, profile: str | None)
         raise ConfigError(profile, "no such profile file (or name in configs/profiles)")
     p = config_path.parent / config.simulation.profile
     if not p.is_file():
-        raise ConfigError(str(config_path), f"profile file {p} does not exist", "simulation.profile")
+        raise ConfigError(
+            str(config_path), f"profile file {p} does not exist", "simulation.profile"
+        )
     return p
 
 

@@ -73,25 +73,55 @@ def control_tick(q, qd_joints, theta_m, thetad_m, p, force_meas, q_ref, qd_ref, 
     q_joints = q[3:]
     G_joints = gravity_force(q, lp)[3:]
     tau_ref = impedance_torque(
-        q_joints, qd_joints, q_ref, qd_ref, G_joints, cp.kp, cp.kd, cs.velocity_error_filt,
+        q_joints,
+        qd_joints,
+        q_ref,
+        qd_ref,
+        G_joints,
+        cp.kp,
+        cp.kd,
+        cs.velocity_error_filt,
         cp.impedance_filter_a,
     )
     tau_esb = esb_joint_torques(force_meas, cp.topology)
     # torque distribution: the slow ESBs give what they give, the SEAs close the loop
     tau_pb_ref = tau_ref - tau_esb
     tau_m1 = sea_motor_torque(
-        tau_pb_ref, theta_m - q_joints, thetad_m - qd_joints, cp.pb_stiffness, cp.pb_gear_ratio,
-        cp.sea_gain, cp.sea_damping_s, cs.deflection_rate_filt, cp.sea_filter_a,
+        tau_pb_ref,
+        theta_m - q_joints,
+        thetad_m - qd_joints,
+        cp.pb_stiffness,
+        cp.pb_gear_ratio,
+        cp.sea_gain,
+        cp.sea_damping_s,
+        cs.deflection_rate_filt,
+        cp.sea_filter_a,
     )
     i_pb = tau_m1 / cp.pb_torque_constant
     update_pretension(
-        cs.pretension_ref, tau_pb_ref, q_joints, cp.topology, cp.stiffness_hat,
-        cp.torque_weights, cp.pretension_gain, cp.period_s, cp.min_elongation_m,
-        cp.pretension_lo, cp.pretension_hi,
+        cs.pretension_ref,
+        tau_pb_ref,
+        q_joints,
+        cp.topology,
+        cp.stiffness_hat,
+        cp.torque_weights,
+        cp.pretension_gain,
+        cp.period_s,
+        cp.min_elongation_m,
+        cp.pretension_lo,
+        cp.pretension_hi,
     )
     tau_m2 = esb_motor_torque(
-        cs.pretension_ref, p, force_meas, cp.esb_ratio, cp.esb_gain, cp.esb_damping_s,
-        cs.slider_error_prev, cs.slider_error_rate_filt, cp.esb_filter_a, cp.period_s,
+        cs.pretension_ref,
+        p,
+        force_meas,
+        cp.esb_ratio,
+        cp.esb_gain,
+        cp.esb_damping_s,
+        cs.slider_error_prev,
+        cs.slider_error_rate_filt,
+        cp.esb_filter_a,
+        cp.period_s,
     )
     i_esb = tau_m2 / cp.esb_torque_constant
     return i_pb, i_esb, tau_ref, tau_esb

@@ -4,8 +4,19 @@ from numba import njit
 
 
 @njit(cache=True)
-def update_pretension(p_ref, torque_err, q_joints, topology, k_hat, weights, gain, period_s,
-                      min_elongation, p_lo, p_hi):
+def update_pretension(
+    p_ref,
+    torque_err,
+    q_joints,
+    topology,
+    k_hat,
+    weights,
+    gain,
+    period_s,
+    min_elongation,
+    p_lo,
+    p_hi,
+):
     """One descent step on f(p) = ½ eᵀ W e in place: p_ref ← p_ref − Ts γ K̂ T W e.
 
     The tendons are treated as taut (so a slack one is pulled back when needed). The stored

@@ -29,7 +29,9 @@ class ProfileError(ValueError):
 
 def _quintic(p0, v0, a0, p1, v1, a1, T):
     """Coefficients c0..c5 (per axis, shape (6, 2)) of the quintic joining two states in T s."""
-    A = np.array([[T**3, T**4, T**5], [3 * T**2, 4 * T**3, 5 * T**4], [6 * T, 12 * T**2, 20 * T**3]])
+    A = np.array(
+        [[T**3, T**4, T**5], [3 * T**2, 4 * T**3, 5 * T**4], [6 * T, 12 * T**2, 20 * T**3]]
+    )
     rhs = np.stack([p1 - p0 - v0 * T - 0.5 * a0 * T**2, v1 - v0 - a0 * T, a1 - a0])
     c345 = np.linalg.solve(A, rhs)
     return np.vstack([p0, v0, 0.5 * a0, c345])
@@ -60,7 +62,9 @@ def _segment_evaluator(profile: Profile, i: int, start_state):
     p0, v0, a0 = start_state
     if isinstance(seg, HoldSegment):
         return lambda tau: (
-            np.broadcast_to(p0, (tau.size, 2)).copy(), np.zeros((tau.size, 2)), np.zeros((tau.size, 2))
+            np.broadcast_to(p0, (tau.size, 2)).copy(),
+            np.zeros((tau.size, 2)),
+            np.zeros((tau.size, 2)),
         )
     if isinstance(seg, EllipseSegment):
         return lambda tau: _ellipse_eval(seg, tau)

@@ -9,6 +9,8 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from eleg_cli.model.smallmath import mat_t_vec, mat_vec
+
 
 class ActuatorParams(NamedTuple):
     """Constants of the three power branches and the n energy storage branches (SI)."""
@@ -39,7 +41,7 @@ class ActuatorParams(NamedTuple):
 @njit(cache=True)
 def tendon_elongations(p, pd, q_joints, qd_joints, topology):
     """Δ = p + T q and Δ̇ = ṗ + T q̇ per tendon (m, m/s)."""
-    return p + topology @ q_joints, pd + topology @ qd_joints
+    return p + mat_vec(topology, q_joints), pd + mat_vec(topology, qd_joints)
 
 
 @njit(cache=True)
@@ -56,7 +58,7 @@ def tendon_forces(elong, elong_rate, stiffness, damping):
 @njit(cache=True)
 def esb_joint_torques(F, topology):
     """Net ESB torque on each joint τ_esb = −Tᵀ F (N m)."""
-    return -(topology.T @ F)
+    return -mat_t_vec(topology, F)
 
 
 @njit(cache=True)

@@ -9,6 +9,8 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from eleg_cli.model.smallmath import mat_t_vec, mat_vec, weighted_gram
+
 N_Q = 6
 N_JOINTS = 3
 JOINT_NAMES = ("ankle", "knee", "hip")
@@ -114,7 +116,7 @@ def mass_matrix(q, lp):
     """M(q) = Jᵀ Mc J (6×6, kg and kg m²)."""
     J, _ = link_chain(q, np.zeros(N_Q), lp)
     mc = link_mass_diagonal(lp)
-    return J.T @ (mc[:, None] * J)
+    return weighted_gram(J, mc)
 
 
 @njit(cache=True)
@@ -124,7 +126,7 @@ def gravity_force(q, lp):
     gc = np.zeros(12)
     for k in range(4):
         gc[3 * k + 1] = -lp.masses[k] * lp.g
-    return J.T @ gc
+    return mat_t_vec(J, gc)
 
 
 @njit(cache=True)
@@ -157,12 +159,12 @@ def leg_dynamics_terms(q, qd, lp):
     """M(q), G(q) and the Coriolis/centrifugal force C(q, q̇)q̇ = Jᵀ Mc J̇q̇ in one pass."""
     J, bias = link_chain(q, qd, lp)
     mc = link_mass_diagonal(lp)
-    M = J.T @ (mc[:, None] * J)
+    M = weighted_gram(J, mc)
     gc = np.zeros(12)
     for k in range(4):
         gc[3 * k + 1] = -lp.masses[k] * lp.g
-    G = J.T @ gc
-    Cqd = J.T @ (mc * bias)
+    G = mat_t_vec(J, gc)
+    Cqd = mat_t_vec(J, mc * bias)
     return M, G, Cqd
 
 
@@ -183,7 +185,7 @@ def contact_points(q, qd, lp):
         Jc[2 * i + 1, 2] = d * c1
         pos[2 * i] = q[0] + d * c1
         pos[2 * i + 1] = q[1] + d * s1
-    vel = Jc @ qd
+    vel = mat_vec(Jc, qd)
     return pos, vel, Jc
 
 

@@ -18,6 +18,7 @@ from eleg_cli.model.leg import (
     leg_dynamics_terms,
     potential_energy,
 )
+from eleg_cli.model.smallmath import mat_t_vec, solve_spd, weighted_gram
 
 SCHEME_SEMI_IMPLICIT = 0
 SCHEME_RK4 = 1
@@ -48,12 +49,8 @@ def plant_terms(pos, vel, i_pb, i_esb, lp, ap):
 
     cpos, cvel, Jc = contact_points(q, qd, lp)
     F_grf, slope = contact_forces(cpos, cvel, lp)
-    f[:N_Q] += Jc.T @ F_grf
-    for r in range(4):
-        if slope[r] > 0.0:
-            for a in range(N_Q):
-                for b in range(N_Q):
-                    D[a, b] += slope[r] * Jc[r, a] * Jc[r, b]
+    f[:N_Q] += mat_t_vec(Jc, F_grf)
+    D[:N_Q, :N_Q] += weighted_gram(Jc, slope)
 
     # power branches: rotor at index 6 + j, in joint coordinates after the gear
     r2 = ap.pb_gear_ratio * ap.pb_gear_ratio
@@ -85,7 +82,9 @@ def plant_terms(pos, vel, i_pb, i_esb, lp, ap):
             M[s, s] = slider_mass
             for j in range(N_JOINTS):
                 f[3 + j] -= ap.topology[e, j] * F[e]
-            f[s] += ap.esb_torque_constant * ap.esb_ratio * i_esb[e] - slider_damping * vel[s] - F[e]
+            f[s] += (
+                ap.esb_torque_constant * ap.esb_ratio * i_esb[e] - slider_damping * vel[s] - F[e]
+            )
             D[s, s] += slider_damping
             if F[e] > 0.0:
                 # d_p w wᵀ with w = ∂Δ/∂(q, p)
@@ -102,7 +101,7 @@ def plant_terms(pos, vel, i_pb, i_esb, lp, ap):
 def step_semi_implicit(pos, vel, i_pb, i_esb, h, lp, ap):
     """One semi-implicit Euler step in place: damping implicit, springs and gravity explicit."""
     M, f, D = plant_terms(pos, vel, i_pb, i_esb, lp, ap)
-    dv = np.linalg.solve(M + h * D, h * f)
+    dv = solve_spd(M + h * D, h * f)
     vel += dv
     pos += h * vel
 
@@ -110,7 +109,7 @@ def step_semi_implicit(pos, vel, i_pb, i_esb, h, lp, ap):
 @njit(cache=True)
 def _acceleration(pos, vel, i_pb, i_esb, lp, ap):
     M, f, _ = plant_terms(pos, vel, i_pb, i_esb, lp, ap)
-    return np.linalg.solve(M, f)
+    return solve_spd(M, f)
 
 
 @njit(cache=True)

@@ -27,10 +27,16 @@ def leg_params(config: Config) -> LegParams:
         r4=leg.trunk.com_m,
         r_heel=leg.foot.heel_m,
         r_toe=leg.foot.toe_m,
-        masses=np.array([leg.foot.mass_kg, leg.shank.mass_kg, leg.thigh.mass_kg, leg.trunk.mass_kg]),
+        masses=np.array(
+            [leg.foot.mass_kg, leg.shank.mass_kg, leg.thigh.mass_kg, leg.trunk.mass_kg]
+        ),
         inertias=np.array(
-            [leg.foot.inertia_kgm2, leg.shank.inertia_kgm2, leg.thigh.inertia_kgm2,
-             leg.trunk.inertia_kgm2]
+            [
+                leg.foot.inertia_kgm2,
+                leg.shank.inertia_kgm2,
+                leg.thigh.inertia_kgm2,
+                leg.trunk.inertia_kgm2,
+            ]
         ),
         joint_damping=leg.joint_damping_Nms_per_rad,
         contact_stiffness=c.stiffness_N_per_m,
@@ -98,4 +104,3 @@ def control_params(config: Config, ap: ActuatorParams) -> ControlParams:
         esb_damping_s=c.esb_motor.damping_s,
         esb_filter_a=lowpass_coefficient(ts, c.esb_motor.rate_filter_Hz),
     )
-

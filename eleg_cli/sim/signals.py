@@ -5,33 +5,66 @@ function that fills one row per tick. `signal_groups` and `write_row` list them 
 import numpy as np
 from numba import njit
 
-from eleg_cli.model.actuators import esb_joint_torques, pb_torques, tendon_elongations, tendon_forces
+from eleg_cli.model.actuators import (
+    esb_joint_torques,
+    pb_torques,
+    tendon_elongations,
+    tendon_forces,
+)
 from eleg_cli.model.leg import JOINT_NAMES, N_JOINTS, N_Q, contact_forces, contact_points
 
 TIME_COLUMN = "t_s"
 
 
 def signal_groups(esb_names: tuple[str, ...]) -> list[tuple[str, list[str]]]:
-    """(group, columns) in row order after `t_s`; a group becomes one MCAP topic."""
+    """(group, columns) in row order after `t_s`; a group becomes one MCAP topic.
+
+    Three groups keep the MCAP writer's per-message cost down: joints (references, angles,
+    torques), base (floating base, ground reaction, CoP) and actuators (PB, ESB, electrical).
+    """
     J = JOINT_NAMES
     joints = ["hip_ref_x_m", "hip_ref_y_m"]
-    for pattern in ("q_ref_{}_rad", "qd_ref_{}_radps", "q_{}_rad", "qd_{}_radps", "tau_ref_{}_Nm",
-                    "tau_pb_{}_Nm", "tau_esb_{}_Nm", "tau_net_{}_Nm"):
+    for pattern in (
+        "q_ref_{}_rad",
+        "qd_ref_{}_radps",
+        "q_{}_rad",
+        "qd_{}_radps",
+        "tau_ref_{}_Nm",
+        "tau_pb_{}_Nm",
+        "tau_esb_{}_Nm",
+        "tau_net_{}_Nm",
+    ):
         joints += [pattern.format(j) for j in J]
-    base = ["base_x_m", "base_y_m", "base_pitch_rad", "base_vx_mps", "base_vy_mps",
-            "base_pitch_rate_radps", "grf_heel_x_N", "grf_heel_y_N", "grf_toe_x_N", "grf_toe_y_N",
-            "cop_x_m"]
+    base = [
+        "base_x_m",
+        "base_y_m",
+        "base_pitch_rad",
+        "base_vx_mps",
+        "base_vy_mps",
+        "base_pitch_rate_radps",
+        "grf_heel_x_N",
+        "grf_heel_y_N",
+        "grf_toe_x_N",
+        "grf_toe_y_N",
+        "cop_x_m",
+    ]
     pb = []
-    for pattern in ("theta_m_{}_rad", "thetad_m_{}_radps", "defl_pb_{}_rad", "i_pb_{}_A",
-                    "v_pb_{}_V", "power_pb_{}_W"):
+    for pattern in (
+        "theta_m_{}_rad",
+        "thetad_m_{}_radps",
+        "defl_pb_{}_rad",
+        "i_pb_{}_A",
+        "v_pb_{}_V",
+        "power_pb_{}_W",
+    ):
         pb += [pattern.format(j) for j in J]
-    groups = [("joints", joints), ("base", base), ("power_branch", pb)]
+    actuators = pb
     for e in esb_names:
-        cols = [f"p_{e}_m", f"pd_{e}_mps", f"p_ref_{e}_m", f"elong_{e}_m", f"force_{e}_N"]
-        cols += [f"tau_esb_{e}_on_{j}_Nm" for j in J]
-        cols += [f"i_esb_{e}_A", f"v_esb_{e}_V", f"power_esb_{e}_W"]
-        groups.append((f"esb_{e}", cols))
-    groups.append(("electrical", ["power_positive_W", "power_net_W"]))
+        actuators += [f"p_{e}_m", f"pd_{e}_mps", f"p_ref_{e}_m", f"elong_{e}_m", f"force_{e}_N"]
+        actuators += [f"tau_esb_{e}_on_{j}_Nm" for j in J]
+        actuators += [f"i_esb_{e}_A", f"v_esb_{e}_V", f"power_esb_{e}_W"]
+    actuators += ["power_positive_W", "power_net_W"]
+    groups = [("joints", joints), ("base", base), ("actuators", actuators)]
     return groups
 
 
@@ -41,7 +74,9 @@ def column_names(esb_names: tuple[str, ...]) -> list[str]:
 
 
 @njit(cache=True)
-def write_row(row, t, hip, q_ref, qd_ref, pos, vel, tau_ref, p_ref, i_pb, v_pb, i_esb, v_esb, lp, ap):
+def write_row(
+    row, t, hip, q_ref, qd_ref, pos, vel, tau_ref, p_ref, i_pb, v_pb, i_esb, v_esb, lp, ap
+):
     """Fill one samples row from the plant state and the controller's outputs at this tick."""
     n_esb = ap.topology.shape[0]
     q = pos[:N_Q]

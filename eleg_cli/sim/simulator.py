@@ -72,16 +72,37 @@ def run_ticks(k0, k1, t, hip, q_ref, qd_ref, pos, vel, cs, scheme, substeps, lp,
         )
         for j in range(N_JOINTS):
             i_pb[j], v_pb[j] = drive_output(
-                i_pb_cmd[j], pb_bemf * thetad_m[j], ap.pb_resistance, ap.pb_current_max,
+                i_pb_cmd[j],
+                pb_bemf * thetad_m[j],
+                ap.pb_resistance,
+                ap.pb_current_max,
                 ap.pb_voltage_max,
             )
         for e in range(n_esb):
             i_esb[e], v_esb[e] = drive_output(
-                i_esb_cmd[e], esb_bemf * pd[e], ap.esb_resistance, ap.esb_current_max,
+                i_esb_cmd[e],
+                esb_bemf * pd[e],
+                ap.esb_resistance,
+                ap.esb_current_max,
                 ap.esb_voltage_max,
             )
-        write_row(out[k], t[k], hip[k], q_ref[k], qd_ref[k], pos, vel, tau_ref,
-                  cs.pretension_ref, i_pb, v_pb, i_esb, v_esb, lp, ap)
+        write_row(
+            out[k],
+            t[k],
+            hip[k],
+            q_ref[k],
+            qd_ref[k],
+            pos,
+            vel,
+            tau_ref,
+            cs.pretension_ref,
+            i_pb,
+            v_pb,
+            i_esb,
+            v_esb,
+            lp,
+            ap,
+        )
         if code != OK:
             return k + 1, code, index
         advance(pos, vel, i_pb, i_esb, cp.period_s, scheme, substeps, lp, ap)
@@ -97,6 +118,7 @@ class SimResult:
     groups: list[tuple[str, list[str]]]
     references: References
     completed: bool
+    aborted: bool = False
     failure: str | None = None
     failure_time_s: float | None = None
 
@@ -120,8 +142,11 @@ class Simulation:
         self.substeps = sim.substeps
         try:
             self.refs = sample_references(
-                profile, sim.control_period_s, config.leg.shank.length_m,
-                config.leg.thigh.length_m, duration_s,
+                profile,
+                sim.control_period_s,
+                config.leg.shank.length_m,
+                config.leg.thigh.length_m,
+                duration_s,
             )
         except ProfileError as e:
             raise ConfigError(profile.name, str(e), key="poses") from None
@@ -162,21 +187,45 @@ class Simulation:
         refs = self.refs
         k = 0
         code, index = OK, -1
-        while k < self.n_ticks and code == OK:
-            k1 = min(k + CHUNK_TICKS, self.n_ticks)
-            k, code, index = run_ticks(
-                k, k1, refs.t_s, refs.hip_m, refs.q_ref_rad, refs.qd_ref_radps, self.pos, self.vel,
-                self.controller_state, self.scheme, self.substeps, self.lp, self.ap, self.cp, out,
-            )
-            if on_progress is not None:
-                on_progress(k)
-        result = SimResult(self.columns, out[:k], self.groups, refs, completed=code == OK)
-        if code != OK:
+        aborted = False
+        try:
+            while k < self.n_ticks and code == OK:
+                k1 = min(k + CHUNK_TICKS, self.n_ticks)
+                k, code, index = run_ticks(
+                    k,
+                    k1,
+                    refs.t_s,
+                    refs.hip_m,
+                    refs.q_ref_rad,
+                    refs.qd_ref_radps,
+                    self.pos,
+                    self.vel,
+                    self.controller_state,
+                    self.scheme,
+                    self.substeps,
+                    self.lp,
+                    self.ap,
+                    self.cp,
+                    out,
+                )
+                if on_progress is not None:
+                    on_progress(k)
+        except KeyboardInterrupt:
+            if k == 0:
+                raise
+            aborted = True  # between chunks: keep what was simulated
+        done = code == OK and not aborted
+        result = SimResult(
+            self.columns, out[:k], self.groups, refs, completed=done, aborted=aborted
+        )
+        if aborted:
+            result.failure = f"interrupted by the user at t = {refs.t_s[k - 1]:.3f} s"
+        elif code != OK:
             result.failure_time_s = float(refs.t_s[k - 1])
-            result.failure = f"t = {result.failure_time_s:.3f} s: {self._describe(code, index, out[k - 1])}"
+            result.failure = f"t = {result.failure_time_s:.3f} s: {self._describe(code, index)}"
         return result
 
-    def _describe(self, code: int, index: int, row: np.ndarray) -> str:
+    def _describe(self, code: int, index: int) -> str:
         if code == NOT_FINITE:
             return "the state became non-finite (NaN or inf): the integration diverged"
         if code == FELL:

@@ -1,0 +1,15 @@
+"""The `eleg` command: a thin click layer over the Python API. The only place that prints."""
+
+import click
+
+from eleg_cli import __version__
+from eleg_cli.cli.simulate import simulate
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="eleg")
+def cli() -> None:
+    """Design, simulate, run and compare compliantly actuated eLeg robot legs."""
+
+
+cli.add_command(simulate)

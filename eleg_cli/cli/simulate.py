@@ -1,0 +1,134 @@
+"""`eleg simulate`: run the model of leg, actuators, motors and control over a profile."""
+
+import json
+import sys
+from pathlib import Path
+
+import click
+from tqdm import tqdm
+
+from eleg_cli.cli.errors import CliError
+from eleg_cli.config.loader import load_config, load_profile, resolve_profile_path
+from eleg_cli.errors import ElegError
+from eleg_cli.sim.session import run_simulation
+
+
+@click.command()
+@click.option(
+    "--config",
+    "-c",
+    "config_name",
+    default="mono",
+    show_default=True,
+    help="A config name in configs/ (sea, mono, bi) or a path to a TOML file.",
+)
+@click.option(
+    "--set",
+    "overrides",
+    multiple=True,
+    metavar="KEY=VALUE",
+    help="Override a config value, e.g. control.pretension.gain=1e-6 (repeatable).",
+)
+@click.option(
+    "--profile",
+    default=None,
+    help="Motion profile: a TOML path or a name in configs/profiles "
+    "[default: the config's simulation.profile, the 140 s eLeg profile].",
+)
+@click.option(
+    "--esb",
+    "esb_file",
+    default=None,
+    type=click.Path(dir_okay=False),
+    help="An esb.toml (from `eleg optimize`) whose [esb.*] tables replace the config's.",
+)
+@click.option(
+    "--duration",
+    type=click.FloatRange(min=0, min_open=True),
+    default=None,
+    help="Simulate only the first DURATION seconds of the profile.",
+)
+@click.option(
+    "--out",
+    "out_root",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("runs"),
+    show_default=True,
+    help="Where the run directory is created.",
+)
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of text.")
+def simulate(config_name, overrides, profile, esb_file, duration, out_root, as_json):
+    """Simulate a configuration and write a run directory (MCAP log, Parquet samples, summary).
+
+    \b
+    Examples:
+      eleg simulate --config mono
+      eleg simulate --config sea --set control.pretension.gain=0 --json
+      eleg simulate --config configs/my-leg.toml --profile configs/profiles/eleg140.toml --out runs/
+    """
+    bar = None
+
+    def on_start(run, n_ticks):
+        nonlocal bar
+        bar = tqdm(
+            total=n_ticks,
+            unit="tick",
+            unit_scale=True,
+            desc=run.path.name,
+            leave=False,
+            disable=as_json or not sys.stderr.isatty(),
+            file=sys.stderr,
+        )
+
+    def on_progress(k):
+        bar.update(k - bar.n)
+
+    try:
+        config, config_path = load_config(config_name, overrides, esb_file)
+        profile_def = load_profile(resolve_profile_path(config, config_path, profile))
+        run, result, summary = run_simulation(
+            config, profile_def, out_root, sys.argv, duration, on_start, on_progress
+        )
+    except ElegError as e:
+        raise CliError(e) from None
+    finally:
+        if bar is not None:
+            bar.close()
+    if as_json:
+        click.echo(
+            json.dumps({"run_dir": str(run.path), "failure_reason": result.failure, **summary})
+        )
+    else:
+        click.echo(format_summary(run.path, summary))
+    if not result.completed:
+        raise click.ClickException(f"run {summary['status']}: {result.failure}")
+
+
+def _num(x, fmt=".1f", unit=""):
+    return "n/a" if x is None else f"{x:{fmt}}{unit}"
+
+
+def format_summary(run_path: Path, s: dict) -> str:
+    """A few lines a person reads at the end of a run."""
+    motors = ", ".join(f"{m} {v:.1f}" for m, v in s["energy_consumed_by_motor_J"].items())
+    joints = ("ankle", "knee", "hip")
+    torque = ", ".join(
+        f"{j} {m:+.1f}/{p:.1f}"
+        for j, m, p in zip(joints, s["sea_torque_mean_Nm"], s["sea_torque_peak_Nm"], strict=True)
+    )
+    track = ", ".join(
+        f"{j} {e * 1e3:.2f}" for j, e in zip(joints, s["tracking_error_rms_rad"], strict=True)
+    )
+    return "\n".join(
+        [
+            f"run       {run_path}  ({s['status']}, {s['duration_s']:.1f} s simulated)",
+            f"energy    {s['energy_consumed_J']:.1f} J consumed (PB {s['energy_consumed_pb_J']:.1f} J, "
+            f"ESB {s['energy_consumed_esb_J']:.1f} J), net {s['energy_net_J']:.1f} J",
+            f"          per motor [J]: {motors}",
+            f"power     peak {_num(s['peak_electrical_power_W'], unit=' W')} (1 s average), "
+            f"{_num(s['peak_electrical_power_instantaneous_W'], unit=' W')} instantaneous, "
+            f"squat mean {_num(s['mean_electrical_power_squat_W'], unit=' W')}",
+            f"SEA torque mean/peak [N m]: {torque}",
+            f"tracking  RMS error [mrad]: {track}",
+        ]
+    )

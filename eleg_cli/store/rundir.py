@@ -1,0 +1,120 @@
+"""Run directories: `runs/<UTC time>_<name>_<backend>/`, created once, finished once.
+
+metadata.json says `running` from the moment the directory exists and `completed`, `failed` or
+`aborted` at the end, so a half-written run never looks complete. Files are written under a
+temporary name and renamed, so a file that exists is whole.
+"""
+
+import json
+import os
+import subprocess
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from eleg_cli import __version__
+
+FORMAT_VERSION = 1
+STATUSES = ("running", "completed", "failed", "aborted")
+
+
+def git_revision() -> str:
+    """The commit of the eleg source tree that is running, `+dirty` if it has local changes."""
+    here = Path(__file__).resolve().parent
+    try:
+        rev = subprocess.run(
+            ["git", "-C", str(here), "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=True,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+        ).stdout.strip()
+        return rev + ("+dirty" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def utc_now() -> datetime:
+    return datetime.now(UTC)
+
+
+def write_atomic(path: Path, data: bytes | str) -> None:
+    """Write a file so that it either exists whole or not at all."""
+    tmp = path.with_name(path.name + ".partial")
+    tmp.write_bytes(data.encode() if isinstance(data, str) else data)
+    os.replace(tmp, path)
+
+
+@dataclass
+class RunDir:
+    path: Path
+    metadata: dict[str, Any]
+
+    @classmethod
+    def create(cls, root: Path, name: str, backend: str, command: list[str]) -> "RunDir":
+        """A new run directory with status `running`; never reuses an existing one."""
+        started = utc_now()
+        stamp = started.strftime("%Y%m%dT%H%M%S.%fZ")[:-4] + "Z"
+        root.mkdir(parents=True, exist_ok=True)
+        for attempt in range(1000):
+            suffix = f"-{attempt}" if attempt else ""
+            path = root / f"{stamp}_{name}_{backend}{suffix}"
+            try:
+                path.mkdir()
+                break
+            except FileExistsError:
+                continue
+        else:
+            raise FileExistsError(f"could not create a new run directory under {root}")
+        run = cls(
+            path,
+            {
+                "format_version": FORMAT_VERSION,
+                "eleg_version": __version__,
+                "git_revision": git_revision(),
+                "backend": backend,
+                "name": name,
+                "command": command,
+                "status": "running",
+                "started_utc": started.isoformat(),
+                "ended_utc": None,
+                "failure_reason": None,
+            },
+        )
+        run.save_metadata()
+        return run
+
+    @property
+    def started(self) -> datetime:
+        return datetime.fromisoformat(self.metadata["started_utc"])
+
+    def save_metadata(self) -> None:
+        write_atomic(self.path / "metadata.json", json.dumps(self.metadata, indent=2) + "\n")
+
+    def write(self, name: str, data: bytes | str) -> Path:
+        path = self.path / name
+        write_atomic(path, data)
+        return path
+
+    def write_json(self, name: str, obj: Any) -> Path:
+        return self.write(name, json.dumps(obj, indent=2, allow_nan=False) + "\n")
+
+    def finish(self, status: str, reason: str | None = None, **extra: Any) -> None:
+        """Record how the run ended; the last write of a run."""
+        if status not in STATUSES[1:]:
+            raise ValueError(f"status must be one of {STATUSES[1:]}, got {status!r}")
+        self.metadata.update(extra)
+        self.metadata.update(status=status, failure_reason=reason, ended_utc=utc_now().isoformat())
+        self.save_metadata()
+
+
+def read_metadata(run_path: Path) -> dict[str, Any]:
+    """metadata.json of a run directory."""
+    return json.loads((Path(run_path) / "metadata.json").read_text())
