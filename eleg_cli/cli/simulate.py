@@ -122,8 +122,9 @@ def format_summary(run_path: Path, s: dict) -> str:
     return "\n".join(
         [
             f"run       {run_path}  ({s['status']}, {s['duration_s']:.1f} s simulated)",
-            f"energy    {s['energy_consumed_J']:.1f} J consumed (PB {s['energy_consumed_pb_J']:.1f} J, "
-            f"ESB {s['energy_consumed_esb_J']:.1f} J), net {s['energy_net_J']:.1f} J",
+            f"energy    {s['energy_consumed_J']:.1f} J consumed "
+            f"(PB {s['energy_consumed_pb_J']:.1f} J, ESB {s['energy_consumed_esb_J']:.1f} J), "
+            f"net {s['energy_net_J']:.1f} J",
             f"          per motor [J]: {motors}",
             f"power     peak {_num(s['peak_electrical_power_W'], unit=' W')} (1 s average), "
             f"{_num(s['peak_electrical_power_instantaneous_W'], unit=' W')} instantaneous, "

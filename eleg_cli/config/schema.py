@@ -179,9 +179,6 @@ class Control(Strict):
     esb_motor: EsbMotorControl
 
 
-ESB_MOTOR_NAMES = ("ankle", "knee")
-
-
 class Config(Strict):
     """A complete, runnable eLeg configuration."""
 
@@ -194,18 +191,8 @@ class Config(Strict):
     esb_motor: EsbMotor
     tendon: Tendon
     control: Control
-    esb: dict[str, Esb] = Field(default_factory=dict)
-
-    @field_validator("esb")
-    @classmethod
-    def _known_motors(cls, v: dict[str, Esb]) -> dict[str, Esb]:
-        for key in v:
-            if key not in ESB_MOTOR_NAMES:
-                raise ValueError(
-                    f"unknown ESB '{key}': each ESB is named after the motor that drives it, "
-                    f"one of {', '.join(ESB_MOTOR_NAMES)}"
-                )
-        return v
+    # each ESB is named after the motor that drives it
+    esb: dict[Literal["ankle", "knee"], Esb] = Field(default_factory=dict)
 
     @model_validator(mode="after")
     def _ranges_fit_margin(self):

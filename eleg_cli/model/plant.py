@@ -142,7 +142,7 @@ def advance(pos, vel, i_pb, i_esb, period, scheme, substeps, lp, ap):
 
 @njit(cache=True)
 def mechanical_energy(pos, vel, lp, ap):
-    """Kinetic + gravitational + elastic energy stored in the plant (J), contact springs included."""
+    """Kinetic + gravitational + elastic energy of the plant (J), contact springs included."""
     n_esb = ap.topology.shape[0]
     q = pos[:N_Q]
     qd = vel[:N_Q]

@@ -45,6 +45,14 @@ def run_simulation(
     except KeyboardInterrupt:
         run.finish("aborted", "interrupted by the user before the first samples were kept")
         raise
+    try:
+        return _write_results(run, result, config, profile, config_toml, profile_toml)
+    except BaseException as e:
+        run.finish("failed", f"writing the run failed: {type(e).__name__}: {e}")
+        raise
+
+
+def _write_results(run, result, config, profile, config_toml, profile_toml):
     status = "completed" if result.completed else ("aborted" if result.aborted else "failed")
     events = segment_events(result)
     if result.failure:

@@ -231,10 +231,10 @@ class Simulation:
         if code == FELL:
             return f"the foot fell over (pitch {np.degrees(self.pos[2]):.1f}°, beyond ±90°)"
         if code == JOINT_LIMIT:
-            name = JOINT_NAMES[index]
+            lo, hi = np.degrees(self.lp.q_min[index]), np.degrees(self.lp.q_max[index])
             return (
-                f"{name} angle {np.degrees(self.pos[3 + index]):.2f}° left its limits "
-                f"[{np.degrees(self.lp.q_min[index]):.1f}°, {np.degrees(self.lp.q_max[index]):.1f}°]"
+                f"{JOINT_NAMES[index]} angle {np.degrees(self.pos[3 + index]):.2f}° left its "
+                f"limits [{lo:.1f}°, {hi:.1f}°]"
             )
         name = self.esb_names[index]
         p = self.pos[N_Q + N_JOINTS + index]

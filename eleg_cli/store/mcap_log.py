@@ -1,7 +1,8 @@
 """MCAP logs that Foxglove opens: signal groups as fixed-layout ROS 2 messages, events as JSON.
 
 Each signal group is one topic `/eleg/<group>` whose `.msg` schema is a flat list of float64
-fields named like the Parquet columns (t_s first), CDR-encoded (little endian). All-float64
+fields named like the Parquet columns but lowercased, as ROS 2 requires (`tau_net_knee_Nm` →
+`tau_net_knee_nm`), t_s first, CDR-encoded (little endian). All-float64
 layouts need no padding, so a message is the 4-byte CDR header followed by the row's bytes:
 we encode whole columns with NumPy instead of one field at a time.
 """
@@ -34,8 +35,16 @@ def ros2_type_name(group: str) -> str:
     return f"{SCHEMA_PACKAGE}/msg/" + "".join(part.capitalize() for part in group.split("_"))
 
 
+def ros2_field_names(columns: list[str]) -> list[str]:
+    """ROS 2 field names (lowercase) for Parquet column names; refuses names that collide."""
+    names = [c.lower() for c in columns]
+    if len(set(names)) != len(names):
+        raise ValueError(f"columns collide when lowercased for ROS 2: {columns}")
+    return names
+
+
 def ros2_schema(fields: list[str]) -> bytes:
-    return "\n".join(f"float64 {f}" for f in fields).encode()
+    return "\n".join(f"float64 {f}" for f in ros2_field_names(fields)).encode()
 
 
 def cdr_messages(values: np.ndarray) -> list[bytes]:

@@ -1,0 +1,55 @@
+"""Shared fixtures: the shipped configs as parameter tuples, and short simulations."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from eleg_cli.config.loader import load_config, load_profile, resolve_profile_path
+from eleg_cli.sim.build import actuator_params, control_params, leg_params
+from eleg_cli.sim.simulator import Simulation
+
+DATA = Path(__file__).parent / "data"
+CONFIGS = ("sea", "mono", "bi")
+
+
+def config_and_profile(name, overrides=(), profile=None):
+    config, path = load_config(name, overrides)
+    prof = load_profile(Path(profile) if profile else resolve_profile_path(config, path, None))
+    return config, prof
+
+
+def simulate(name, duration_s=None, overrides=(), profile=None):
+    """Run a shipped config in memory; returns (Simulation, SimResult, DataFrame)."""
+    config, prof = config_and_profile(name, overrides, profile)
+    sim = Simulation(config, prof, duration_s)
+    result = sim.run()
+    return sim, result, result.to_pandas()
+
+
+@pytest.fixture(scope="session", params=CONFIGS)
+def params(request):
+    """(config, LegParams, ActuatorParams, ControlParams) of each shipped configuration."""
+    config, _ = load_config(request.param)
+    ap = actuator_params(config)
+    return config, leg_params(config), ap, control_params(config, ap)
+
+
+@pytest.fixture(scope="session")
+def mono_params():
+    config, _ = load_config("mono")
+    ap = actuator_params(config)
+    return config, leg_params(config), ap, control_params(config, ap)
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(7)
+
+
+def random_pose(rng, lp):
+    """A random floating-base pose with joints inside their limits."""
+    q = np.empty(6)
+    q[:3] = rng.uniform([-0.1, -0.05, -0.3], [0.1, 0.1, 0.3])
+    q[3:] = rng.uniform(lp.q_min, lp.q_max)
+    return q

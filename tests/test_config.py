@@ -1,0 +1,56 @@
+"""Configs: the shipped parameter sets carry MODEL.md's values; extends and --set behave."""
+
+import math
+
+import pytest
+from conftest import CONFIGS
+
+from eleg_cli.config.loader import apply_overrides, deep_merge, load_config, parse_override
+from eleg_cli.errors import ConfigError
+
+
+@pytest.mark.parametrize(
+    "name, m2, m3", [("sea", 3.080, 2.791), ("mono", 3.912, 3.600), ("bi", 3.196, 4.237)]
+)
+def test_shipped_configs_carry_the_design_masses(name, m2, m3):
+    config, _ = load_config(name)
+    assert config.leg.shank.mass_kg == m2 and config.leg.thigh.mass_kg == m3
+    assert config.leg.trunk.mass_kg == 20.0
+    assert config.control.pretension.gain == 3e-7
+
+
+def test_esb_design_values_and_topologies():
+    mono, _ = load_config("mono")
+    bi, _ = load_config("bi")
+    sea, _ = load_config("sea")
+    assert sea.esb == {}
+    assert mono.esb["ankle"].topology_m_per_rad == (-0.07, 0.0, 0.0)
+    assert mono.esb["ankle"].stiffness_N_per_m == 5900
+    assert bi.esb["ankle"].topology_m_per_rad == (-0.07, -0.035207, 0.0)
+    assert bi.esb["ankle"].stiffness_N_per_m == 32000
+    assert bi.esb["ankle"].pretension_range_m == (-0.024, 0.044)
+    assert mono.esb["knee"] == bi.esb["knee"]  # one preset, shared
+    assert math.isclose(mono.esb_motor.ratio_rad_per_m, 66601.76, rel_tol=1e-6)
+
+
+def test_deep_merge_and_overrides():
+    merged = deep_merge({"a": {"b": 1, "c": 2}, "d": 3}, {"a": {"b": 5}})
+    assert merged == {"a": {"b": 5, "c": 2}, "d": 3}
+    assert parse_override("x.y=[1, 2]") == (["x", "y"], [1, 2])
+    assert parse_override("x=text") == (["x"], "text")
+    assert apply_overrides({"a": {"b": 1}}, ["a.b=2.5"]) == {"a": {"b": 2.5}}
+    with pytest.raises(ConfigError, match="is a value"):
+        apply_overrides({"a": 1}, ["a.b=2"])
+
+
+@pytest.mark.parametrize("name", CONFIGS)
+def test_every_shipped_config_validates(name):
+    config, path = load_config(name)
+    assert config.name == name and path.name == f"{name}.toml"
+
+
+def test_extends_cycle_is_refused(tmp_path):
+    (tmp_path / "a.toml").write_text('extends = "b.toml"\n')
+    (tmp_path / "b.toml").write_text('extends = "a.toml"\n')
+    with pytest.raises(ConfigError, match="cycle"):
+        load_config(str(tmp_path / "a.toml"))

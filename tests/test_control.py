@@ -1,0 +1,80 @@
+"""Controllers: the pretension gradient law, its clamps, and SEA torque tracking."""
+
+import numpy as np
+import pytest
+from conftest import simulate
+
+from eleg_cli.control.pretension import update_pretension
+
+
+def test_gradient_step_moves_pretension_against_the_pb_demand():
+    T = np.array([[0.0, 0.06, 0.0]])
+    p = np.array([0.02])
+    # the knee needs more extension torque than the tendon gives: e < 0 → more pretension
+    update_pretension(
+        p,
+        np.array([0.0, -10.0, 0.0]),
+        np.array([0.0, 0.5, 0.0]),
+        T,
+        np.array([8600.0]),
+        np.ones(3),
+        3e-7,
+        1e-3,
+        1e-3,
+        np.array([-0.02]),
+        np.array([0.064]),
+    )
+    assert p[0] == pytest.approx(0.02 + 1e-3 * 3e-7 * 8600 * 0.06 * 10.0)
+
+
+def test_pretension_is_clamped_taut_and_inside_its_range():
+    T = np.array([[-0.07, 0.0, 0.0]])
+    q = np.array([-0.3, 0.0, 0.0])  # t·q = 0.021: taut needs p ≥ −0.021 + Δ_min
+    p = np.array([0.0])
+    big_push = np.array([-1e9, 0.0, 0.0])  # a huge step towards slack
+    update_pretension(
+        p,
+        big_push,
+        q,
+        T,
+        np.array([5900.0]),
+        np.ones(3),
+        3e-7,
+        1e-3,
+        1e-3,
+        np.array([-0.05]),
+        np.array([0.05]),
+    )
+    assert p[0] == pytest.approx(-0.021 + 1e-3)
+    update_pretension(
+        p,
+        -big_push,
+        q,
+        T,
+        np.array([5900.0]),
+        np.ones(3),
+        3e-7,
+        1e-3,
+        1e-3,
+        np.array([-0.05]),
+        np.array([0.05]),
+    )
+    assert p[0] == pytest.approx(0.05)
+
+
+@pytest.mark.parametrize("name", ["mono", "bi"])
+def test_gradient_law_drives_the_mean_pb_torque_towards_zero(name):
+    """Through stand → half squat → deep squat, the adapting ESBs leave less to the SEAs."""
+    fixed = simulate(name, 25.0, ["control.pretension.gain=0"])[2]
+    adapting = simulate(name, 25.0, ["control.pretension.gain=1e-6"])[2]
+    late = fixed["t_s"] > 20.0  # holding the deep squat
+    for joint in ("ankle", "knee"):
+        col = f"tau_pb_{joint}_Nm"
+        assert abs(adapting.loc[late, col].mean()) < 0.5 * abs(fixed.loc[late, col].mean()) + 0.2
+
+
+def test_sea_tracks_the_torque_reference():
+    _, _, df = simulate("sea", 10.0)
+    for j in ("ankle", "knee", "hip"):
+        err = df[f"tau_ref_{j}_Nm"] - df[f"tau_pb_{j}_Nm"]
+        assert np.sqrt(np.mean(err**2)) < 0.5
