@@ -7,58 +7,37 @@ from conftest import simulate
 from eleg_cli.control.pretension import update_pretension
 
 
-def test_gradient_step_moves_pretension_against_the_pb_demand():
-    T = np.array([[0.0, 0.06, 0.0]])
-    p = np.array([0.02])
-    # the knee needs more extension torque than the tendon gives: e < 0 → more pretension
+def _step(p, torque_err, q, T, k_hat, lo, hi):
+    """One pretension update at γ = 3e-7, Ts = 1 ms, Δ_min = 1 mm, W = I."""
     update_pretension(
         p,
-        np.array([0.0, -10.0, 0.0]),
-        np.array([0.0, 0.5, 0.0]),
-        T,
-        np.array([8600.0]),
+        np.asarray(torque_err, float),
+        np.asarray(q, float),
+        np.array([T]),
+        np.array([k_hat]),
         np.ones(3),
         3e-7,
         1e-3,
         1e-3,
-        np.array([-0.02]),
-        np.array([0.064]),
+        np.array([lo]),
+        np.array([hi]),
     )
+
+
+def test_gradient_step_moves_pretension_against_the_pb_demand():
+    p = np.array([0.02])
+    # the knee needs more extension torque than the tendon gives: e < 0 → more pretension
+    _step(p, [0.0, -10.0, 0.0], [0.0, 0.5, 0.0], [0.0, 0.06, 0.0], 8600.0, -0.02, 0.064)
     assert p[0] == pytest.approx(0.02 + 1e-3 * 3e-7 * 8600 * 0.06 * 10.0)
 
 
 def test_pretension_is_clamped_taut_and_inside_its_range():
-    T = np.array([[-0.07, 0.0, 0.0]])
-    q = np.array([-0.3, 0.0, 0.0])  # t·q = 0.021: taut needs p ≥ −0.021 + Δ_min
+    T = [-0.07, 0.0, 0.0]
+    q = [-0.3, 0.0, 0.0]  # t·q = 0.021: taut needs p ≥ −0.021 + Δ_min
     p = np.array([0.0])
-    big_push = np.array([-1e9, 0.0, 0.0])  # a huge step towards slack
-    update_pretension(
-        p,
-        big_push,
-        q,
-        T,
-        np.array([5900.0]),
-        np.ones(3),
-        3e-7,
-        1e-3,
-        1e-3,
-        np.array([-0.05]),
-        np.array([0.05]),
-    )
+    _step(p, [-1e9, 0.0, 0.0], q, T, 5900.0, -0.05, 0.05)  # a huge step towards slack
     assert p[0] == pytest.approx(-0.021 + 1e-3)
-    update_pretension(
-        p,
-        -big_push,
-        q,
-        T,
-        np.array([5900.0]),
-        np.ones(3),
-        3e-7,
-        1e-3,
-        1e-3,
-        np.array([-0.05]),
-        np.array([0.05]),
-    )
+    _step(p, [1e9, 0.0, 0.0], q, T, 5900.0, -0.05, 0.05)  # and towards the range's end
     assert p[0] == pytest.approx(0.05)
 
 
