@@ -53,48 +53,41 @@ def link_chain(q, qd, lp):
     th1 = q[2]
     c1 = np.cos(th1)
     s1 = np.sin(th1)
-    # absolute angles and rates of shank, thigh, trunk
-    phi = np.empty(3)
-    phid = np.empty(3)
-    phi[0] = th1 + q[3]
-    phi[1] = phi[0] + q[4]
-    phi[2] = phi[1] + q[5]
-    phid[0] = qd[2] + qd[3]
-    phid[1] = phid[0] + qd[4]
-    phid[2] = phid[1] + qd[5]
-    # foot
+    # absolute angles and rates of shank, thigh, trunk: φ_k depends on θ1 and q1..q_{k+1}
+    p2 = th1 + q[3]
+    p3 = p2 + q[4]
+    p4 = p3 + q[5]
+    w2 = qd[2] + qd[3]
+    w3 = w2 + qd[4]
+    w4 = w3 + qd[5]
+    c2, s2, c3, s3, c4, s4 = np.cos(p2), np.sin(p2), np.cos(p3), np.sin(p3), np.cos(p4), np.sin(p4)
+    # each CoM = ankle + Σ_k a_k u(φ_k): shank [r2], thigh [l2, r3], trunk [l2, l3, r4]
     J[0, 0] = 1.0
     J[1, 1] = 1.0
     J[2, 2] = 1.0
-    # segment lengths from the ankle out to each CoM: shank [r2], thigh [l2, r3], trunk [l2, l3, r4]
-    seg = np.zeros((3, 3))
-    seg[0, 0] = lp.r2
-    seg[1, 0] = lp.l2
-    seg[1, 1] = lp.r3
-    seg[2, 0] = lp.l2
-    seg[2, 1] = lp.l3
-    seg[2, 2] = lp.r4
     for link in range(3):
         row = 3 + 3 * link
-        # ankle = foot CoM − r1 (cos θ1, sin θ1)
+        a2 = lp.r2 if link == 0 else lp.l2
+        a3 = 0.0 if link == 0 else (lp.r3 if link == 1 else lp.l3)
+        a4 = lp.r4 if link == 2 else 0.0
         J[row, 0] = 1.0
         J[row + 1, 1] = 1.0
-        J[row, 2] = lp.r1 * s1
-        J[row + 1, 2] = -lp.r1 * c1
-        bx = lp.r1 * c1 * qd[2] ** 2
-        by = lp.r1 * s1 * qd[2] ** 2
-        for k in range(link + 1):
-            a = seg[link, k]
-            ck = np.cos(phi[k])
-            sk = np.sin(phi[k])
-            # φ_k depends on θ1 and the joints q1..q_{k+1}
-            for j in range(2, 4 + k):
-                J[row, j] += -a * ck
-                J[row + 1, j] += -a * sk
-            bx += a * sk * phid[k] ** 2
-            by += -a * ck * phid[k] ** 2
-        bias[row] = bx
-        bias[row + 1] = by
+        # ∂/∂θ1 and ∂/∂q1 see every segment, ∂/∂q2 the thigh and trunk ones, ∂/∂q3 the trunk's
+        dx4, dy4 = -a4 * c4, -a4 * s4
+        dx3, dy3 = dx4 - a3 * c3, dy4 - a3 * s3
+        dx2, dy2 = dx3 - a2 * c2, dy3 - a2 * s2
+        J[row, 2] = lp.r1 * s1 + dx2
+        J[row + 1, 2] = -lp.r1 * c1 + dy2
+        J[row, 3] = dx2
+        J[row + 1, 3] = dy2
+        J[row, 4] = dx3
+        J[row + 1, 4] = dy3
+        J[row, 5] = dx4
+        J[row + 1, 5] = dy4
+        bias[row] = lp.r1 * c1 * qd[2] ** 2 + a2 * s2 * w2**2 + a3 * s3 * w3**2 + a4 * s4 * w4**2
+        bias[row + 1] = (
+            lp.r1 * s1 * qd[2] ** 2 - a2 * c2 * w2**2 - a3 * c3 * w3**2 - a4 * c4 * w4**2
+        )
         for j in range(2, 4 + link):
             J[row + 2, j] = 1.0
     return J, bias

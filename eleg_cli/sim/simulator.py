@@ -183,7 +183,7 @@ class Simulation:
 
     def run(self, on_progress: Callable[[int], None] | None = None) -> SimResult:
         """Run every tick; `on_progress(ticks_done)` is called after each chunk."""
-        out = np.full((self.n_ticks, len(self.columns)), np.nan)
+        out = np.empty((self.n_ticks, len(self.columns)))  # rows past a fault are cut off
         refs = self.refs
         k = 0
         code, index = OK, -1
