@@ -1,9 +1,14 @@
 """The paper's pattern over the full 140 s profile with the shipped configs (MODEL.md 9)."""
 
+import json
+from pathlib import Path
+
 import pytest
+from click.testing import CliRunner
 from conftest import simulate
 
 from eleg_cli.analysis.summary import run_summary
+from eleg_cli.cli.main import cli
 
 
 @pytest.fixture(scope="module")
@@ -40,3 +45,15 @@ def test_knee_sea_torque_is_taken_over_by_the_tendons(summaries):
 def test_bi_saves_more_than_mono_with_this_profile(summaries):
     # MODEL.md 9: expected with our profile (the mono knee tendon sees q2 only)
     assert summaries["bi"]["energy_consumed_J"] < summaries["mono"]["energy_consumed_J"]
+
+
+@pytest.mark.parametrize("name", ["mono", "bi"])
+def test_optimised_tendons_use_at_most_10_percent_more_energy(summaries, name, tmp_path):
+    opt = CliRunner().invoke(cli, ["optimize", "--config", name, "--out", str(tmp_path), "--json"])
+    assert opt.exit_code == 0, opt.output
+    esb = Path(json.loads(opt.output)["run_dir"]) / "esb.toml"
+    sim = CliRunner().invoke(cli, ["simulate", "--config", name, "--esb", str(esb), "--out",
+                                   str(tmp_path), "--json"])
+    assert sim.exit_code == 0, sim.output
+    energy = json.loads(sim.output)["energy_consumed_J"]
+    assert energy <= 1.10 * summaries[name]["energy_consumed_J"]

@@ -3,6 +3,7 @@
 import click
 
 from eleg_cli import __version__
+from eleg_cli.cli.optimize import optimize
 from eleg_cli.cli.simulate import simulate
 
 
@@ -13,3 +14,4 @@ def cli() -> None:
 
 
 cli.add_command(simulate)
+cli.add_command(optimize)

@@ -10,7 +10,7 @@ from tqdm import tqdm
 from eleg_cli.cli.errors import CliError
 from eleg_cli.config.loader import load_config, load_profile, resolve_profile_path
 from eleg_cli.errors import ElegError
-from eleg_cli.sim.session import run_simulation
+from eleg_cli.pipelines.simulate import run_simulation
 
 
 @click.command()

@@ -124,6 +124,9 @@ class Esb(Strict):
     topology_m_per_rad: Vec3  # signed pulley radii [ankle, knee, hip]
     stiffness_N_per_m: Positive
     pretension_range_m: Pair
+    # what `eleg optimize` found (m, at q = 0); informational: a simulation starts from the
+    # pretension that carries gravity at its first pose and the controller adapts it
+    design_pretension_m: float | None = None
 
     @field_validator("pretension_range_m")
     @classmethod
@@ -179,6 +182,34 @@ class Control(Strict):
     esb_motor: EsbMotorControl
 
 
+class OptimizeBounds(Strict):
+    radius_m: Pair
+    stiffness_N_per_m: Pair
+    pretension_m: Pair
+
+    @field_validator("radius_m", "stiffness_N_per_m", "pretension_m")
+    @classmethod
+    def _order(cls, v: Pair) -> Pair:
+        return _ordered(v, "a bound")
+
+
+class Optimize(Strict):
+    """ESB design optimisation (MODEL.md 8)."""
+
+    grid_step_rad: Annotated[float, Field(gt=0, le=0.5)]
+    cop_margin_m: NonNegative
+    # the chosen first radius of the ankle / knee ESB; omitted: the config's topology
+    ankle_radius_m: Positive | None = None
+    knee_radius_m: Positive | None = None
+    joint_weights: Pair  # ankle, knee
+    area_element: Positive  # the 0.05 of E_j = Σ 0.05 e_j²
+    starts: Annotated[int, Field(ge=1, le=1000)]
+    seed: int
+    tolerance: Positive
+    max_iterations: Annotated[int, Field(ge=1)]
+    bounds: OptimizeBounds
+
+
 class Config(Strict):
     """A complete, runnable eLeg configuration."""
 
@@ -191,6 +222,7 @@ class Config(Strict):
     esb_motor: EsbMotor
     tendon: Tendon
     control: Control
+    optimize: Optimize
     # each ESB is named after the motor that drives it
     esb: dict[Literal["ankle", "knee"], Esb] = Field(default_factory=dict)
 

@@ -1,0 +1,207 @@
+"""`eleg optimize` from a validated config to a finished run directory (MODEL.md 8)."""
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import tomli_w
+
+from eleg_cli.config.loader import dump_toml
+from eleg_cli.config.schema import Config
+from eleg_cli.errors import ConfigError
+from eleg_cli.model.leg import JOINT_NAMES
+from eleg_cli.optimize.design import (
+    Bounds,
+    Design,
+    DesignProblem,
+    DesignResult,
+    TendonSpec,
+    residual_statistics,
+)
+from eleg_cli.optimize.workspace import EmptyWorkspace, Workspace, build_workspace
+from eleg_cli.report.landscapes import save_figure, torque_landscapes, workspace_figure
+from eleg_cli.sim.build import esb_names, leg_params
+from eleg_cli.store.rundir import RunDir
+
+
+@dataclass
+class OptimizeOutcome:
+    run: RunDir
+    summary: dict
+    optimised: DesignResult
+    published: DesignResult
+    tendons: list[TendonSpec]
+
+
+def tendon_specs(config: Config) -> list[TendonSpec]:
+    """The config's tendons with the chosen first radius of `optimize` applied."""
+    if not config.esb:
+        raise ConfigError(
+            config.name, "has no ESB to design (add [esb.ankle] or [esb.knee])", "esb"
+        )
+    chosen = {"ankle": config.optimize.ankle_radius_m, "knee": config.optimize.knee_radius_m}
+    specs = []
+    for name in esb_names(config):
+        row = list(config.esb[name].topology_m_per_rad)
+        first = next(j for j, r in enumerate(row) if r != 0.0)
+        if chosen[name] is not None:
+            row[first] = float(np.sign(row[first]) * chosen[name])
+        specs.append(TendonSpec(name, tuple(row)))
+    return specs
+
+
+def problems(config: Config, ws: Workspace, tendons: list[TendonSpec]):
+    """(full problem, the config's own design with only its pretensions free)."""
+    o = config.optimize
+    bounds = Bounds(o.bounds.radius_m, o.bounds.stiffness_N_per_m, o.bounds.pretension_m)
+    args = (ws.q_rad, ws.gravity_Nm, tendons, bounds, o.joint_weights, o.area_element)
+    fixed = {}
+    for t in tendons:
+        esb = config.esb[t.name]
+        fixed[f"{t.name}.stiffness_N_per_m"] = esb.stiffness_N_per_m
+        for j in t.free_joints:
+            fixed[f"{t.name}.radius_{j}_m"] = abs(esb.topology_m_per_rad[j])
+    published_tendons = [TendonSpec(n, config.esb[n].topology_m_per_rad) for n in esb_names(config)]
+    published = DesignProblem(ws.q_rad, ws.gravity_Nm, published_tendons, *args[3:], fixed=fixed)
+    return DesignProblem(*args), published
+
+
+def run_optimize(config: Config, out_root: Path, command: list[str]) -> OptimizeOutcome:
+    """Design the tendons, then write the run (fails before any directory on bad input)."""
+    o = config.optimize
+    tendons = tendon_specs(config)
+    lp = leg_params(config)
+    try:
+        ws = build_workspace(lp, o.grid_step_rad, o.cop_margin_m)
+    except EmptyWorkspace as e:
+        raise ConfigError(config.name, str(e), "optimize.cop_margin_m") from None
+    problem, published_problem = problems(config, ws, tendons)
+    solver = (o.starts, o.seed, o.tolerance, o.max_iterations)
+    published = published_problem.solve(min(o.starts, 4), *solver[1:])
+    # the config's own design is one of the starts: the optimum can only be as good or better
+    initial = Design(
+        {t.name: t.topology_m_per_rad for t in tendons},
+        published.design.stiffness_N_per_m,
+        published.design.pretension_m,
+    )
+    optimised = problem.solve(*solver, initial=initial)
+
+    run = RunDir.create(out_root, config.name, "optimize", command)
+    try:
+        run.write("config.toml", dump_toml(config))
+        run.write("esb.toml", esb_toml(config, optimised.design, run.path.name))
+        write_workspace(run, ws, problem, optimised.design, published_problem, published.design)
+        figures = write_figures(run, ws, problem, optimised.design, config.name)
+        summary = summarise(ws, problem, optimised, published_problem, published, tendons)
+        summary["figures"] = figures
+        run.write_json("summary.json", summary)
+        run.finish("completed")
+    except BaseException as e:
+        run.finish("failed", f"writing the run failed: {type(e).__name__}: {e}")
+        raise
+    return OptimizeOutcome(run, summary, optimised, published, tendons)
+
+
+def esb_toml(config: Config, design: Design, run_name: str) -> str:
+    """The designed [esb.*] tables in the form the simulate configs use."""
+    tables = {}
+    for name, row in design.topology.items():
+        esb = config.esb[name]
+        tables[name] = {
+            "description": esb.description,
+            "topology_m_per_rad": [round(r, 9) for r in row],
+            "stiffness_N_per_m": round(design.stiffness_N_per_m[name], 3),
+            "pretension_range_m": list(esb.pretension_range_m),
+            "design_pretension_m": round(design.pretension_m[name], 9),
+        }
+    header = (
+        f"# ESB design by `eleg optimize` ({run_name}), config {config.name}.\n"
+        f"# Use it with: eleg simulate --config {config.name} --esb <this file>\n"
+    )
+    return header + tomli_w.dumps({"esb": tables})
+
+
+def write_workspace(run, ws, problem, design, published_problem, published_design) -> None:
+    tau = problem.esb_torques(design)
+    tau_pub = published_problem.esb_torques(published_design)
+    cols = {f"q_{j}_rad": ws.q_rad[:, i] for i, j in enumerate(JOINT_NAMES)}
+    cols["cop_x_m"] = ws.cop_x_m
+    for i, j in enumerate(JOINT_NAMES):
+        cols[f"minus_g_{j}_Nm"] = -ws.gravity_Nm[:, i]
+        cols[f"tau_esb_{j}_Nm"] = tau[:, i]
+        cols[f"residual_{j}_Nm"] = ws.gravity_Nm[:, i] + tau[:, i]
+        cols[f"tau_esb_published_{j}_Nm"] = tau_pub[:, i]
+        cols[f"residual_published_{j}_Nm"] = ws.gravity_Nm[:, i] + tau_pub[:, i]
+    pd.DataFrame(cols).to_parquet(run.path / "workspace.parquet.partial", index=False)
+    (run.path / "workspace.parquet.partial").replace(run.path / "workspace.parquet")
+
+
+def write_figures(run, ws, problem, design, name) -> list[str]:
+    figs = run.path / "figures"
+    tau = problem.esb_torques(design)
+    names = save_figure(
+        torque_landscapes(
+            ws.q_rad, -ws.gravity_Nm, tau, f"{name}: optimised ESB torque landscapes"
+        ),
+        figs,
+        "torque_landscapes",
+    )
+    names += save_figure(
+        workspace_figure(
+            ws.grid_q1_rad,
+            ws.grid_q2_rad,
+            ws.grid_cop_x_m,
+            ws.support_m,
+            ws.q_rad,
+            f"{name}: workspace (grid {len(ws.grid_q1_rad)}×{len(ws.grid_q2_rad)})",
+        ),
+        figs,
+        "workspace",
+    )
+    return [f"figures/{n}" for n in names]
+
+
+def _design_dict(design: Design) -> dict:
+    return {
+        name: {
+            "topology_m_per_rad": list(design.topology[name]),
+            "stiffness_N_per_m": design.stiffness_N_per_m[name],
+            "pretension_m": design.pretension_m[name],
+        }
+        for name in design.topology
+    }
+
+
+def summarise(ws, problem, optimised, published_problem, published, tendons) -> dict:
+    def solver(r: DesignResult) -> dict:
+        return {
+            "iterations": r.iterations,
+            "starts": r.starts,
+            "starts_at_best": r.starts_at_best,
+            "success": r.success,
+            "message": r.message,
+            "on_bound": r.on_bound,
+        }
+
+    return {
+        "poses": int(len(ws.q_rad)),
+        "support_polygon_m": list(ws.support_m),
+        "chosen": {t.name: list(t.topology_m_per_rad) for t in tendons},
+        "optimised": {
+            "parameters": _design_dict(optimised.design),
+            "objective": optimised.cost,
+            "residual": residual_statistics(problem.residuals(optimised.design)),
+            "solver": solver(optimised),
+        },
+        "published": {
+            "parameters": _design_dict(published.design),
+            "objective": published.cost,
+            "residual": residual_statistics(published_problem.residuals(published.design)),
+            "solver": solver(published),
+        },
+        "without_esb": {
+            "objective": problem.cost_of_residuals(ws.gravity_Nm),
+            "residual": residual_statistics(ws.gravity_Nm),
+        },
+    }
