@@ -52,8 +52,9 @@ def test_optimised_tendons_use_at_most_10_percent_more_energy(summaries, name, t
     opt = CliRunner().invoke(cli, ["optimize", "--config", name, "--out", str(tmp_path), "--json"])
     assert opt.exit_code == 0, opt.output
     esb = Path(json.loads(opt.output)["run_dir"]) / "esb.toml"
-    sim = CliRunner().invoke(cli, ["simulate", "--config", name, "--esb", str(esb), "--out",
-                                   str(tmp_path), "--json"])
+    sim = CliRunner().invoke(
+        cli, ["simulate", "--config", name, "--esb", str(esb), "--out", str(tmp_path), "--json"]
+    )
     assert sim.exit_code == 0, sim.output
     energy = json.loads(sim.output)["energy_consumed_J"]
     assert energy <= 1.10 * summaries[name]["energy_consumed_J"]

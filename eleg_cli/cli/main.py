@@ -3,7 +3,9 @@
 import click
 
 from eleg_cli import __version__
+from eleg_cli.cli.analyze import analyze
 from eleg_cli.cli.optimize import optimize
+from eleg_cli.cli.report import report
 from eleg_cli.cli.simulate import simulate
 
 
@@ -15,3 +17,5 @@ def cli() -> None:
 
 cli.add_command(simulate)
 cli.add_command(optimize)
+cli.add_command(analyze)
+cli.add_command(report)

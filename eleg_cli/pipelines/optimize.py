@@ -20,7 +20,8 @@ from eleg_cli.optimize.design import (
     residual_statistics,
 )
 from eleg_cli.optimize.workspace import EmptyWorkspace, Workspace, build_workspace
-from eleg_cli.report.landscapes import save_figure, torque_landscapes, workspace_figure
+from eleg_cli.report.landscapes import torque_landscapes, workspace_figure
+from eleg_cli.report.output import save_figure
 from eleg_cli.sim.build import esb_names, leg_params
 from eleg_cli.store.rundir import RunDir
 

@@ -70,14 +70,3 @@ def workspace_figure(grid_q1_rad, grid_q2_rad, grid_cop_x_m, support_m, q_rad, t
     ax.legend(loc="upper right", fontsize=8)
     fig.tight_layout()
     return fig
-
-
-def save_figure(fig, directory, stem: str) -> list[str]:
-    """Write PNG and SVG; returns the file names."""
-    directory.mkdir(parents=True, exist_ok=True)
-    names = []
-    for ext in ("png", "svg"):
-        fig.savefig(directory / f"{stem}.{ext}", dpi=130)
-        names.append(f"{stem}.{ext}")
-    plt.close(fig)
-    return names

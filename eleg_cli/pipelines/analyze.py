@@ -1,0 +1,121 @@
+"""`eleg analyze`: per-run analysis tables written into each run, and their comparison."""
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pandas as pd
+
+from eleg_cli.analysis.energy import (
+    MotorConstants,
+    energy_balance,
+    energy_row,
+    five_second_averages,
+    reductions,
+)
+from eleg_cli.analysis.power_flows import power_flow_table, tendon_power_flows
+from eleg_cli.analysis.torques import torque_table
+from eleg_cli.store.runs import Run, RunError, open_run
+
+
+@dataclass
+class RunAnalysis:
+    run: Run
+    label: str
+    energy: dict
+    torques: pd.DataFrame
+    power_flows: pd.DataFrame  # summary per tendon (empty for SEA-only)
+    flow_series: pd.DataFrame
+    averages: pd.DataFrame
+    balance: pd.DataFrame
+    reduction: dict = field(default_factory=dict)
+
+
+def labels_for(runs: list[Run]) -> list[str]:
+    """Config names, or directory names where two runs share a config name."""
+    names = [r.name for r in runs]
+    return [r.name if names.count(r.name) == 1 else r.path.name for r in runs]
+
+
+def pick_baseline(runs: list[Run], labels: list[str], baseline: Path | None) -> str:
+    """The run marked as baseline; by default the first run without an ESB (SEA-only)."""
+    if baseline is not None:
+        for r, label in zip(runs, labels, strict=True):
+            if r.path.resolve() == Path(baseline).resolve():
+                return label
+        raise RunError(f"--baseline {baseline} is not one of the runs given")
+    for r, label in zip(runs, labels, strict=True):
+        if not r.config.get("esb"):
+            return label
+    return labels[0]
+
+
+def check_same_profile(runs: list[Run]) -> None:
+    """Runs compared must have followed the same profile for the same time."""
+    first = runs[0]
+    for r in runs[1:]:
+        if r.profile_text != first.profile_text:
+            raise RunError(
+                f"{r.path} and {first.path} ran different profiles: their energies and "
+                "torques are not comparable (compare runs of one profile)"
+            )
+        if r.metadata.get("ticks") != first.metadata.get("ticks"):
+            raise RunError(
+                f"{r.path} ran {r.metadata.get('ticks')} ticks and {first.path} "
+                f"{first.metadata.get('ticks')}: compare runs of the same duration"
+            )
+
+
+def analyze_runs(
+    paths: list[Path], baseline: Path | None, squat_window_s: tuple[float, float]
+) -> tuple[list[RunAnalysis], str]:
+    """Analyse each run, write its analysis/*.parquet, and compute reductions vs the baseline."""
+    runs = [open_run(p) for p in paths]
+    check_same_profile(runs)
+    labels = labels_for(runs)
+    base = pick_baseline(runs, labels, baseline)
+    results = []
+    for run, label in zip(runs, labels, strict=True):
+        df = run.samples()
+        motors = {m: MotorConstants(*c) for m, c in run.motor_constants().items()}
+        tendons = run.tendons()
+        results.append(
+            RunAnalysis(
+                run=run,
+                label=label,
+                energy=energy_row(df, squat_window_s),
+                torques=torque_table(df),
+                power_flows=power_flow_table(df, tendons),
+                flow_series=tendon_power_flows(df, tendons),
+                averages=five_second_averages(df),
+                balance=energy_balance(df, motors),
+            )
+        )
+    red = reductions({r.label: r.energy for r in results}, base)
+    for r in results:
+        r.reduction = red[r.label]
+        write_analysis(r, base)
+    return results, base
+
+
+def write_analysis(r: RunAnalysis, baseline: str) -> None:
+    out = r.run.path / "analysis"
+    out.mkdir(exist_ok=True)
+    energy = {
+        "run": r.label,
+        "baseline": baseline,
+        **r.energy,
+        **{f"reduction_{k}": v for k, v in r.reduction.items()},
+    }
+    tables = {
+        "energy": pd.DataFrame([energy]),
+        "torques": r.torques,
+        "power_averages_5s": r.averages,
+        "energy_balance": r.balance,
+    }
+    if len(r.power_flows):
+        tables["power_flows"] = r.power_flows
+        tables["power_flow_series"] = r.flow_series
+    for name, table in tables.items():
+        tmp = out / f"{name}.parquet.partial"
+        table.to_parquet(tmp, index=False)
+        tmp.replace(out / f"{name}.parquet")

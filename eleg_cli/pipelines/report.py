@@ -1,0 +1,187 @@
+"""`eleg report`: figures (PNG + SVG) and one self-contained HTML page from run directories."""
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from eleg_cli.analysis.power_flows import spanned_joints
+from eleg_cli.pipelines.analyze import RunAnalysis, analyze_runs
+from eleg_cli.report import figures as F
+from eleg_cli.report.landscapes import torque_landscapes
+from eleg_cli.report.output import Figure, Section, render_html, save_figure
+from eleg_cli.store.rundir import read_metadata, write_atomic
+from eleg_cli.store.runs import RunError, open_run
+
+ENERGY_COLUMNS = {
+    "energy_consumed_J": "consumed [J]",
+    "energy_consumed_pb_J": "PB [J]",
+    "energy_consumed_esb_J": "ESB [J]",
+    "energy_net_J": "net [J]",
+    "peak_power_instantaneous_W": "peak inst. [W]",
+    "peak_power_1s_W": "peak 1 s [W]",
+    "peak_power_5s_W": "peak 5 s [W]",
+    "mean_power_squat_W": "squat mean [W]",
+}
+
+
+@dataclass
+class ReportOutcome:
+    html: Path
+    figures: list[str]
+
+
+def build_report(paths: list[Path], out_dir: Path) -> ReportOutcome:
+    """Report on simulate/run-hardware runs (compared, same profile) and optimize runs."""
+    metas = [open_run(p, kind="optimize" if _is_optimize(p) else "sim") for p in paths]
+    sim_paths = [m.path for m in metas if m.backend != "optimize"]
+    opt_runs = [m for m in metas if m.backend == "optimize"]
+    if (out_dir / "report.html").exists():
+        raise RunError(
+            f"{out_dir / 'report.html'} exists: choose another --out (never overwritten)"
+        )
+    fig_dir = out_dir / "figures"
+    sections: list[Section] = []
+    written: list[str] = []
+
+    def add(fig, stem: str, caption: str) -> Figure:
+        written.extend(save_figure(fig, fig_dir, stem))
+        return Figure(stem, caption)
+
+    if sim_paths:
+        results, baseline = analyze_runs(sim_paths, None, (80.0, 120.0))
+        sections += _run_sections(results, baseline, add)
+    for run in opt_runs:
+        ws = pd.read_parquet(run.path / "workspace.parquet")
+        q = ws[["q_ankle_rad", "q_knee_rad", "q_hip_rad"]].to_numpy()
+        minus_g = ws[["minus_g_ankle_Nm", "minus_g_knee_Nm"]].to_numpy()
+        tau = ws[["tau_esb_ankle_Nm", "tau_esb_knee_Nm"]].to_numpy()
+        stem = f"landscapes_{run.path.name}"
+        fig = add(
+            torque_landscapes(q, minus_g, tau, f"{run.name}: ESB torque vs −G"),
+            stem,
+            f"Optimised ESB torque landscapes of {run.path.name} (Fig. 10)",
+        )
+        sections.append(Section(f"ESB design: {run.name}", figures=(fig,)))
+    if not sections:
+        raise RunError("nothing to report")
+    page = render_html("eleg report", sections, fig_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_atomic(out_dir / "report.html", page)
+    return ReportOutcome(out_dir / "report.html", [f"figures/{n}" for n in written])
+
+
+def _is_optimize(path: Path) -> bool:
+    try:
+        return read_metadata(path).get("backend") == "optimize"
+    except (OSError, ValueError):
+        return False  # open_run then says what is wrong with it
+
+
+def _run_sections(results: list[RunAnalysis], baseline: str, add) -> list[Section]:
+    frames = {r.label: r.run.samples() for r in results}
+    configs = [r.run.name for r in results]
+    colours = F.colours_for(list(frames), configs)
+    first = results[0]
+    sections = [
+        Section(
+            "Motion profile",
+            figures=(
+                add(
+                    F.profile_figure(frames[first.label], "motion profile"),
+                    "profile",
+                    "Joint references over time and the hip path relative to the ankle (Fig. 12)",
+                ),
+            ),
+        )
+    ]
+    sections.append(
+        Section(
+            "Energy summary",
+            text=f"Reductions against {baseline}.",
+            table=energy_table(results, baseline),
+        )
+    )
+    sections.append(
+        Section(
+            "Per configuration",
+            figures=(
+                add(
+                    F.tracking_figure(frames, colours),
+                    "tracking",
+                    "Joint tracking error (Fig. 14/17)",
+                ),
+                add(
+                    F.torque_figure(frames, colours),
+                    "torques",
+                    "Ankle, knee and hip torque split into SEA and ESB contributions (Fig. 14/17)",
+                ),
+                add(
+                    F.power_figure(frames, {r.label: r.averages for r in results}, colours),
+                    "power",
+                    "Electrical power per branch; thick dashed: 5 s averages of positive power "
+                    "(Fig. 14)",
+                ),
+                add(
+                    F.cumulative_energy_figure(frames, colours),
+                    "cumulative_energy",
+                    "Cumulative consumed electrical energy per configuration",
+                ),
+            ),
+        )
+    )
+    for r in results:
+        for name, (topology, _) in r.run.tendons().items():
+            joints = spanned_joints(topology)
+            if len(joints) < 2:
+                continue
+            row = r.power_flows.set_index("tendon").loc[name]
+            text = (
+                f"{r.label}: the {'-'.join(joints)} tendon's net work is "
+                f"{row.net_work_J:+.1f} J while it moves {row.moved_J:.1f} J between the "
+                f"joints (net/moved = {row.net_to_moved_ratio:.3f})."
+            )
+            fig = add(
+                F.tendon_work_figure(r.flow_series, name, joints, r.label, colours[r.label]),
+                f"tendon_work_{r.label}_{name}",
+                f"Work of the biarticular tendon on ankle and knee and its net work "
+                f"(Fig. 15/16), {r.label}",
+            )
+            sections.append(
+                Section(f"Biarticular tendon power flow: {r.label}", text=text, figures=(fig,))
+            )
+    by_config: dict[str, list[RunAnalysis]] = {}
+    for r in results:
+        by_config.setdefault(r.run.name, []).append(r)
+    for config, group in by_config.items():
+        for a, b in zip(group, group[1:], strict=False):
+            stem = f"difference_{a.label}_{b.label}"
+            fig = add(
+                F.difference_figure(
+                    frames[a.label],
+                    frames[b.label],
+                    f"{a.label} ({a.run.backend})",
+                    f"{b.label} ({b.run.backend})",
+                ),
+                stem,
+                f"Two runs of {config}: differences in tracking, torques and energy",
+            )
+            sections.append(Section(f"Comparison of two {config} runs", figures=(fig,)))
+    return sections
+
+
+def energy_table(results: list[RunAnalysis], baseline: str) -> pd.DataFrame:
+    """The paper's Table 3: energies and powers per run, with reductions against the baseline."""
+    rows = {}
+    for r in results:
+        row = {ENERGY_COLUMNS[k]: r.energy.get(k) for k in ENERGY_COLUMNS}
+        red = r.reduction.get("energy_consumed_J")
+        row["reduction of consumed [%]"] = None if red is None else 100 * red
+        row["reduction of peak 1 s [%]"] = (
+            None
+            if r.reduction.get("peak_power_1s_W") is None
+            else 100 * r.reduction["peak_power_1s_W"]
+        )
+        rows[r.label] = row
+    return pd.DataFrame(rows).T.astype(float).replace({np.nan: None})

@@ -1,0 +1,209 @@
+"""Figures of runs (the paper's Figs. 12, 14–17): profile, tracking, torques, power, tendon work,
+cumulative energy, and the difference of two runs of one config. Each returns a Figure."""
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+
+JOINTS = ("ankle", "knee", "hip")
+CONFIG_COLOURS = {"sea": "tab:blue", "mono": "tab:orange", "bi": "tab:green"}
+OTHER_COLOURS = ["tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan", "tab:red"]
+MAX_POINTS = 4000  # per plotted line: 1 kHz over 140 s would make heavy SVGs for no visible gain
+
+
+def colours_for(labels: list[str], configs: list[str]) -> dict[str, str]:
+    """One colour per run, the same for a configuration in every figure."""
+    out, spare = {}, iter(OTHER_COLOURS * 10)
+    for label, config in zip(labels, configs, strict=True):
+        out[label] = CONFIG_COLOURS.get(config) or next(spare)
+    return out
+
+
+def _thin(df: pd.DataFrame) -> pd.DataFrame:
+    step = max(1, len(df) // MAX_POINTS)
+    return df.iloc[::step]
+
+
+def profile_figure(df: pd.DataFrame, title: str):
+    """Joint references over time and the hip path (Fig. 12)."""
+    d = _thin(df)
+    fig, (ax, ax_hip) = plt.subplots(1, 2, figsize=(12, 4), gridspec_kw={"width_ratios": [2.2, 1]})
+    for j, c in zip(JOINTS, ("tab:green", "tab:red", "tab:blue"), strict=True):
+        ax.plot(d["t_s"], np.degrees(d[f"q_ref_{j}_rad"]), color=c, label=f"{j} q_ref")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("joint reference [deg]")
+    ax.set_title("joint references")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    ax_hip.plot(d["hip_ref_x_m"] * 100, d["hip_ref_y_m"] * 100, color="k", lw=1, label="hip path")
+    ax_hip.set_xlabel("hip x relative to the ankle [cm]")
+    ax_hip.set_ylabel("hip y [cm]")
+    ax_hip.set_aspect("equal", adjustable="datalim")
+    ax_hip.set_title("hip path")
+    ax_hip.legend()
+    ax_hip.grid(alpha=0.3)
+    fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+def tracking_figure(runs: dict[str, pd.DataFrame], colours: dict[str, str]):
+    """Per configuration (columns): tracking error per joint over time."""
+    fig, axes = plt.subplots(3, len(runs), figsize=(4.5 * len(runs), 7), sharex=True, squeeze=False)
+    for col, (label, df) in enumerate(runs.items()):
+        d = _thin(df)
+        for row, j in enumerate(JOINTS):
+            ax = axes[row, col]
+            err = (d[f"q_ref_{j}_rad"] - d[f"q_{j}_rad"]) * 1e3
+            ax.plot(d["t_s"], err, color=colours[label], lw=0.8, label=f"{label}: q_ref − q")
+            ax.set_ylabel(f"{j} tracking error [mrad]")
+            ax.grid(alpha=0.3)
+            ax.legend(loc="upper right", fontsize=8)
+        axes[0, col].set_title(label)
+        axes[-1, col].set_xlabel("time [s]")
+    fig.tight_layout()
+    return fig
+
+
+def torque_figure(runs: dict[str, pd.DataFrame], colours: dict[str, str]):
+    """Per configuration (columns) and joint (rows): SEA, ESB and net torque (Fig. 14a–i)."""
+    fig, axes = plt.subplots(3, len(runs), figsize=(4.5 * len(runs), 8), sharex=True, squeeze=False)
+    for col, (label, df) in enumerate(runs.items()):
+        d = _thin(df)
+        for row, j in enumerate(JOINTS):
+            ax = axes[row, col]
+            ax.plot(d["t_s"], d[f"tau_net_{j}_Nm"], color="0.3", lw=1.2, label="net")
+            ax.plot(d["t_s"], d[f"tau_pb_{j}_Nm"], color=colours[label], lw=1, label="SEA (PB)")
+            ax.plot(
+                d["t_s"], d[f"tau_esb_{j}_Nm"], color=colours[label], lw=1, ls="--", label="ESB"
+            )
+            ax.set_ylabel(f"{j} torque [N m]")
+            ax.grid(alpha=0.3)
+            ax.legend(loc="upper right", fontsize=8)
+        axes[0, col].set_title(label)
+        axes[-1, col].set_xlabel("time [s]")
+    fig.tight_layout()
+    return fig
+
+
+def power_figure(
+    runs: dict[str, pd.DataFrame], averages: dict[str, pd.DataFrame], colours: dict[str, str]
+):
+    """Per configuration: electrical power of the PB and ESB motors, with 5 s averages of the
+    positive power as thick dashed lines (Fig. 14j–l)."""
+    fig, axes = plt.subplots(
+        2, len(runs), figsize=(4.5 * len(runs), 5.5), sharex=True, sharey="row", squeeze=False
+    )
+    for col, (label, df) in enumerate(runs.items()):
+        d = _thin(df)
+        avg = averages[label]
+        for row, branch in enumerate(("pb", "esb")):
+            ax = axes[row, col]
+            cols = [c for c in df.columns if c.startswith(f"power_{branch}_")]
+            if cols:
+                ax.plot(
+                    d["t_s"],
+                    d[cols].sum(axis=1),
+                    color=colours[label],
+                    lw=0.7,
+                    label=f"{branch.upper()} power (Σ motors)",
+                )
+                ax.step(
+                    avg["t_start_s"],
+                    avg[f"power_{branch}_W"],
+                    where="post",
+                    color="k",
+                    lw=2.2,
+                    ls="--",
+                    label="5 s average of positive power",
+                )
+                ax.legend(loc="upper right", fontsize=8)
+            else:
+                ax.text(0.5, 0.5, "no ESB", transform=ax.transAxes, ha="center", color="0.5")
+            ax.set_ylabel(f"{branch.upper()} electrical power [W]")
+            ax.grid(alpha=0.3)
+        axes[0, col].set_title(label)
+        axes[-1, col].set_xlabel("time [s]")
+    fig.tight_layout()
+    return fig
+
+
+def tendon_work_figure(
+    flows: pd.DataFrame, tendon: str, joints: list[str], label: str, colour: str
+):
+    """Work a tendon does on each spanned joint and its net work over time (Figs. 15/16)."""
+    d = _thin(flows)
+    fig, ax = plt.subplots(figsize=(9, 4))
+    for j, ls in zip(joints, ("-", "--"), strict=False):
+        ax.plot(d["t_s"], d[f"work_{tendon}_on_{j}_J"], color=colour, ls=ls, label=f"on the {j}")
+    ax.plot(d["t_s"], d[f"work_{tendon}_net_J"], color="k", lw=2, label="net work")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("cumulative work [J]")
+    ax.set_title(f"{label}: work of the {'-'.join(joints)} tendon")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def cumulative_energy_figure(runs: dict[str, pd.DataFrame], colours: dict[str, str]):
+    """Cumulative consumed electrical energy per configuration."""
+    fig, ax = plt.subplots(figsize=(9, 4.5))
+    for label, df in runs.items():
+        ts = float(np.median(np.diff(df["t_s"])))
+        cols = [c for c in df.columns if c.startswith(("power_pb_", "power_esb_"))]
+        energy = ts * np.cumsum(np.clip(df[cols].to_numpy(), 0, None).sum(axis=1))
+        step = max(1, len(df) // MAX_POINTS)
+        ax.plot(
+            df["t_s"].to_numpy()[::step],
+            energy[::step],
+            color=colours[label],
+            lw=2,
+            label=f"{label}: {energy[-1]:.0f} J",
+        )
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("consumed electrical energy [J]")
+    ax.set_title("cumulative consumed energy")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def difference_figure(a: pd.DataFrame, b: pd.DataFrame, label_a: str, label_b: str):
+    """Two runs of one config (e.g. simulation and hardware): differences b − a over time in
+    tracking error, SEA torque and cumulative consumed energy."""
+    n = min(len(a), len(b))
+    a, b = a.iloc[:n].reset_index(drop=True), b.iloc[:n].reset_index(drop=True)
+    step = max(1, n // MAX_POINTS)
+    t = a["t_s"].to_numpy()[::step]
+    fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
+    for j, c in zip(JOINTS, ("tab:green", "tab:red", "tab:blue"), strict=True):
+        err_a = a[f"q_ref_{j}_rad"] - a[f"q_{j}_rad"]
+        err_b = b[f"q_ref_{j}_rad"] - b[f"q_{j}_rad"]
+        axes[0].plot(t, 1e3 * (err_b - err_a).to_numpy()[::step], color=c, lw=0.8, label=j)
+        axes[1].plot(
+            t,
+            (b[f"tau_pb_{j}_Nm"] - a[f"tau_pb_{j}_Nm"]).to_numpy()[::step],
+            color=c,
+            lw=0.8,
+            label=j,
+        )
+    ts = float(np.median(np.diff(a["t_s"])))
+    for df, name, ls in ((a, label_a, "-"), (b, label_b, "--")):
+        cols = [c for c in df.columns if c.startswith(("power_pb_", "power_esb_"))]
+        energy = ts * np.cumsum(np.clip(df[cols].to_numpy(), 0, None).sum(axis=1))
+        axes[2].plot(t, energy[::step], color="k", ls=ls, label=f"{name}: {energy[-1]:.0f} J")
+    axes[0].set_ylabel("Δ tracking error [mrad]")
+    axes[1].set_ylabel("Δ SEA torque [N m]")
+    axes[2].set_ylabel("consumed energy [J]")
+    axes[2].set_xlabel("time [s]")
+    axes[0].set_title(f"{label_b} − {label_a}")
+    for ax in axes:
+        ax.legend(loc="upper right", fontsize=8)
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig

@@ -1,0 +1,65 @@
+"""Writing figures (PNG + SVG) and the self-contained HTML report."""
+
+import base64
+import html
+from dataclasses import dataclass
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import pandas as pd  # noqa: E402
+
+
+def save_figure(fig, directory: Path, stem: str) -> list[str]:
+    """Write PNG and SVG; returns the file names."""
+    directory.mkdir(parents=True, exist_ok=True)
+    names = []
+    for ext in ("png", "svg"):
+        fig.savefig(directory / f"{stem}.{ext}", dpi=110)
+        names.append(f"{stem}.{ext}")
+    plt.close(fig)
+    return names
+
+
+@dataclass
+class Figure:
+    stem: str  # file name without extension, in figures/
+    caption: str
+
+
+@dataclass
+class Section:
+    heading: str
+    text: str = ""
+    figures: tuple[Figure, ...] = ()
+    table: pd.DataFrame | None = None
+
+
+def render_html(title: str, sections: list[Section], figure_dir: Path) -> str:
+    """One HTML page with every PNG embedded (and links to the SVGs beside it)."""
+    parts = [
+        "<!DOCTYPE html><html><head><meta charset='utf-8'>",
+        f"<title>{html.escape(title)}</title>",
+        "<style>body{font-family:sans-serif;max-width:1400px;margin:2em auto;padding:0 1em}"
+        "img{max-width:100%}table{border-collapse:collapse;font-size:0.9em}"
+        "td,th{border:1px solid #ccc;padding:3px 8px;text-align:right}"
+        "figure{margin:1.5em 0}figcaption{color:#444}</style></head><body>",
+        f"<h1>{html.escape(title)}</h1>",
+    ]
+    for s in sections:
+        parts.append(f"<h2>{html.escape(s.heading)}</h2>")
+        if s.text:
+            parts.append(f"<p>{html.escape(s.text)}</p>")
+        if s.table is not None:
+            parts.append(s.table.to_html(float_format=lambda x: f"{x:.2f}", na_rep="n/a"))
+        for f in s.figures:
+            png = base64.b64encode((figure_dir / f"{f.stem}.png").read_bytes()).decode()
+            parts.append(
+                f"<figure id='{f.stem}'><img alt='{html.escape(f.caption)}' "
+                f"src='data:image/png;base64,{png}'><figcaption>{html.escape(f.caption)} "
+                f"(<a href='figures/{f.stem}.svg'>SVG</a>)</figcaption></figure>"
+            )
+    parts.append("</body></html>")
+    return "\n".join(parts)

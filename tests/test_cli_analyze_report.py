@@ -1,0 +1,134 @@
+"""`eleg analyze` and `eleg report` end to end on short real runs, and their bad input."""
+
+import json
+import shutil
+from pathlib import Path
+
+import pandas as pd
+import pytest
+from click.testing import CliRunner
+
+from eleg_cli.cli.main import cli
+
+
+def invoke(*args):
+    return CliRunner().invoke(cli, [str(a) for a in args])
+
+
+@pytest.fixture(scope="module")
+def short_runs(tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs")
+    runs = {}
+    for name in ("sea", "mono", "bi"):
+        res = invoke("simulate", "--config", name, "--duration", "6", "--out", out, "--json")
+        assert res.exit_code == 0, res.output
+        runs[name] = Path(json.loads(res.output)["run_dir"])
+    return runs
+
+
+def test_analyze_tables_match_the_runs_summaries(short_runs):
+    res = invoke("analyze", *short_runs.values(), "--json")
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.output)
+    assert out["baseline"] == "sea"
+    sea_summary = json.loads((short_runs["sea"] / "summary.json").read_text())
+    for name, path in short_runs.items():
+        summary = json.loads((path / "summary.json").read_text())
+        energy = out["runs"][name]["energy"]
+        assert energy["energy_consumed_J"] == pytest.approx(summary["energy_consumed_J"])
+        expected = 1 - summary["energy_consumed_J"] / sea_summary["energy_consumed_J"]
+        assert out["runs"][name]["reduction"]["energy_consumed_J"] == pytest.approx(expected)
+        for row in out["runs"][name]["energy_balance"]:
+            assert abs(row["closing_error_J"]) < 1e-6
+        table = pd.read_parquet(path / "analysis" / "energy.parquet")
+        assert table["energy_consumed_J"].iloc[0] == pytest.approx(summary["energy_consumed_J"])
+        assert (path / "analysis" / "torques.parquet").is_file()
+        assert (path / "analysis" / "power_averages_5s.parquet").is_file()
+    flows = out["runs"]["bi"]["power_flows"]
+    bi_tendon = next(f for f in flows if f["joints"] == "ankle-knee")
+    assert bi_tendon["moved_J"] >= 0
+    assert (short_runs["bi"] / "analysis" / "power_flow_series.parquet").is_file()
+
+
+def test_analyze_prints_the_comparison(short_runs):
+    res = invoke("analyze", *short_runs.values())
+    assert res.exit_code == 0, res.output
+    assert "reductions against sea" in res.output and "knee SEA" in res.output
+
+
+def test_report_contains_every_figure(short_runs, tmp_path):
+    res = invoke("report", *short_runs.values(), "--out", tmp_path / "report")
+    assert res.exit_code == 0, res.output
+    page = (tmp_path / "report" / "report.html").read_text()
+    stems = ["profile", "tracking", "torques", "power", "cumulative_energy", "tendon_work_bi_ankle"]
+    for stem in stems:
+        assert f"id='{stem}'" in page
+        for ext in ("png", "svg"):
+            assert (tmp_path / "report" / "figures" / f"{stem}.{ext}").stat().st_size > 1000
+    assert page.count("data:image/png;base64,") == len(stems)
+    assert "consumed [J]" in page  # the energy table
+    again = invoke("report", *short_runs.values(), "--out", tmp_path / "report")
+    assert again.exit_code == 2 and "never overwritten" in again.output
+
+
+def test_report_of_two_runs_of_one_config_shows_their_difference(tmp_path):
+    paths = []
+    for gain in ("3e-7", "1e-6"):
+        res = invoke(
+            "simulate",
+            "--config",
+            "bi",
+            "--duration",
+            "4",
+            "--out",
+            tmp_path / "runs",
+            "--set",
+            f"control.pretension.gain={gain}",
+            "--json",
+        )
+        paths.append(json.loads(res.output)["run_dir"])
+    res = invoke("report", *paths, "--out", tmp_path / "report")
+    assert res.exit_code == 0, res.output
+    assert "Comparison of two bi runs" in (tmp_path / "report" / "report.html").read_text()
+
+
+def test_report_of_an_optimize_run_draws_its_landscapes(tmp_path):
+    res = invoke(
+        "optimize",
+        "--config",
+        "mono",
+        "--set",
+        "optimize.grid_step_rad=0.1",
+        "--out",
+        tmp_path / "runs",
+        "--json",
+    )
+    run_dir = Path(json.loads(res.output)["run_dir"])
+    res = invoke("report", run_dir, "--out", tmp_path / "report")
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "report" / "figures" / f"landscapes_{run_dir.name}.png").is_file()
+
+
+def test_bad_runs_are_refused_with_a_reason(short_runs, tmp_path):
+    res = invoke("analyze", tmp_path)
+    assert res.exit_code == 2 and "not a run directory" in res.output
+    failed = tmp_path / "failed"
+    shutil.copytree(short_runs["sea"], failed)
+    meta = json.loads((failed / "metadata.json").read_text())
+    meta.update(status="failed", failure_reason="t = 1.000 s: knee angle left its limits")
+    (failed / "metadata.json").write_text(json.dumps(meta))
+    res = invoke("analyze", failed)
+    assert res.exit_code == 2 and "failed" in res.output and "knee angle" in res.output
+    stand = Path(__file__).parent / "data" / "stand.toml"
+    other = invoke(
+        "simulate", "--config", "sea", "--profile", stand, "--out", tmp_path / "o", "--json"
+    )
+    res = invoke("analyze", short_runs["sea"], json.loads(other.output)["run_dir"])
+    assert res.exit_code == 2 and "different profiles" in res.output
+    shorter = invoke(
+        "simulate", "--config", "sea", "--duration", "2", "--out", tmp_path / "o", "--json"
+    )
+    res = invoke("analyze", short_runs["sea"], json.loads(shorter.output)["run_dir"])
+    assert res.exit_code == 2 and "same duration" in res.output
+    res = invoke("report", tmp_path / "nothing-here", "--out", tmp_path / "r")
+    assert res.exit_code == 2 and "not a run directory" in res.output
