@@ -83,11 +83,14 @@ def simulate(config_name, overrides, profile, esb_file, duration, out_root, as_j
     def on_progress(k):
         bar.update(k - bar.n)
 
+    def on_stage(text):
+        bar.set_postfix_str(text)
+
     try:
         config, config_path = load_config(config_name, overrides, esb_file)
         profile_def = load_profile(resolve_profile_path(config, config_path, profile))
         run, result, summary = run_simulation(
-            config, profile_def, out_root, sys.argv, duration, on_start, on_progress
+            config, profile_def, out_root, sys.argv, duration, on_start, on_progress, on_stage
         )
     except ElegError as e:
         raise CliError(e) from None

@@ -30,6 +30,7 @@ def run_simulation(
     duration_s: float | None = None,
     on_start: Callable[[RunDir, int], None] | None = None,
     on_progress: Callable[[int], None] | None = None,
+    on_stage: Callable[[str], None] = lambda stage: None,
 ) -> tuple[RunDir, SimResult, dict]:
     """Set up (fails before any directory exists on bad input), run, and write the run."""
     sim = Simulation(config, profile, duration_s)
@@ -46,24 +47,26 @@ def run_simulation(
         run.finish("aborted", "interrupted by the user before the first samples were kept")
         raise
     try:
-        return _write_results(run, result, config, profile, config_toml, profile_toml)
+        return _write_results(run, result, config, profile, config_toml, profile_toml, on_stage)
     except BaseException as e:
         run.finish("failed", f"writing the run failed: {type(e).__name__}: {e}")
         raise
 
 
-def _write_results(run, result, config, profile, config_toml, profile_toml):
+def _write_results(run, result, config, profile, config_toml, profile_toml, on_stage):
     status = "completed" if result.completed else ("aborted" if result.aborted else "failed")
     events = segment_events(result)
     if result.failure:
         events.append({"t_s": result.failure_time_s, "kind": "fault", "message": result.failure})
     events.append({"t_s": float(result.data[-1, 0]), "kind": "status", "message": status})
+    on_stage("writing samples.parquet")
     write_samples(
         run.path / "samples.parquet",
         result.columns,
         result.data,
         {"backend": "sim", "config": config.name, "profile": profile.name, "status": status},
     )
+    on_stage("writing log.mcap")
     write_mcap(
         run.path / "log.mcap",
         run.started,
