@@ -2,41 +2,19 @@
 
 import json
 import sys
-from pathlib import Path
 
 import click
 
 from eleg_cli.cli.errors import CliError
+from eleg_cli.cli.options import config_options, output_options
 from eleg_cli.config.loader import load_config
 from eleg_cli.errors import ElegError
 from eleg_cli.pipelines.optimize import OptimizeOutcome, run_optimize
 
 
 @click.command()
-@click.option(
-    "--config",
-    "-c",
-    "config_name",
-    default="mono",
-    show_default=True,
-    help="A config name in configs/ (mono, bi) or a path to a TOML file.",
-)
-@click.option(
-    "--set",
-    "overrides",
-    multiple=True,
-    metavar="KEY=VALUE",
-    help="Override a config value, e.g. optimize.grid_step_rad=0.025 (repeatable).",
-)
-@click.option(
-    "--out",
-    "out_root",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=Path("runs"),
-    show_default=True,
-    help="Where the run directory is created.",
-)
-@click.option("--json", "as_json", is_flag=True, help="Print summary.json as one JSON object.")
+@config_options("optimize.grid_step_rad=0.025")
+@output_options("Print summary.json as one JSON object.")
 def optimize(config_name, overrides, out_root, as_json):
     """Choose tendon stiffness, pretension (and the bi tendon's knee radius) so that the static
     ESB torques cancel gravity over the workspace; writes esb.toml for `eleg simulate --esb`.

@@ -8,27 +8,14 @@ import click
 from tqdm import tqdm
 
 from eleg_cli.cli.errors import CliError
+from eleg_cli.cli.options import config_options, output_options
 from eleg_cli.config.loader import load_config, load_profile, resolve_profile_path
 from eleg_cli.errors import ElegError
 from eleg_cli.pipelines.simulate import run_simulation
 
 
 @click.command()
-@click.option(
-    "--config",
-    "-c",
-    "config_name",
-    default="mono",
-    show_default=True,
-    help="A config name in configs/ (sea, mono, bi) or a path to a TOML file.",
-)
-@click.option(
-    "--set",
-    "overrides",
-    multiple=True,
-    metavar="KEY=VALUE",
-    help="Override a config value, e.g. control.pretension.gain=1e-6 (repeatable).",
-)
+@config_options("control.pretension.gain=1e-6")
 @click.option(
     "--profile",
     default=None,
@@ -48,15 +35,7 @@ from eleg_cli.pipelines.simulate import run_simulation
     default=None,
     help="Simulate only the first DURATION seconds of the profile.",
 )
-@click.option(
-    "--out",
-    "out_root",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=Path("runs"),
-    show_default=True,
-    help="Where the run directory is created.",
-)
-@click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of text.")
+@output_options("Print one JSON object instead of text.")
 def simulate(config_name, overrides, profile, esb_file, duration, out_root, as_json):
     """Simulate a configuration and write a run directory (MCAP log, Parquet samples, summary).
 
