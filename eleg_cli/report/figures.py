@@ -50,43 +50,44 @@ def profile_figure(df: pd.DataFrame, title: str):
     return fig
 
 
-def tracking_figure(runs: dict[str, pd.DataFrame], colours: dict[str, str]):
-    """Per configuration (columns): tracking error per joint over time."""
-    fig, axes = plt.subplots(3, len(runs), figsize=(4.5 * len(runs), 7), sharex=True, squeeze=False)
+def _joint_grid(runs: dict[str, pd.DataFrame], height: float, draw, ylabel: str):
+    """Columns = runs, rows = joints; draw(ax, thinned samples, run label, joint)."""
+    fig, axes = plt.subplots(
+        3, len(runs), figsize=(4.5 * len(runs), height), sharex=True, squeeze=False
+    )
     for col, (label, df) in enumerate(runs.items()):
         d = _thin(df)
         for row, j in enumerate(JOINTS):
             ax = axes[row, col]
-            err = (d[f"q_ref_{j}_rad"] - d[f"q_{j}_rad"]) * 1e3
-            ax.plot(d["t_s"], err, color=colours[label], lw=0.8, label=f"{label}: q_ref − q")
-            ax.set_ylabel(f"{j} tracking error [mrad]")
+            draw(ax, d, label, j)
+            ax.set_ylabel(ylabel.format(joint=j))
             ax.grid(alpha=0.3)
             ax.legend(loc="upper right", fontsize=8)
         axes[0, col].set_title(label)
         axes[-1, col].set_xlabel("time [s]")
     fig.tight_layout()
     return fig
+
+
+def tracking_figure(runs: dict[str, pd.DataFrame], colours: dict[str, str]):
+    """Per configuration (columns): tracking error per joint over time."""
+
+    def draw(ax, d, label, j):
+        err = (d[f"q_ref_{j}_rad"] - d[f"q_{j}_rad"]) * 1e3
+        ax.plot(d["t_s"], err, color=colours[label], lw=0.8, label=f"{label}: q_ref − q")
+
+    return _joint_grid(runs, 7, draw, "{joint} tracking error [mrad]")
 
 
 def torque_figure(runs: dict[str, pd.DataFrame], colours: dict[str, str]):
     """Per configuration (columns) and joint (rows): SEA, ESB and net torque (Fig. 14a–i)."""
-    fig, axes = plt.subplots(3, len(runs), figsize=(4.5 * len(runs), 8), sharex=True, squeeze=False)
-    for col, (label, df) in enumerate(runs.items()):
-        d = _thin(df)
-        for row, j in enumerate(JOINTS):
-            ax = axes[row, col]
-            ax.plot(d["t_s"], d[f"tau_net_{j}_Nm"], color="0.3", lw=1.2, label="net")
-            ax.plot(d["t_s"], d[f"tau_pb_{j}_Nm"], color=colours[label], lw=1, label="SEA (PB)")
-            ax.plot(
-                d["t_s"], d[f"tau_esb_{j}_Nm"], color=colours[label], lw=1, ls="--", label="ESB"
-            )
-            ax.set_ylabel(f"{j} torque [N m]")
-            ax.grid(alpha=0.3)
-            ax.legend(loc="upper right", fontsize=8)
-        axes[0, col].set_title(label)
-        axes[-1, col].set_xlabel("time [s]")
-    fig.tight_layout()
-    return fig
+
+    def draw(ax, d, label, j):
+        ax.plot(d["t_s"], d[f"tau_net_{j}_Nm"], color="0.3", lw=1.2, label="net")
+        ax.plot(d["t_s"], d[f"tau_pb_{j}_Nm"], color=colours[label], lw=1, label="SEA (PB)")
+        ax.plot(d["t_s"], d[f"tau_esb_{j}_Nm"], color=colours[label], lw=1, ls="--", label="ESB")
+
+    return _joint_grid(runs, 8, draw, "{joint} torque [N m]")
 
 
 def power_figure(
