@@ -206,16 +206,3 @@ def contact_forces(pos, vel, lp):
                 lp.coulomb_force * lp.coulomb_slope * (1.0 - th * th) + lp.viscous_per_load * fy
             )
     return F, slope
-
-
-@njit(cache=True)
-def ankle_position(q, lp):
-    """Ankle (x, y) in the world (m)."""
-    return q[0] - lp.r1 * np.cos(q[2]), q[1] - lp.r1 * np.sin(q[2])
-
-
-@njit(cache=True)
-def leg_kinetic_energy(q, qd, lp):
-    """½ q̇ᵀ M q̇ (J)."""
-    M = mass_matrix(q, lp)
-    return 0.5 * qd @ (M @ qd)

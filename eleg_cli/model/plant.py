@@ -24,11 +24,6 @@ SCHEME_SEMI_IMPLICIT = 0
 SCHEME_RK4 = 1
 
 
-def state_size(n_esb: int) -> int:
-    """Number of generalized coordinates of a plant with n_esb energy storage branches."""
-    return N_Q + N_JOINTS + n_esb
-
-
 @njit(cache=True)
 def plant_terms(pos, vel, i_pb, i_esb, lp, ap):
     """Mass matrix M, force f and damping Jacobian D = −∂f/∂v (damping-like part) of the plant."""
