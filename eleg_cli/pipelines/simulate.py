@@ -13,6 +13,7 @@ from eleg_cli.store.tables import write_samples
 
 
 def segment_events(result: SimResult) -> list[dict]:
+    """MCAP events for the start of each profile segment the run reached."""
     refs = result.references
     end = result.data[-1, 0] if len(result.data) else 0.0
     return [

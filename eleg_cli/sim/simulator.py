@@ -8,6 +8,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+import pandas as pd
 from numba import njit
 
 from eleg_cli.config.schema import Config, Profile
@@ -122,9 +123,8 @@ class SimResult:
     failure: str | None = None
     failure_time_s: float | None = None
 
-    def to_pandas(self):
-        import pandas as pd
-
+    def to_pandas(self) -> pd.DataFrame:
+        """The samples as a table with the Parquet column names."""
         return pd.DataFrame(self.data, columns=self.columns)
 
 
