@@ -1,19 +1,57 @@
-"""Energy tables of a run (the paper's Table 3), 5 s power averages and the energy balance."""
+"""Electrical energy and power of a run (MODEL.md 4, the paper's Table 3), 5 s power averages
+and the energy balance. Works on any samples table with eleg's column names."""
 
 from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
 
-from eleg_cli.analysis.summary import (
-    motor_power_columns,
-    peak_moving_average,
-    positive_power_W,
-    sample_period_s,
-    window_mean,
-)
-
+JOINTS = ("ankle", "knee", "hip")
+PEAK_WINDOW_S = 1.0
+PEAK_FROM_S = 1.0
 AVERAGE_WINDOW_S = 5.0
+
+
+def motor_power_columns(df: pd.DataFrame) -> dict[str, str]:
+    """{'ankle_pb': 'power_pb_ankle_W', ..., 'knee_esb': 'power_esb_knee_W'} for motors present."""
+    motors = {f"{j}_pb": f"power_pb_{j}_W" for j in JOINTS}
+    motors |= {f"{e}_esb": f"power_esb_{e}_W" for e in ("ankle", "knee")}
+    return {m: c for m, c in motors.items() if c in df.columns}
+
+
+def sample_period_s(df: pd.DataFrame) -> float:
+    t = df["t_s"].to_numpy()
+    return float(np.median(np.diff(t))) if t.size > 1 else float("nan")
+
+
+def positive_power_W(df: pd.DataFrame) -> np.ndarray:
+    """Σ over motors of max(P, 0) per sample: what the supply delivers without regeneration."""
+    cols = list(motor_power_columns(df).values())
+    return np.clip(df[cols].to_numpy(), 0.0, None).sum(axis=1)
+
+
+def peak_moving_average(
+    t: np.ndarray,
+    power: np.ndarray,
+    period_s: float,
+    window_s: float = PEAK_WINDOW_S,
+    from_s: float = PEAK_FROM_S,
+):
+    """Largest trailing moving average over samples with t ≥ from_s (None if too short)."""
+    p = power[t >= from_s - 1e-9]
+    n = int(round(window_s / period_s))
+    if n < 1 or p.size < n:
+        return None
+    c = np.concatenate([[0.0], np.cumsum(p)])
+    return float(np.max((c[n:] - c[:-n]) / n))
+
+
+def window_mean(t: np.ndarray, x: np.ndarray, window_s: tuple[float, float], period_s: float):
+    """Mean of x over t in [start, end) if the samples cover the whole window, else None."""
+    lo, hi = window_s
+    if t.size == 0 or t[0] > lo + 1e-9 or t[-1] + period_s < hi - 1e-9:
+        return None
+    return float(np.mean(x[(t >= lo - 1e-9) & (t < hi - 1e-9)]))
 
 
 def energy_row(df: pd.DataFrame, squat_window_s: tuple[float, float]) -> dict[str, float | None]:
@@ -21,32 +59,21 @@ def energy_row(df: pd.DataFrame, squat_window_s: tuple[float, float]) -> dict[st
     ts = sample_period_s(df)
     t = df["t_s"].to_numpy()
     motors = motor_power_columns(df)
+    per_motor = {m: float(ts * np.clip(df[c].to_numpy(), 0, None).sum()) for m, c in motors.items()}
     positive = positive_power_W(df)
     row: dict[str, float | None] = {"energy_consumed_J": float(ts * positive.sum())}
     for branch in ("pb", "esb"):
         row[f"energy_consumed_{branch}_J"] = float(
-            sum(
-                ts * np.clip(df[c].to_numpy(), 0, None).sum()
-                for m, c in motors.items()
-                if m.endswith(f"_{branch}")
-            )
+            sum(v for m, v in per_motor.items() if m.endswith(f"_{branch}"))
         )
     row["energy_net_J"] = float(ts * df[list(motors.values())].to_numpy().sum())
-    for m, c in motors.items():
-        row[f"energy_consumed_{m}_J"] = float(ts * np.clip(df[c].to_numpy(), 0, None).sum())
-    row["peak_power_instantaneous_W"] = float(positive.max())
+    for m, v in per_motor.items():
+        row[f"energy_consumed_{m}_J"] = v
+    row["peak_power_instantaneous_W"] = float(positive.max()) if positive.size else None
     row["peak_power_1s_W"] = peak_moving_average(t, positive, ts)
-    row["peak_power_5s_W"] = _peak_window_average(positive, ts, AVERAGE_WINDOW_S)
+    row["peak_power_5s_W"] = peak_moving_average(t, positive, ts, AVERAGE_WINDOW_S, from_s=t[0])
     row["mean_power_squat_W"] = window_mean(t, positive, squat_window_s, ts)
     return row
-
-
-def _peak_window_average(power: np.ndarray, period_s: float, window_s: float) -> float | None:
-    n = int(round(window_s / period_s))
-    if power.size < n:
-        return None
-    c = np.concatenate([[0.0], np.cumsum(power)])
-    return float(np.max((c[n:] - c[:-n]) / n))
 
 
 def reductions(rows: dict[str, dict], baseline: str) -> dict[str, dict[str, float | None]]:

@@ -8,13 +8,21 @@ absorbs at one joint and delivers at the other, min(|P_absorbed|, P_delivered) i
 import numpy as np
 import pandas as pd
 
-from eleg_cli.analysis.summary import sample_period_s
+from eleg_cli.analysis.energy import sample_period_s
 
 JOINTS = ("ankle", "knee", "hip")
 
 
 def spanned_joints(topology_m_per_rad) -> list[str]:
     return [j for j, r in zip(JOINTS, topology_m_per_rad, strict=True) if r != 0.0]
+
+
+def joint_powers(df: pd.DataFrame, tendon: str, joints: list[str]) -> dict[str, np.ndarray]:
+    """P_j = τ_esb,j q̇_j (W): the power the tendon delivers to each joint it spans."""
+    return {
+        j: df[f"tau_esb_{tendon}_on_{j}_Nm"].to_numpy() * df[f"qd_{j}_radps"].to_numpy()
+        for j in joints
+    }
 
 
 def tendon_power_flows(df: pd.DataFrame, tendons: dict[str, tuple]) -> pd.DataFrame:
@@ -24,8 +32,7 @@ def tendon_power_flows(df: pd.DataFrame, tendons: dict[str, tuple]) -> pd.DataFr
     out = {"t_s": df["t_s"].to_numpy()}
     for e, (topology, stiffness) in tendons.items():
         net = np.zeros(len(df))
-        for j in spanned_joints(topology):
-            p = df[f"tau_esb_{e}_on_{j}_Nm"].to_numpy() * df[f"qd_{j}_radps"].to_numpy()
+        for j, p in joint_powers(df, e, spanned_joints(topology)).items():
             out[f"power_{e}_to_{j}_W"] = p
             out[f"work_{e}_on_{j}_J"] = ts * np.cumsum(p)
             net += p
@@ -42,10 +49,7 @@ def power_flow_table(df: pd.DataFrame, tendons: dict[str, tuple]) -> pd.DataFram
     rows = []
     for e, (topology, stiffness) in tendons.items():
         joints = spanned_joints(topology)
-        power = {
-            j: df[f"tau_esb_{e}_on_{j}_Nm"].to_numpy() * df[f"qd_{j}_radps"].to_numpy()
-            for j in joints
-        }
+        power = joint_powers(df, e, joints)
         row = {"tendon": e, "joints": "-".join(joints)}
         for j, p in power.items():
             row[f"work_on_{j}_positive_J"] = ts * float(np.clip(p, 0, None).sum())

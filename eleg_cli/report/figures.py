@@ -8,6 +8,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from eleg_cli.analysis.energy import positive_power_W, sample_period_s  # noqa: E402
+
 JOINTS = ("ankle", "knee", "hip")
 CONFIG_COLOURS = {"sea": "tab:blue", "mono": "tab:orange", "bi": "tab:green"}
 OTHER_COLOURS = ["tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan", "tab:red"]
@@ -20,6 +22,11 @@ def colours_for(labels: list[str], configs: list[str]) -> dict[str, str]:
     for label, config in zip(labels, configs, strict=True):
         out[label] = CONFIG_COLOURS.get(config) or next(spare)
     return out
+
+
+def cumulative_consumed_energy_J(df: pd.DataFrame) -> np.ndarray:
+    """∫ Σ_motors max(P, 0) dt up to each sample."""
+    return sample_period_s(df) * np.cumsum(positive_power_W(df))
 
 
 def _thin(df: pd.DataFrame) -> pd.DataFrame:
@@ -154,9 +161,7 @@ def cumulative_energy_figure(runs: dict[str, pd.DataFrame], colours: dict[str, s
     """Cumulative consumed electrical energy per configuration."""
     fig, ax = plt.subplots(figsize=(9, 4.5))
     for label, df in runs.items():
-        ts = float(np.median(np.diff(df["t_s"])))
-        cols = [c for c in df.columns if c.startswith(("power_pb_", "power_esb_"))]
-        energy = ts * np.cumsum(np.clip(df[cols].to_numpy(), 0, None).sum(axis=1))
+        energy = cumulative_consumed_energy_J(df)
         step = max(1, len(df) // MAX_POINTS)
         ax.plot(
             df["t_s"].to_numpy()[::step],
@@ -193,10 +198,8 @@ def difference_figure(a: pd.DataFrame, b: pd.DataFrame, label_a: str, label_b: s
             lw=0.8,
             label=j,
         )
-    ts = float(np.median(np.diff(a["t_s"])))
     for df, name, ls in ((a, label_a, "-"), (b, label_b, "--")):
-        cols = [c for c in df.columns if c.startswith(("power_pb_", "power_esb_"))]
-        energy = ts * np.cumsum(np.clip(df[cols].to_numpy(), 0, None).sum(axis=1))
+        energy = cumulative_consumed_energy_J(df)
         axes[2].plot(t, energy[::step], color="k", ls=ls, label=f"{name}: {energy[-1]:.0f} J")
     axes[0].set_ylabel("Δ tracking error [mrad]")
     axes[1].set_ylabel("Δ SEA torque [N m]")
