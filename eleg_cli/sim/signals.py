@@ -8,8 +8,6 @@ from numba import njit
 from eleg_cli.model.actuators import (
     esb_joint_torques,
     pb_torques,
-    tendon_elongations,
-    tendon_forces,
 )
 from eleg_cli.model.leg import JOINT_NAMES, N_JOINTS, N_Q, contact_forces, contact_points
 
@@ -75,9 +73,26 @@ def column_names(esb_names: tuple[str, ...]) -> list[str]:
 
 @njit(cache=True)
 def write_row(
-    row, t, hip, q_ref, qd_ref, pos, vel, tau_ref, p_ref, i_pb, v_pb, i_esb, v_esb, lp, ap
+    row,
+    t,
+    hip,
+    q_ref,
+    qd_ref,
+    pos,
+    vel,
+    elong,
+    F,
+    tau_ref,
+    p_ref,
+    i_pb,
+    v_pb,
+    i_esb,
+    v_esb,
+    lp,
+    ap,
 ):
-    """Fill one samples row from the plant state and the controller's outputs at this tick."""
+    """Fill one samples row from the plant state, the tendon elongations and forces at this
+    state (m, N), and the controller's outputs at this tick."""
     n_esb = ap.topology.shape[0]
     q = pos[:N_Q]
     qd = vel[:N_Q]
@@ -86,8 +101,6 @@ def write_row(
     p = pos[N_Q + N_JOINTS :]
     pd = vel[N_Q + N_JOINTS :]
     tau_pb = pb_torques(theta_m, thetad_m, q[3:], qd[3:], ap)
-    elong, elong_rate = tendon_elongations(p, pd, q[3:], qd[3:], ap.topology)
-    F = tendon_forces(elong, elong_rate, ap.tendon_stiffness, ap.tendon_damping)
     tau_esb = esb_joint_torques(F, ap.topology)
     cpos, cvel, _ = contact_points(q, qd, lp)
     grf, _ = contact_forces(cpos, cvel, lp)
