@@ -11,7 +11,7 @@ from eleg_cli.pipelines.analyze import RunAnalysis, analyze_runs
 from eleg_cli.report import figures as F
 from eleg_cli.report.landscapes import torque_landscapes
 from eleg_cli.report.output import Figure, Section, render_html, save_figure
-from eleg_cli.store.rundir import read_metadata, write_atomic
+from eleg_cli.store.rundir import write_atomic
 from eleg_cli.store.runs import RunError, open_run
 
 ENERGY_COLUMNS = {
@@ -34,9 +34,9 @@ class ReportOutcome:
 
 def build_report(paths: list[Path], out_dir: Path) -> ReportOutcome:
     """Report on simulate/run-hardware runs (compared, same profile) and optimize runs."""
-    metas = [open_run(p, kind="optimize" if _is_optimize(p) else "sim") for p in paths]
-    sim_paths = [m.path for m in metas if m.backend != "optimize"]
-    opt_runs = [m for m in metas if m.backend == "optimize"]
+    runs = [open_run(p, kind=None) for p in paths]
+    sim_paths = [r.path for r in runs if r.backend != "optimize"]
+    opt_runs = [r for r in runs if r.backend == "optimize"]
     if (out_dir / "report.html").exists():
         raise RunError(
             f"{out_dir / 'report.html'} exists: choose another --out (never overwritten)"
@@ -70,13 +70,6 @@ def build_report(paths: list[Path], out_dir: Path) -> ReportOutcome:
     out_dir.mkdir(parents=True, exist_ok=True)
     write_atomic(out_dir / "report.html", page)
     return ReportOutcome(out_dir / "report.html", [f"figures/{n}" for n in written])
-
-
-def _is_optimize(path: Path) -> bool:
-    try:
-        return read_metadata(path).get("backend") == "optimize"
-    except (OSError, ValueError):
-        return False  # open_run then says what is wrong with it
 
 
 def _run_sections(results: list[RunAnalysis], baseline: str, add) -> list[Section]:

@@ -113,8 +113,3 @@ class RunDir:
         self.metadata.update(extra)
         self.metadata.update(status=status, failure_reason=reason, ended_utc=utc_now().isoformat())
         self.save_metadata()
-
-
-def read_metadata(run_path: Path) -> dict[str, Any]:
-    """metadata.json of a run directory."""
-    return json.loads((Path(run_path) / "metadata.json").read_text())

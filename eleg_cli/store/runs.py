@@ -1,7 +1,6 @@
 """Reading finished run directories back: metadata, resolved config, profile and samples."""
 
 import json
-import math
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -9,6 +8,7 @@ from typing import Any
 
 import pandas as pd
 
+from eleg_cli.config.schema import EsbMotor
 from eleg_cli.errors import ElegError
 
 
@@ -55,7 +55,7 @@ class Run:
             )
             for j in ("ankle", "knee", "hip")
         }
-        ratio = em["gear_ratio"] * 2 * math.pi / em["screw_lead_m"]
+        ratio = EsbMotor.model_validate(em).ratio_rad_per_m
         for e in self.config.get("esb", {}):
             out[f"{e}_esb"] = (
                 em["resistance_ohm"],
@@ -65,8 +65,9 @@ class Run:
         return out
 
 
-def open_run(path: Path, kind: str = "sim", require_completed: bool = True) -> Run:
-    """A run directory of `kind` ('sim' = simulate or run-hardware samples, or 'optimize')."""
+def open_run(path: Path, kind: str | None = "sim", require_completed: bool = True) -> Run:
+    """A run directory of `kind`: 'sim' (simulate or run-hardware samples), 'optimize', or
+    None for either."""
     path = Path(path)
     meta_path = path / "metadata.json"
     if not meta_path.is_file():
@@ -80,7 +81,7 @@ def open_run(path: Path, kind: str = "sim", require_completed: bool = True) -> R
         reason = metadata.get("failure_reason") or "no reason recorded"
         raise RunError(f"{path}: the run is {status} ({reason}); only completed runs are analysed")
     is_optimize = metadata.get("backend") == "optimize"
-    if (kind == "optimize") != is_optimize:
+    if kind is not None and (kind == "optimize") != is_optimize:
         want = "an optimize run" if kind == "optimize" else "a simulate or run-hardware run"
         raise RunError(f"{path}: expected {want}, this one's backend is {metadata.get('backend')}")
     needed = ["config.toml"] + (["workspace.parquet"] if is_optimize else ["samples.parquet"])
