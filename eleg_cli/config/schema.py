@@ -7,7 +7,7 @@ parameter sets in `configs/` hold the numbers (with their sources), the code hol
 import math
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validator, model_validator
 
 Positive = Annotated[float, Field(gt=0)]
 NonNegative = Annotated[float, Field(ge=0)]
@@ -19,10 +19,13 @@ class Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
-def _ordered(pair: Pair, what: str) -> Pair:
+def _ordered(pair: Pair) -> Pair:
     if not pair[0] < pair[1]:
-        raise ValueError(f"{what} must be [low, high] with low < high, got {list(pair)}")
+        raise ValueError("expected [low, high] with low < high")
     return pair
+
+
+Interval = Annotated[Pair, AfterValidator(_ordered)]  # [low, high], low < high
 
 
 class Simulation(Strict):
@@ -57,14 +60,9 @@ class Link(Strict):
 
 
 class JointLimits(Strict):
-    ankle: Pair
-    knee: Pair
-    hip: Pair
-
-    @field_validator("ankle", "knee", "hip")
-    @classmethod
-    def _order(cls, v: Pair) -> Pair:
-        return _ordered(v, "a joint limit")
+    ankle: Interval
+    knee: Interval
+    hip: Interval
 
 
 class Leg(Strict):
@@ -123,15 +121,10 @@ class Esb(Strict):
     description: str = ""
     topology_m_per_rad: Vec3  # signed pulley radii [ankle, knee, hip]
     stiffness_N_per_m: Positive
-    pretension_range_m: Pair
+    pretension_range_m: Interval
     # what `eleg optimize` found (m, at q = 0); informational: a simulation starts from the
     # pretension that carries gravity at its first pose and the controller adapts it
     design_pretension_m: float | None = None
-
-    @field_validator("pretension_range_m")
-    @classmethod
-    def _order(cls, v: Pair) -> Pair:
-        return _ordered(v, "pretension_range_m")
 
     @field_validator("topology_m_per_rad")
     @classmethod
@@ -183,14 +176,9 @@ class Control(Strict):
 
 
 class OptimizeBounds(Strict):
-    radius_m: Pair
-    stiffness_N_per_m: Pair
-    pretension_m: Pair
-
-    @field_validator("radius_m", "stiffness_N_per_m", "pretension_m")
-    @classmethod
-    def _order(cls, v: Pair) -> Pair:
-        return _ordered(v, "a bound")
+    radius_m: Interval
+    stiffness_N_per_m: Interval
+    pretension_m: Interval
 
 
 class Optimize(Strict):
