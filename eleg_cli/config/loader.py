@@ -17,11 +17,8 @@ PACKAGE_CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
 def config_dirs() -> list[Path]:
     """Where named configs are looked up: ./configs first, then the configs shipped with eleg."""
     dirs = [Path.cwd() / "configs", PACKAGE_CONFIG_DIR]
-    return [
-        d
-        for i, d in enumerate(dirs)
-        if d.is_dir() and d.resolve() not in map(Path.resolve, dirs[:i])
-    ]
+    unique = {d.resolve(): d for d in reversed(dirs) if d.is_dir()}  # the first one wins
+    return list(reversed(unique.values()))
 
 
 def find_config(name_or_path: str) -> Path:

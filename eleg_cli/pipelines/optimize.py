@@ -56,7 +56,7 @@ def problems(config: Config, ws: Workspace, tendons: list[TendonSpec]):
     """(full problem, the config's own design with only its pretensions free)."""
     o = config.optimize
     bounds = Bounds(o.bounds.radius_m, o.bounds.stiffness_N_per_m, o.bounds.pretension_m)
-    args = (ws.q_rad, ws.gravity_Nm, tendons, bounds, o.joint_weights, o.area_element)
+    common = dict(bounds=bounds, weights=o.joint_weights, area_element=o.area_element)
     fixed = {}
     for t in tendons:
         esb = config.esb[t.name]
@@ -64,8 +64,9 @@ def problems(config: Config, ws: Workspace, tendons: list[TendonSpec]):
         for j in t.free_joints:
             fixed[f"{t.name}.radius_{j}_m"] = abs(esb.topology_m_per_rad[j])
     published_tendons = [TendonSpec(n, config.esb[n].topology_m_per_rad) for n in esb_names(config)]
-    published = DesignProblem(ws.q_rad, ws.gravity_Nm, published_tendons, *args[3:], fixed=fixed)
-    return DesignProblem(*args), published
+    full = DesignProblem(ws.q_rad, ws.gravity_Nm, tendons, **common)
+    published = DesignProblem(ws.q_rad, ws.gravity_Nm, published_tendons, **common, fixed=fixed)
+    return full, published
 
 
 def run_optimize(config: Config, out_root: Path, command: list[str]) -> OptimizeOutcome:

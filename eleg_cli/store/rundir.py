@@ -61,7 +61,7 @@ class RunDir:
     def create(cls, root: Path, name: str, backend: str, command: list[str]) -> "RunDir":
         """A new run directory with status `running`; never reuses an existing one."""
         started = utc_now()
-        stamp = started.strftime("%Y%m%dT%H%M%S.%fZ")[:-4] + "Z"
+        stamp = f"{started:%Y%m%dT%H%M%S}.{started.microsecond // 1000:03d}Z"
         root.mkdir(parents=True, exist_ok=True)
         for attempt in range(1000):
             suffix = f"-{attempt}" if attempt else ""
