@@ -25,6 +25,13 @@ SCHEME_RK4 = 1
 
 
 @njit(cache=True)
+def split_state(pos, vel):
+    """Views (q, q̇, θ_m, θ̇_m, p, ṗ) of the generalized positions and velocities."""
+    m, s = N_Q, N_Q + N_JOINTS
+    return pos[:m], vel[:m], pos[m:s], vel[m:s], pos[s:], vel[s:]
+
+
+@njit(cache=True)
 def plant_terms(pos, vel, i_pb, i_esb, lp, ap):
     """Mass matrix M, force f and damping Jacobian D = −∂f/∂v (damping-like part) of the plant."""
     n_esb = ap.topology.shape[0]

@@ -9,7 +9,8 @@ from eleg_cli.model.actuators import (
     esb_joint_torques,
     pb_torques,
 )
-from eleg_cli.model.leg import JOINT_NAMES, N_JOINTS, N_Q, contact_forces, contact_points
+from eleg_cli.model.leg import JOINT_NAMES, N_JOINTS, contact_forces, contact_points
+from eleg_cli.model.plant import split_state
 
 TIME_COLUMN = "t_s"
 
@@ -94,12 +95,7 @@ def write_row(
     """Fill one samples row from the plant state, the tendon elongations and forces at this
     state (m, N), and the controller's outputs at this tick."""
     n_esb = ap.topology.shape[0]
-    q = pos[:N_Q]
-    qd = vel[:N_Q]
-    theta_m = pos[N_Q : N_Q + N_JOINTS]
-    thetad_m = vel[N_Q : N_Q + N_JOINTS]
-    p = pos[N_Q + N_JOINTS :]
-    pd = vel[N_Q + N_JOINTS :]
+    q, qd, theta_m, thetad_m, p, pd = split_state(pos, vel)
     tau_pb = pb_torques(theta_m, thetad_m, q[3:], qd[3:], ap)
     tau_esb = esb_joint_torques(F, ap.topology)
     cpos, cvel, _ = contact_points(q, qd, lp)

@@ -19,7 +19,7 @@ from eleg_cli.model.actuators import tendon_elongations, tendon_forces
 from eleg_cli.model.electrical import drive_output
 from eleg_cli.model.equilibrium import rest_state
 from eleg_cli.model.leg import JOINT_NAMES, N_JOINTS, N_Q
-from eleg_cli.model.plant import SCHEME_RK4, SCHEME_SEMI_IMPLICIT, advance
+from eleg_cli.model.plant import SCHEME_RK4, SCHEME_SEMI_IMPLICIT, advance, split_state
 from eleg_cli.sim.build import actuator_params, control_params, esb_names, leg_params
 from eleg_cli.sim.signals import column_names, signal_groups, write_row
 
@@ -60,12 +60,7 @@ def run_ticks(k0, k1, t, hip, q_ref, qd_ref, pos, vel, cs, scheme, substeps, lp,
     esb_bemf = ap.esb_torque_constant * ap.esb_ratio
     for k in range(k0, k1):
         code, index = fault_of(pos, vel, lp, ap)
-        q = pos[:N_Q]
-        qd = vel[:N_Q]
-        theta_m = pos[N_Q : N_Q + N_JOINTS]
-        thetad_m = vel[N_Q : N_Q + N_JOINTS]
-        p = pos[N_Q + N_JOINTS :]
-        pd = vel[N_Q + N_JOINTS :]
+        q, qd, theta_m, thetad_m, p, pd = split_state(pos, vel)
         elong, elong_rate = tendon_elongations(p, pd, q[3:], qd[3:], ap.topology)
         force = tendon_forces(elong, elong_rate, ap.tendon_stiffness, ap.tendon_damping)
         i_pb_cmd, i_esb_cmd, tau_ref, _ = control_tick(
