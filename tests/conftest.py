@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from eleg_cli.config.loader import load_config, load_profile, resolve_profile_path
-from eleg_cli.sim.build import actuator_params, control_params, leg_params
+from eleg_cli.control.params import control_params
+from eleg_cli.model.params import actuator_params, leg_params
 from eleg_cli.sim.simulator import Simulation
 
 DATA = Path(__file__).parent / "data"
@@ -32,14 +33,14 @@ def params(request):
     """(config, LegParams, ActuatorParams, ControlParams) of each shipped configuration."""
     config, _ = load_config(request.param)
     ap = actuator_params(config)
-    return config, leg_params(config), ap, control_params(config, ap)
+    return config, leg_params(config), ap, control_params(config)
 
 
 @pytest.fixture(scope="session")
 def mono_params():
     config, _ = load_config("mono")
     ap = actuator_params(config)
-    return config, leg_params(config), ap, control_params(config, ap)
+    return config, leg_params(config), ap, control_params(config)
 
 
 @pytest.fixture

@@ -4,6 +4,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from eleg_cli import names
 from eleg_cli.analysis.energy import (
     MotorConstants,
     energy_balance,
@@ -14,7 +15,7 @@ from eleg_cli.analysis.energy import (
 from eleg_cli.analysis.power_flows import power_flow_table, tendon_power_flows
 from eleg_cli.analysis.torques import torque_table
 
-JOINTS = ("ankle", "knee", "hip")
+JOINTS = names.JOINTS
 
 
 def synthetic(duration_s=20.0, ts=1e-3, power_W=(10.0, 4.0, 1.0)):
@@ -29,8 +30,8 @@ def synthetic(duration_s=20.0, ts=1e-3, power_W=(10.0, 4.0, 1.0)):
         df[f"q_ref_{j}_rad"] = 0.1 * np.sin(t)
         df[f"q_{j}_rad"] = 0.1 * np.sin(t) - 0.001
         df[f"qd_{j}_radps"] = 0.1 * np.cos(t)
-        for part in ("pb", "esb", "net"):
-            df[f"tau_{part}_{j}_Nm"] = 0.0
+        for column in (names.tau_pb, names.tau_esb_total, names.tau_net):
+            df[column(j)] = 0.0
     return df
 
 
@@ -80,9 +81,9 @@ def test_a_tendon_that_only_transfers_power_does_no_net_work():
     df["qd_ankle_radps"] = np.cos(t)
     df["qd_knee_radps"] = np.cos(t)
     force = 100.0 + 10 * np.sin(t)
-    df["tau_esb_ankle_on_ankle_Nm"] = 0.05 * force
-    df["tau_esb_ankle_on_knee_Nm"] = -0.05 * force
-    df["tau_esb_ankle_on_hip_Nm"] = 0.0
+    df[names.tau_esb_on("ankle", "ankle")] = 0.05 * force
+    df[names.tau_esb_on("ankle", "knee")] = -0.05 * force
+    df[names.tau_esb_on("ankle", "hip")] = 0.0
     df["elong_ankle_m"] = 0.01
     tendons = {"ankle": ((-0.05, 0.05, 0.0), 20000.0)}
     table = power_flow_table(df, tendons).iloc[0]

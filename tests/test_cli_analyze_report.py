@@ -109,16 +109,34 @@ def test_report_of_an_optimize_run_draws_its_landscapes(tmp_path):
     assert (tmp_path / "report" / "figures" / f"landscapes_{run_dir.name}.png").is_file()
 
 
-def test_bad_runs_are_refused_with_a_reason(short_runs, tmp_path):
-    res = invoke("analyze", tmp_path)
-    assert res.exit_code == 2 and "not a run directory" in res.output
+def test_an_incomplete_run_is_analysed_and_says_so(short_runs, tmp_path):
     failed = tmp_path / "failed"
     shutil.copytree(short_runs["sea"], failed)
     meta = json.loads((failed / "metadata.json").read_text())
     meta.update(status="failed", failure_reason="t = 1.000 s: knee angle left its limits")
     (failed / "metadata.json").write_text(json.dumps(meta))
     res = invoke("analyze", failed)
-    assert res.exit_code == 2 and "failed" in res.output and "knee angle" in res.output
+    assert res.exit_code == 0, res.output
+    assert "is failed" in res.output and "knee angle" in res.output and "only what it" in res.output
+    res = invoke("analyze", failed, "--json")
+    assert "knee angle" in json.loads(res.output)["runs"]["sea"]["incomplete"]
+    res = invoke("analyze", short_runs["sea"], "--json")
+    assert json.loads(res.output)["runs"]["sea"]["incomplete"] is None
+
+
+@pytest.mark.parametrize("version, words", [(99, "newer eleg"), ("one", "expected an integer")])
+def test_a_run_of_an_unknown_format_is_refused(short_runs, tmp_path, version, words):
+    run = tmp_path / "run"
+    shutil.copytree(short_runs["sea"], run)
+    meta = json.loads((run / "metadata.json").read_text())
+    (run / "metadata.json").write_text(json.dumps({**meta, "format_version": version}))
+    res = invoke("analyze", run)
+    assert res.exit_code == 2 and words in res.output and "metadata.json" in res.output
+
+
+def test_bad_runs_are_refused_with_a_reason(short_runs, tmp_path):
+    res = invoke("analyze", tmp_path)
+    assert res.exit_code == 2 and "not a run directory" in res.output
     stand = Path(__file__).parent / "data" / "stand.toml"
     other = invoke(
         "simulate", "--config", "sea", "--profile", stand, "--out", tmp_path / "o", "--json"

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 from conftest import simulate
 
+from eleg_cli import names
 from eleg_cli.control.pretension import update_pretension
 
 
@@ -48,12 +49,12 @@ def test_gradient_law_drives_the_mean_pb_torque_towards_zero(name):
     adapting = simulate(name, 25.0, ["control.pretension.gain=1e-6"])[2]
     late = fixed["t_s"] > 20.0  # holding the deep squat
     for joint in ("ankle", "knee"):
-        col = f"tau_pb_{joint}_Nm"
+        col = names.tau_pb(joint)
         assert abs(adapting.loc[late, col].mean()) < 0.5 * abs(fixed.loc[late, col].mean()) + 0.2
 
 
 def test_sea_tracks_the_torque_reference():
     _, _, df = simulate("sea", 10.0)
-    for j in ("ankle", "knee", "hip"):
-        err = df[f"tau_ref_{j}_Nm"] - df[f"tau_pb_{j}_Nm"]
+    for j in names.JOINTS:
+        err = df[names.tau_ref(j)] - df[names.tau_pb(j)]
         assert np.sqrt(np.mean(err**2)) < 0.5

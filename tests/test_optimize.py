@@ -10,10 +10,10 @@ from click.testing import CliRunner
 
 from eleg_cli.cli.main import cli
 from eleg_cli.config.loader import load_config
+from eleg_cli.model.params import leg_params
 from eleg_cli.optimize.design import Bounds, Design, DesignProblem, TendonSpec
 from eleg_cli.optimize.workspace import build_workspace
 from eleg_cli.pipelines.optimize import problems, tendon_specs
-from eleg_cli.sim.build import leg_params
 
 BOUNDS = Bounds((0.01, 0.10), (2000.0, 75000.0), (0.0, 0.20))
 

@@ -4,9 +4,10 @@ import numpy as np
 import pytest
 from conftest import DATA, simulate
 
-from eleg_cli.model.leg import JOINT_NAMES, gravity_force
+from eleg_cli import names
+from eleg_cli.model.leg import gravity_force
 
-JOINT = list(JOINT_NAMES)
+JOINT = list(names.JOINTS)
 
 
 @pytest.fixture(scope="module")
@@ -25,7 +26,7 @@ def test_initial_state_is_at_rest(standing_sea):
 
 def test_joint_torques_equal_minus_gravity_within_the_pd_error(standing_sea):
     sim, _, df = standing_sea
-    lp = sim.lp
+    lp = sim.backend.lp
     kp, kd = 500.0, 60.0
     for _, row in df.iloc[::250].iterrows():
         q = row[["base_x_m", "base_y_m", "base_pitch_rad"] + [f"q_{j}_rad" for j in JOINT]]
@@ -40,7 +41,7 @@ def test_joint_torques_equal_minus_gravity_within_the_pd_error(standing_sea):
 
 def test_static_cop_formula_agrees_with_contact_forces(standing_sea):
     sim, _, df = standing_sea
-    lp = sim.lp
+    lp = sim.backend.lp
     row = df.iloc[-1]
     q = row[["base_x_m", "base_y_m", "base_pitch_rad"] + [f"q_{j}_rad" for j in JOINT]]
     q = q.to_numpy(dtype=float)
@@ -58,7 +59,7 @@ def test_static_cop_formula_agrees_with_contact_forces(standing_sea):
 def test_tendons_carry_gravity_at_rest(name):
     _, result, df = simulate(name, profile=DATA / "stand.toml")
     assert result.completed
-    knee_esb = df["tau_esb_knee_Nm"].iloc[-1]
+    knee_esb = df[names.tau_esb_total("knee")].iloc[-1]
     knee_net = df["tau_net_knee_Nm"].iloc[-1]
     assert knee_esb == pytest.approx(knee_net, rel=0.02)
     assert abs(df["tau_pb_knee_Nm"]).max() < 1.0

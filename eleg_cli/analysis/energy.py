@@ -6,21 +6,22 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-JOINTS = ("ankle", "knee", "hip")
-PEAK_WINDOW_S = 1.0
-PEAK_FROM_S = 1.0
-AVERAGE_WINDOW_S = 5.0
+from eleg_cli import names
+from eleg_cli.analysis.accumulate import AVERAGE_WINDOW_S, RunAccumulator
+
+
+def motors_present(df: pd.DataFrame) -> list[tuple[str, str]]:
+    """(branch, slot) of every motor whose power column the table has."""
+    return [m for m in names.motors(names.ESB_SLOTS) if names.power(*m) in df.columns]
 
 
 def motor_power_columns(df: pd.DataFrame) -> dict[str, str]:
     """{'ankle_pb': 'power_pb_ankle_W', ..., 'knee_esb': 'power_esb_knee_W'} for motors present."""
-    motors = {f"{j}_pb": f"power_pb_{j}_W" for j in JOINTS}
-    motors |= {f"{e}_esb": f"power_esb_{e}_W" for e in ("ankle", "knee")}
-    return {m: c for m, c in motors.items() if c in df.columns}
+    return {names.motor_key(*m): names.power(*m) for m in motors_present(df)}
 
 
 def sample_period_s(df: pd.DataFrame) -> float:
-    t = df["t_s"].to_numpy()
+    t = df[names.TIME].to_numpy()
     return float(np.median(np.diff(t))) if t.size > 1 else float("nan")
 
 
@@ -30,50 +31,16 @@ def positive_power_W(df: pd.DataFrame) -> np.ndarray:
     return np.clip(df[cols].to_numpy(), 0.0, None).sum(axis=1)
 
 
-def peak_moving_average(
-    t: np.ndarray,
-    power: np.ndarray,
-    period_s: float,
-    window_s: float = PEAK_WINDOW_S,
-    from_s: float = PEAK_FROM_S,
-):
-    """Largest trailing moving average over samples with t ≥ from_s (None if too short)."""
-    p = power[t >= from_s - 1e-9]
-    n = int(round(window_s / period_s))
-    if n < 1 or p.size < n:
-        return None
-    c = np.concatenate([[0.0], np.cumsum(p)])
-    return float(np.max((c[n:] - c[:-n]) / n))
-
-
-def window_mean(t: np.ndarray, x: np.ndarray, window_s: tuple[float, float], period_s: float):
-    """Mean of x over t in [start, end) if the samples cover the whole window, else None."""
-    lo, hi = window_s
-    if t.size == 0 or t[0] > lo + 1e-9 or t[-1] + period_s < hi - 1e-9:
-        return None
-    return float(np.mean(x[(t >= lo - 1e-9) & (t < hi - 1e-9)]))
+def accumulate(df: pd.DataFrame, squat_window_s: tuple[float, float]) -> RunAccumulator:
+    """A whole samples table fed to the run accumulator at once."""
+    acc = RunAccumulator(motors_present(df), sample_period_s(df), squat_window_s)
+    acc.feed(df)
+    return acc
 
 
 def energy_row(df: pd.DataFrame, squat_window_s: tuple[float, float]) -> dict[str, float | None]:
     """Consumed energy (total, per branch, per motor), net energy and power figures of one run."""
-    ts = sample_period_s(df)
-    t = df["t_s"].to_numpy()
-    motors = motor_power_columns(df)
-    per_motor = {m: float(ts * np.clip(df[c].to_numpy(), 0, None).sum()) for m, c in motors.items()}
-    positive = positive_power_W(df)
-    row: dict[str, float | None] = {"energy_consumed_J": float(ts * positive.sum())}
-    for branch in ("pb", "esb"):
-        row[f"energy_consumed_{branch}_J"] = float(
-            sum(v for m, v in per_motor.items() if m.endswith(f"_{branch}"))
-        )
-    row["energy_net_J"] = float(ts * df[list(motors.values())].to_numpy().sum())
-    for m, v in per_motor.items():
-        row[f"energy_consumed_{m}_J"] = v
-    row["peak_power_instantaneous_W"] = float(positive.max()) if positive.size else None
-    row["peak_power_1s_W"] = peak_moving_average(t, positive, ts)
-    row["peak_power_5s_W"] = peak_moving_average(t, positive, ts, AVERAGE_WINDOW_S, from_s=t[0])
-    row["mean_power_squat_W"] = window_mean(t, positive, squat_window_s, ts)
-    return row
+    return accumulate(df, squat_window_s).energy_row()
 
 
 def reductions(rows: dict[str, dict], baseline: str) -> dict[str, dict[str, float | None]]:
@@ -95,7 +62,7 @@ def five_second_averages(df: pd.DataFrame, window_s: float = AVERAGE_WINDOW_S) -
     These are the paper's thick dashed lines: columns `t_start_s`, `t_end_s`, then
     `power_pb_knee_W`…, `power_pb_W`, `power_esb_W`, `power_positive_W` (all means of max(P, 0)).
     """
-    t = df["t_s"].to_numpy()
+    t = df[names.TIME].to_numpy()
     motors = motor_power_columns(df)
     pos = {c: np.clip(df[c].to_numpy(), 0, None) for c in motors.values()}
     index = np.floor((t - t[0]) / window_s + 1e-9).astype(int)
@@ -123,6 +90,24 @@ class MotorConstants:
     rate_column: str  # the samples column of that rate
 
 
+def motor_constants(ap, esb_slots: tuple[str, ...]) -> dict[str, MotorConstants]:
+    """Per motor key, what the energy balance needs, from a run's `ActuatorParams`."""
+    out = {}
+    for branch, slot in names.motors(esb_slots):
+        if branch == "pb":
+            c = MotorConstants(
+                ap.pb_resistance, ap.pb_torque_constant * ap.pb_gear_ratio, names.motor_rate(slot)
+            )
+        else:
+            c = MotorConstants(
+                ap.esb_resistance,
+                ap.esb_torque_constant * ap.esb_ratio,
+                names.pretension_rate(slot),
+            )
+        out[names.motor_key(branch, slot)] = c
+    return out
+
+
 def energy_balance(df: pd.DataFrame, motors: dict[str, MotorConstants]) -> pd.DataFrame:
     """Per motor: electrical energy in = copper losses + mechanical work at the rotor (J).
 
@@ -132,9 +117,9 @@ def energy_balance(df: pd.DataFrame, motors: dict[str, MotorConstants]) -> pd.Da
     ts = sample_period_s(df)
     rows = []
     for name, m in motors.items():
-        branch, joint = name.split("_")[1], name.split("_")[0]
-        i = df[f"i_{branch}_{joint}_A"].to_numpy()
-        v = df[f"v_{branch}_{joint}_V"].to_numpy()
+        slot, branch = name.split("_")
+        i = df[names.current(branch, slot)].to_numpy()
+        v = df[names.voltage(branch, slot)].to_numpy()
         electrical = ts * float(np.sum(v * i))
         copper = ts * float(np.sum(m.resistance_ohm * i**2))
         mechanical = ts * float(np.sum(m.bemf_per_rate * df[m.rate_column].to_numpy() * i))

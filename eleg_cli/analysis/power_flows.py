@@ -8,20 +8,18 @@ absorbs at one joint and delivers at the other, min(|P_absorbed|, P_delivered) i
 import numpy as np
 import pandas as pd
 
+from eleg_cli import names
 from eleg_cli.analysis.energy import sample_period_s
-
-JOINTS = ("ankle", "knee", "hip")
 
 
 def spanned_joints(topology_m_per_rad) -> list[str]:
-    return [j for j, r in zip(JOINTS, topology_m_per_rad, strict=True) if r != 0.0]
+    return [j for j, r in zip(names.JOINTS, topology_m_per_rad, strict=True) if r != 0.0]
 
 
 def joint_powers(df: pd.DataFrame, tendon: str, joints: list[str]) -> dict[str, np.ndarray]:
     """P_j = τ_esb,j q̇_j (W): the power the tendon delivers to each joint it spans."""
     return {
-        j: df[f"tau_esb_{tendon}_on_{j}_Nm"].to_numpy() * df[f"qd_{j}_radps"].to_numpy()
-        for j in joints
+        j: df[names.tau_esb_on(tendon, j)].to_numpy() * df[names.qd(j)].to_numpy() for j in joints
     }
 
 
@@ -29,7 +27,7 @@ def tendon_power_flows(df: pd.DataFrame, tendons: dict[str, tuple]) -> pd.DataFr
     """Time series per tendon: power and cumulative work per spanned joint, net work, stored
     elastic energy ½ k Δ⁺². `tendons` maps ESB name → (topology, stiffness N/m)."""
     ts = sample_period_s(df)
-    out = {"t_s": df["t_s"].to_numpy()}
+    out = {names.TIME: df[names.TIME].to_numpy()}
     for e, (topology, stiffness) in tendons.items():
         net = np.zeros(len(df))
         for j, p in joint_powers(df, e, spanned_joints(topology)).items():
@@ -37,7 +35,7 @@ def tendon_power_flows(df: pd.DataFrame, tendons: dict[str, tuple]) -> pd.DataFr
             out[f"work_{e}_on_{j}_J"] = ts * np.cumsum(p)
             net += p
         out[f"work_{e}_net_J"] = ts * np.cumsum(net)
-        elong = np.clip(df[f"elong_{e}_m"].to_numpy(), 0, None)
+        elong = np.clip(df[names.elongation(e)].to_numpy(), 0, None)
         out[f"stored_{e}_J"] = 0.5 * stiffness * elong**2
     return pd.DataFrame(out)
 
@@ -55,7 +53,7 @@ def power_flow_table(df: pd.DataFrame, tendons: dict[str, tuple]) -> pd.DataFram
             row[f"work_on_{j}_positive_J"] = ts * float(np.clip(p, 0, None).sum())
             row[f"work_on_{j}_negative_J"] = ts * float(np.clip(p, None, 0).sum())
         row["net_work_J"] = ts * float(sum(p.sum() for p in power.values()))
-        elong = np.clip(df[f"elong_{e}_m"].to_numpy(), 0, None)
+        elong = np.clip(df[names.elongation(e)].to_numpy(), 0, None)
         row["stored_change_J"] = 0.5 * stiffness * float(elong[-1] ** 2 - elong[0] ** 2)
         if len(joints) == 2:
             a, b = (power[j] for j in joints)

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import click
 
+from eleg_cli import names
 from eleg_cli.cli.errors import CliError
 from eleg_cli.errors import ElegError
 from eleg_cli.pipelines.analyze import RunAnalysis, analyze_runs
@@ -65,6 +66,7 @@ def as_dict(results: list[RunAnalysis], baseline: str) -> dict:
         "runs": {
             r.label: {
                 "run_dir": str(r.run.path),
+                "incomplete": r.run.incomplete,
                 "energy": r.energy,
                 "reduction": r.reduction,
                 "torques": r.torques.to_dict(orient="records"),
@@ -90,7 +92,12 @@ def _cell(value, reduction=None) -> str:
 def format_tables(results: list[RunAnalysis], baseline: str) -> str:
     width = max(18, *(len(r.label) + 2 for r in results))
     head = f"{'':<32}" + "".join(f"{r.label:>{width}}" for r in results)
-    lines = [f"energy summary (reductions against {baseline})", head]
+    lines = [
+        f"note: {r.run.incomplete}; these figures cover only what it recorded"
+        for r in results
+        if r.run.incomplete
+    ]
+    lines += [f"energy summary (reductions against {baseline})", head]
     for key, label in ENERGY_ROWS:
         cells = []
         for r in results:
@@ -98,7 +105,7 @@ def format_tables(results: list[RunAnalysis], baseline: str) -> str:
             cells.append(_cell(r.energy.get(key), red))
         lines.append(f"{label:<32}" + "".join(f"{c:>{width}}" for c in cells))
     lines += ["", "torques: mean / peak [N m], tracking error RMS [mrad]", head]
-    for i, joint in enumerate(("ankle", "knee", "hip")):
+    for i, joint in enumerate(names.JOINTS):
         for part, name in (("pb", "SEA"), ("esb", "ESB"), ("net", "net")):
             cells = [
                 f"{r.torques.iloc[i][f'{part}_mean_Nm']:+.1f} / "

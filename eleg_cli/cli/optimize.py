@@ -5,6 +5,7 @@ import sys
 
 import click
 
+from eleg_cli import names
 from eleg_cli.cli.errors import CliError
 from eleg_cli.cli.options import config_options, output_options
 from eleg_cli.config.loader import load_config
@@ -15,7 +16,7 @@ from eleg_cli.pipelines.optimize import OptimizeOutcome, run_optimize
 @click.command()
 @config_options("optimize.grid_step_rad=0.025")
 @output_options("Print summary.json as one JSON object.")
-def optimize(config_name, overrides, out_root, as_json):
+def optimize(config_name, config_dirs, overrides, out_root, as_json):
     """Choose tendon stiffness, pretension (and the bi tendon's knee radius) so that the static
     ESB torques cancel gravity over the workspace; writes esb.toml for `eleg simulate --esb`.
 
@@ -28,7 +29,7 @@ def optimize(config_name, overrides, out_root, as_json):
       eleg simulate --config bi --esb runs/<optimize run>/esb.toml
     """
     try:
-        config, _ = load_config(config_name, overrides)
+        config, _ = load_config(config_name, overrides, search=config_dirs)
         outcome = run_optimize(config, out_root, sys.argv)
     except ElegError as e:
         raise CliError(e) from None
@@ -47,7 +48,7 @@ def format_table(outcome: OptimizeOutcome) -> str:
         "",
         f"{'tendon':<7} {'parameter':<22} {'optimised':>12} {'published':>12}",
     ]
-    joints = ("ankle", "knee", "hip")
+    joints = names.JOINTS
     for t in outcome.tendons:
         free = set(t.free_joints)
         for j, r in enumerate(opt[t.name]["topology_m_per_rad"]):

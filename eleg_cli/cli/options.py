@@ -6,9 +6,17 @@ import click
 
 
 def config_options(example_set: str):
-    """--config and --set, as every command that builds a leg from a config takes them."""
+    """--config, --config-dir and --set, as every command that builds a leg takes them."""
 
     def decorate(f):
+        f = click.option(
+            "--config-dir",
+            "config_dirs",
+            multiple=True,
+            type=click.Path(file_okay=False, exists=True, path_type=Path),
+            help="A directory of your own named configs, searched before ./configs and the "
+            "shipped ones (repeatable; also $ELEG_CONFIG_PATH).",
+        )(f)
         f = click.option(
             "--set",
             "overrides",
@@ -22,7 +30,7 @@ def config_options(example_set: str):
             "config_name",
             default="mono",
             show_default=True,
-            help="A config name in configs/ (sea, mono, bi) or a path to a TOML file.",
+            help="A config name (sea, mono, bi, or one in a --config-dir) or a TOML path.",
         )(f)
 
     return decorate

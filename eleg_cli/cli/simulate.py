@@ -7,8 +7,10 @@ from pathlib import Path
 import click
 from tqdm import tqdm
 
+from eleg_cli import names
 from eleg_cli.cli.errors import CliError
 from eleg_cli.cli.options import config_options, output_options
+from eleg_cli.cli.signals import Interrupted, interrupted, signal_stop
 from eleg_cli.config.loader import load_config, load_profile, resolve_profile_path
 from eleg_cli.errors import ElegError
 from eleg_cli.pipelines.simulate import run_simulation
@@ -36,8 +38,11 @@ from eleg_cli.pipelines.simulate import run_simulation
     help="Simulate only the first DURATION seconds of the profile.",
 )
 @output_options("Print one JSON object instead of text.")
-def simulate(config_name, overrides, profile, esb_file, duration, out_root, as_json):
+def simulate(config_name, config_dirs, overrides, profile, esb_file, duration, out_root, as_json):
     """Simulate a configuration and write a run directory (MCAP log, Parquet samples, summary).
+
+    Ctrl-C or SIGTERM stop the run between 2 s chunks: it ends `aborted` with every sample
+    before the signal kept, and the command exits 130 (SIGINT) or 143 (SIGTERM).
 
     \b
     Examples:
@@ -49,6 +54,7 @@ def simulate(config_name, overrides, profile, esb_file, duration, out_root, as_j
 
     def on_start(run, n_ticks):
         nonlocal bar
+        stop.arm()
         bar = tqdm(
             total=n_ticks,
             unit="tick",
@@ -62,28 +68,31 @@ def simulate(config_name, overrides, profile, esb_file, duration, out_root, as_j
     def on_progress(k):
         bar.update(k - bar.n)
 
-    def on_stage(text):
-        bar.set_postfix_str(text)
-
-    try:
-        config, config_path = load_config(config_name, overrides, esb_file)
-        profile_def = load_profile(resolve_profile_path(config, config_path, profile))
-        run, result, summary = run_simulation(
-            config, profile_def, out_root, sys.argv, duration, on_start, on_progress, on_stage
-        )
-    except ElegError as e:
-        raise CliError(e) from None
-    finally:
-        if bar is not None:
-            bar.close()
+    with signal_stop() as stop:
+        try:
+            config, config_path = load_config(config_name, overrides, esb_file, config_dirs)
+            profile_def = load_profile(
+                resolve_profile_path(config, config_path, profile, config_dirs)
+            )
+            outcome = run_simulation(
+                config, profile_def, out_root, sys.argv, duration, stop, on_start, on_progress
+            )
+        except Interrupted as e:
+            raise click.exceptions.Exit(interrupted(e, as_json)) from None
+        except ElegError as e:
+            raise CliError(e) from None
+        finally:
+            if bar is not None:
+                bar.close()
     if as_json:
-        click.echo(
-            json.dumps({"run_dir": str(run.path), "failure_reason": result.failure, **summary})
-        )
+        click.echo(json.dumps({"run_dir": str(outcome.run.path), **outcome.summary}))
     else:
-        click.echo(format_summary(run.path, summary))
-    if not result.completed:
-        raise click.ClickException(f"run {summary['status']}: {result.failure}")
+        click.echo(format_summary(outcome.run.path, outcome.summary))
+    if outcome.status == "aborted":
+        click.echo(f"run aborted: {outcome.failure}", err=True)
+        raise click.exceptions.Exit(stop.exit_code)
+    if outcome.status != "completed":
+        raise click.ClickException(f"run {outcome.status}: {outcome.failure}")
 
 
 def _num(x, fmt=".1f", unit=""):
@@ -93,7 +102,7 @@ def _num(x, fmt=".1f", unit=""):
 def format_summary(run_path: Path, s: dict) -> str:
     """A few lines a person reads at the end of a run."""
     motors = ", ".join(f"{m} {v:.1f}" for m, v in s["energy_consumed_by_motor_J"].items())
-    joints = ("ankle", "knee", "hip")
+    joints = names.JOINTS
     torque = ", ".join(
         f"{j} {m:+.1f}/{p:.1f}"
         for j, m, p in zip(joints, s["sea_torque_mean_Nm"], s["sea_torque_peak_Nm"], strict=True)

@@ -1,7 +1,9 @@
 """TOML → validated config: named files in configs/, `extends`, `--set` overrides, dumps."""
 
+import os
 import tomllib
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -11,28 +13,43 @@ from pydantic import BaseModel, ValidationError
 from eleg_cli.config.schema import Config, Profile
 from eleg_cli.errors import ConfigError
 
-PACKAGE_CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
+CONFIG_PATH_ENV = "ELEG_CONFIG_PATH"
+SOURCE_CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"  # a source checkout
 
 
-def config_dirs() -> list[Path]:
-    """Where named configs are looked up: ./configs first, then the configs shipped with eleg."""
-    dirs = [Path.cwd() / "configs", PACKAGE_CONFIG_DIR]
-    unique = {d.resolve(): d for d in reversed(dirs) if d.is_dir()}  # the first one wins
-    return list(reversed(unique.values()))
+def shipped_config_dir() -> Path:
+    """The configs that come with eleg: package data in an installed wheel (`eleg_cli/configs`),
+    or the repository's `configs/` when running from a checkout (an editable install)."""
+    packaged = Path(str(resources.files("eleg_cli"))) / "configs"
+    return packaged if packaged.is_dir() else SOURCE_CONFIG_DIR
 
 
-def find_config(name_or_path: str) -> Path:
+def config_dirs(extra: Sequence[Path] = ()) -> list[Path]:
+    """Where named configs are looked up, first match wins: `--config-dir` directories, then
+    those of $ELEG_CONFIG_PATH (separated like PATH), ./configs, and the shipped configs."""
+    env = [Path(p) for p in os.environ.get(CONFIG_PATH_ENV, "").split(os.pathsep) if p]
+    dirs = [*map(Path, extra), *env, Path.cwd() / "configs", shipped_config_dir()]
+    seen, out = set(), []
+    for d in dirs:
+        if d.is_dir() and d.resolve() not in seen:
+            seen.add(d.resolve())
+            out.append(d)
+    return out
+
+
+def find_config(name_or_path: str, search: Sequence[Path] = ()) -> Path:
     """A config given as a path, or as a name of a file in a configs directory (`mono`)."""
     path = Path(name_or_path)
     if path.suffix == ".toml" or path.parent != Path("."):
         if not path.is_file():
             raise ConfigError(str(path), "no such config file")
         return path
-    for d in config_dirs():
+    dirs = config_dirs(search)
+    for d in dirs:
         candidate = d / f"{name_or_path}.toml"
         if candidate.is_file():
             return candidate
-    known = sorted({p.stem for d in config_dirs() for p in d.glob("*.toml") if p.stem != "base"})
+    known = sorted({p.stem for d in dirs for p in d.glob("*.toml") if p.stem != "base"})
     raise ConfigError(
         name_or_path,
         f"no config of that name; known: {', '.join(known) or 'none'} (or give a path)",
@@ -125,10 +142,14 @@ def validate(model: type[BaseModel], data: dict, source: str):
 
 
 def load_config(
-    name_or_path: str, overrides: Iterable[str] = (), esb_file: str | None = None
+    name_or_path: str,
+    overrides: Iterable[str] = (),
+    esb_file: str | None = None,
+    search: Sequence[Path] = (),
 ) -> tuple[Config, Path]:
-    """The validated config and its file; an `esb_file` (from `eleg optimize`) replaces [esb]."""
-    path = find_config(name_or_path)
+    """The validated config and its file; an `esb_file` (from `eleg optimize`) replaces [esb].
+    `search`: extra directories for named configs (`--config-dir`)."""
+    path = find_config(name_or_path, search)
     data = read_with_extends(path)
     data.setdefault("name", path.stem)
     if esb_file is not None:
@@ -142,13 +163,15 @@ def load_config(
     return validate(Config, data, source), path
 
 
-def resolve_profile_path(config: Config, config_path: Path, profile: str | None) -> Path:
+def resolve_profile_path(
+    config: Config, config_path: Path, profile: str | None, search: Sequence[Path] = ()
+) -> Path:
     """--profile (a path or a name in configs/profiles), else the config's simulation.profile."""
     if profile is not None:
         p = Path(profile)
         if p.is_file():
             return p
-        for d in config_dirs():
+        for d in config_dirs(search):
             for candidate in (d / "profiles" / f"{profile}.toml", d / "profiles" / profile):
                 if candidate.is_file():
                     return candidate

@@ -1,7 +1,8 @@
 """The 1 kHz eLeg controller: impedance → torque distribution → SEA and ESB motor currents.
 
-One implementation, called per tick by the simulator and (later) by the hardware loop. It sees
-only measurements: joint and base angles, motor and slider positions, tendon forces.
+One implementation, called per tick by every backend's loop. It sees only `Measurements` (what
+the leg's sensors give), the profile's `Setpoint`, its own parameters and its own state; gravity
+compensation uses the controller's model of the leg (`ControlParams.leg`) at the measured pose.
 """
 
 from typing import NamedTuple
@@ -12,9 +13,10 @@ from numba import njit
 from eleg_cli.control.esb import esb_motor_torque
 from eleg_cli.control.impedance import impedance_torque
 from eleg_cli.control.pretension import update_pretension
+from eleg_cli.control.records import ControlOutput
 from eleg_cli.control.sea import sea_motor_torque
 from eleg_cli.model.actuators import esb_joint_torques
-from eleg_cli.model.leg import gravity_force
+from eleg_cli.model.leg import N_Q, LegParams, gravity_force
 
 
 class ControlParams(NamedTuple):
@@ -42,6 +44,7 @@ class ControlParams(NamedTuple):
     esb_gain: float  # k_pp, motor shaft N m per m
     esb_damping_s: float  # d_pp (s)
     esb_filter_a: float
+    leg: LegParams  # the controller's model of the leg, for gravity compensation
 
 
 class ControllerState(NamedTuple):
@@ -52,44 +55,60 @@ class ControllerState(NamedTuple):
     pretension_ref: np.ndarray  # (n_esb) m
     slider_error_prev: np.ndarray  # (n_esb) m
     slider_error_rate_filt: np.ndarray  # (n_esb) m/s
+    pose: np.ndarray  # (6) scratch: the measured pose gravity compensation is evaluated at
 
 
 def initial_controller_state(pretension_m: np.ndarray) -> ControllerState:
     """State at rest: filters at zero, p_ref(0) = p(0)."""
     n = pretension_m.shape[0]
     return ControllerState(
-        np.zeros(3), np.zeros(3), pretension_m.astype(float).copy(), np.zeros(n), np.zeros(n)
+        np.zeros(3),
+        np.zeros(3),
+        pretension_m.astype(float).copy(),
+        np.zeros(n),
+        np.zeros(n),
+        np.zeros(N_Q),
     )
 
 
 @njit(cache=True)
-def control_tick(q, qd_joints, theta_m, thetad_m, p, force_meas, q_ref, qd_ref, cp, lp, cs):
-    """Motor current commands for one tick.
+def measured_pose(meas, q):
+    """Fill q = [x1, y1, θ1, q1, q2, q3] as the sensors know it: the foot's position is unknown
+    and does not matter (G depends on the link angles only); its pitch is measured."""
+    q[0] = 0.0
+    q[1] = 0.0
+    q[2] = meas.foot_pitch_rad
+    q[3:] = meas.q_rad
+    return q
 
-    q: measured [x1, y1, θ1, q1, q2, q3]; theta_m/thetad_m: PB motor angle/rate after the gear
-    (rad, rad/s); p: slider positions (m); force_meas: tendon forces (N).
-    Returns (i_pb_cmd (3) A, i_esb_cmd (n) A, τ_ref (3) N m, measured τ_esb (3) N m).
+
+@njit(cache=True)
+def control_tick(meas, setpoint, cp, cs):
+    """Motor current commands for one tick from `Measurements` and a `Setpoint` (SI).
+
+    Updates the controller state `cs` in place and returns a `ControlOutput`.
     """
-    q_joints = q[3:]
-    G_joints = gravity_force(q, lp)[3:]
+    q_joints = meas.q_rad
+    qd_joints = meas.qd_radps
+    G_joints = gravity_force(measured_pose(meas, cs.pose), cp.leg)[3:]
     tau_ref = impedance_torque(
         q_joints,
         qd_joints,
-        q_ref,
-        qd_ref,
+        setpoint.q_rad,
+        setpoint.qd_radps,
         G_joints,
         cp.kp,
         cp.kd,
         cs.velocity_error_filt,
         cp.impedance_filter_a,
     )
-    tau_esb = esb_joint_torques(force_meas, cp.topology)
+    tau_esb = esb_joint_torques(meas.tendon_force_N, cp.topology)
     # torque distribution: the slow ESBs give what they give, the SEAs close the loop
     tau_pb_ref = tau_ref - tau_esb
     tau_m1 = sea_motor_torque(
         tau_pb_ref,
-        theta_m - q_joints,
-        thetad_m - qd_joints,
+        meas.motor_rad - q_joints,
+        meas.motor_radps - qd_joints,
         cp.pb_stiffness,
         cp.pb_gear_ratio,
         cp.sea_gain,
@@ -113,8 +132,8 @@ def control_tick(q, qd_joints, theta_m, thetad_m, p, force_meas, q_ref, qd_ref, 
     )
     tau_m2 = esb_motor_torque(
         cs.pretension_ref,
-        p,
-        force_meas,
+        meas.slider_m,
+        meas.tendon_force_N,
         cp.esb_ratio,
         cp.esb_gain,
         cp.esb_damping_s,
@@ -124,4 +143,4 @@ def control_tick(q, qd_joints, theta_m, thetad_m, p, force_meas, q_ref, qd_ref, 
         cp.period_s,
     )
     i_esb = tau_m2 / cp.esb_torque_constant
-    return i_pb, i_esb, tau_ref, tau_esb
+    return ControlOutput(i_pb, i_esb, tau_ref, tau_esb)

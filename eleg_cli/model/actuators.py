@@ -45,6 +45,15 @@ def tendon_elongations(p, pd, q_joints, qd_joints, topology):
 
 
 @njit(cache=True)
+def tendon_elongation(p, t, q_joints):
+    """Δ = p + t·q of one tendon (m), summed as `tendon_elongations` sums it."""
+    s = 0.0
+    for j in range(q_joints.shape[0]):
+        s += t[j] * q_joints[j]
+    return p + s
+
+
+@njit(cache=True)
 def tendon_forces(elong, elong_rate, stiffness, damping):
     """Unidirectional tendon force (N): k Δ + d Δ̇ while taut, clipped at zero; 0 while slack."""
     n = elong.shape[0]

@@ -13,8 +13,6 @@ from eleg_cli.model.smallmath import mat_t_vec, mat_vec, weighted_gram
 
 N_Q = 6
 N_JOINTS = 3
-JOINT_NAMES = ("ankle", "knee", "hip")
-CONTACT_NAMES = ("heel", "toe")
 
 
 class LegParams(NamedTuple):

@@ -89,13 +89,13 @@ def plant_terms(pos, vel, i_pb, i_esb, lp, ap):
             )
             D[s, s] += slider_damping
             if F[e] > 0.0:
-                # d_p w wᵀ with w = ∂Δ/∂(q, p)
-                w = np.zeros(n)
-                w[3:6] = ap.topology[e]
-                w[s] = 1.0
-                for a in range(n):
-                    for b in range(n):
-                        D[a, b] += ap.tendon_damping[e] * w[a] * w[b]
+                # d_p w wᵀ with w = ∂Δ/∂(q, p): non-zero at the joints (t) and the slider (1)
+                d = ap.tendon_damping[e]
+                for a in (3, 4, 5, s):
+                    wa = ap.topology[e, a - 3] if a < s else 1.0
+                    for b in (3, 4, 5, s):
+                        wb = ap.topology[e, b - 3] if b < s else 1.0
+                        D[a, b] += d * wa * wb
     return M, f, D
 
 
@@ -103,7 +103,12 @@ def plant_terms(pos, vel, i_pb, i_esb, lp, ap):
 def step_semi_implicit(pos, vel, i_pb, i_esb, h, lp, ap):
     """One semi-implicit Euler step in place: damping implicit, springs and gravity explicit."""
     M, f, D = plant_terms(pos, vel, i_pb, i_esb, lp, ap)
-    dv = solve_spd(M + h * D, h * f)
+    n = f.shape[0]
+    for a in range(n):  # M + h D and h f, in place
+        f[a] *= h
+        for b in range(n):
+            M[a, b] += h * D[a, b]
+    dv = solve_spd(M, f)
     vel += dv
     pos += h * vel
 

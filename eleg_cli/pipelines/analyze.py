@@ -6,14 +6,16 @@ from pathlib import Path
 import pandas as pd
 
 from eleg_cli.analysis.energy import (
-    MotorConstants,
     energy_balance,
     energy_row,
     five_second_averages,
+    motor_constants,
     reductions,
 )
 from eleg_cli.analysis.power_flows import power_flow_table, tendon_power_flows
 from eleg_cli.analysis.torques import torque_table
+from eleg_cli.model.params import actuator_params, esb_slots
+from eleg_cli.store.layout import write_atomic
 from eleg_cli.store.runs import Run, RunError, open_run
 
 
@@ -44,7 +46,7 @@ def pick_baseline(runs: list[Run], labels: list[str], baseline: Path | None) -> 
                 return label
         raise RunError(f"--baseline {baseline} is not one of the runs given")
     for r, label in zip(runs, labels, strict=True):
-        if not r.config.get("esb"):
+        if not r.config.esb:
             return label
     return labels[0]
 
@@ -65,6 +67,14 @@ def check_same_profile(runs: list[Run]) -> None:
             )
 
 
+def run_tendons(run: Run) -> dict[str, tuple]:
+    """ESB slot → (topology row, stiffness N/m) from the run's resolved config."""
+    return {
+        e: (tuple(run.config.esb[e].topology_m_per_rad), run.config.esb[e].stiffness_N_per_m)
+        for e in esb_slots(run.config)
+    }
+
+
 def analyze_runs(
     paths: list[Path], baseline: Path | None, squat_window_s: tuple[float, float]
 ) -> tuple[list[RunAnalysis], str]:
@@ -76,8 +86,10 @@ def analyze_runs(
     results = []
     for run, label in zip(runs, labels, strict=True):
         df = run.samples()
-        motors = {m: MotorConstants(*c) for m, c in run.motor_constants().items()}
-        tendons = run.tendons()
+        if len(df) < 2:
+            raise RunError(f"{run.path}: {len(df)} samples recorded, too few to analyse")
+        motors = motor_constants(actuator_params(run.config), esb_slots(run.config))
+        tendons = run_tendons(run)
         results.append(
             RunAnalysis(
                 run=run,
@@ -116,6 +128,4 @@ def write_analysis(r: RunAnalysis, baseline: str) -> None:
         tables["power_flows"] = r.power_flows
         tables["power_flow_series"] = r.flow_series
     for name, table in tables.items():
-        tmp = out / f"{name}.parquet.partial"
-        table.to_parquet(tmp, index=False)
-        tmp.replace(out / f"{name}.parquet")
+        write_atomic(out / f"{name}.parquet", table.to_parquet(index=False))

@@ -7,10 +7,11 @@ import numpy as np
 import pandas as pd
 import tomli_w
 
+from eleg_cli import names
 from eleg_cli.config.loader import dump_toml
 from eleg_cli.config.schema import Config
 from eleg_cli.errors import ConfigError
-from eleg_cli.model.leg import JOINT_NAMES
+from eleg_cli.model.params import esb_slots, leg_params
 from eleg_cli.optimize.design import (
     Bounds,
     Design,
@@ -22,7 +23,7 @@ from eleg_cli.optimize.design import (
 from eleg_cli.optimize.workspace import EmptyWorkspace, Workspace, build_workspace
 from eleg_cli.report.landscapes import torque_landscapes, workspace_figure
 from eleg_cli.report.output import save_figure
-from eleg_cli.sim.build import esb_names, leg_params
+from eleg_cli.store.layout import write_atomic
 from eleg_cli.store.rundir import RunDir
 
 
@@ -43,7 +44,7 @@ def tendon_specs(config: Config) -> list[TendonSpec]:
         )
     chosen = {"ankle": config.optimize.ankle_radius_m, "knee": config.optimize.knee_radius_m}
     specs = []
-    for name in esb_names(config):
+    for name in esb_slots(config):
         row = list(config.esb[name].topology_m_per_rad)
         first = next(j for j, r in enumerate(row) if r != 0.0)
         if chosen[name] is not None:
@@ -63,7 +64,7 @@ def problems(config: Config, ws: Workspace, tendons: list[TendonSpec]):
         fixed[f"{t.name}.stiffness_N_per_m"] = esb.stiffness_N_per_m
         for j in t.free_joints:
             fixed[f"{t.name}.radius_{j}_m"] = abs(esb.topology_m_per_rad[j])
-    published_tendons = [TendonSpec(n, config.esb[n].topology_m_per_rad) for n in esb_names(config)]
+    published_tendons = [TendonSpec(n, config.esb[n].topology_m_per_rad) for n in esb_slots(config)]
     full = DesignProblem(ws.q_rad, ws.gravity_Nm, tendons, **common)
     published = DesignProblem(ws.q_rad, ws.gravity_Nm, published_tendons, **common, fixed=fixed)
     return full, published
@@ -127,16 +128,15 @@ def esb_toml(config: Config, design: Design, run_name: str) -> str:
 def write_workspace(run, ws, problem, design, published_problem, published_design) -> None:
     tau = problem.esb_torques(design)
     tau_pub = published_problem.esb_torques(published_design)
-    cols = {f"q_{j}_rad": ws.q_rad[:, i] for i, j in enumerate(JOINT_NAMES)}
+    cols = {names.q(j): ws.q_rad[:, i] for i, j in enumerate(names.JOINTS)}
     cols["cop_x_m"] = ws.cop_x_m
-    for i, j in enumerate(JOINT_NAMES):
+    for i, j in enumerate(names.JOINTS):
         cols[f"minus_g_{j}_Nm"] = -ws.gravity_Nm[:, i]
         cols[f"tau_esb_{j}_Nm"] = tau[:, i]
         cols[f"residual_{j}_Nm"] = ws.gravity_Nm[:, i] + tau[:, i]
         cols[f"tau_esb_published_{j}_Nm"] = tau_pub[:, i]
         cols[f"residual_published_{j}_Nm"] = ws.gravity_Nm[:, i] + tau_pub[:, i]
-    pd.DataFrame(cols).to_parquet(run.path / "workspace.parquet.partial", index=False)
-    (run.path / "workspace.parquet.partial").replace(run.path / "workspace.parquet")
+    write_atomic(run.path / "workspace.parquet", pd.DataFrame(cols).to_parquet(index=False))
 
 
 def write_figures(run, ws, problem, design, name) -> list[str]:

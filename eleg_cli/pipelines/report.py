@@ -7,11 +7,11 @@ import numpy as np
 import pandas as pd
 
 from eleg_cli.analysis.power_flows import spanned_joints
-from eleg_cli.pipelines.analyze import RunAnalysis, analyze_runs
+from eleg_cli.pipelines.analyze import RunAnalysis, analyze_runs, run_tendons
 from eleg_cli.report import figures as F
 from eleg_cli.report.landscapes import torque_landscapes
 from eleg_cli.report.output import Figure, Section, render_html, save_figure
-from eleg_cli.store.rundir import write_atomic
+from eleg_cli.store.layout import write_atomic
 from eleg_cli.store.runs import RunError, open_run
 
 ENERGY_COLUMNS = {
@@ -125,7 +125,7 @@ def _run_sections(results: list[RunAnalysis], baseline: str, add) -> list[Sectio
         )
     )
     for r in results:
-        for name, (topology, _) in r.run.tendons().items():
+        for name, (topology, _) in run_tendons(r.run).items():
             joints = spanned_joints(topology)
             if len(joints) < 2:
                 continue

@@ -1,26 +1,70 @@
-"""One simulated experiment from validated inputs to a finished run directory."""
+"""One simulated experiment from validated inputs to a finished run directory, and the pure
+`simulate_one` (inputs → summary, no files) that sweeps run on their workers."""
 
+import math
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
-from eleg_cli.analysis.summary import run_summary
+import numpy as np
+
+from eleg_cli import names
+from eleg_cli.analysis.accumulate import RunAccumulator
 from eleg_cli.config.loader import dump_toml
 from eleg_cli.config.schema import Config, Profile
-from eleg_cli.sim.simulator import SimResult, Simulation
-from eleg_cli.store.mcap_log import write_mcap
+from eleg_cli.control.profile import References
+from eleg_cli.control.safety import OK
+from eleg_cli.loop import LoopOutcome, StopRequest
+from eleg_cli.sim.simulator import Simulation
+from eleg_cli.store import layout
+from eleg_cli.store.recorder import Recorder, RecorderError
 from eleg_cli.store.rundir import RunDir
-from eleg_cli.store.tables import write_samples
+
+SQUAT_WINDOW_S = (80.0, 120.0)
 
 
-def segment_events(result: SimResult) -> list[dict]:
-    """MCAP events for the start of each profile segment the run reached."""
-    refs = result.references
-    end = result.data[-1, 0] if len(result.data) else 0.0
+@dataclass
+class SimulationOutcome:
+    run: RunDir
+    summary: dict
+    status: str  # completed | failed | aborted
+    failure: str | None
+
+
+def finite_or_none(value):
+    """JSON-safe numbers: NaN and ±inf become None (null), containers recursively."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: finite_or_none(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [finite_or_none(v) for v in value]
+    return value
+
+
+def segment_events(refs: References, until_s: float, after_s: float = -math.inf) -> list[dict]:
+    """Events for the profile segments that start in (after_s, until_s]."""
     return [
         {"t_s": float(t), "kind": "segment", "message": label}
         for t, label in zip(refs.segment_starts_s, refs.segment_labels, strict=True)
-        if t <= end
+        if after_s < t <= until_s
     ]
+
+
+def new_accumulator(sim: Simulation) -> RunAccumulator:
+    return RunAccumulator(
+        names.motors(sim.esb_slots), sim.config.simulation.control_period_s, SQUAT_WINDOW_S
+    )
+
+
+def end_of_run(sim: Simulation, outcome: LoopOutcome, failure: str | None, stop: StopRequest):
+    """(status, reason) of a finished loop."""
+    if outcome.code != OK:
+        return "failed", failure
+    if outcome.stopped:
+        t = sim.refs.t_s[outcome.ticks - 1] if outcome.ticks else 0.0
+        return "aborted", f"interrupted by {stop.reason} at t = {t:.3f} s"
+    return "completed", None
 
 
 def run_simulation(
@@ -29,60 +73,76 @@ def run_simulation(
     out_root: Path,
     command: list[str],
     duration_s: float | None = None,
+    stop: StopRequest | None = None,
     on_start: Callable[[RunDir, int], None] | None = None,
     on_progress: Callable[[int], None] | None = None,
-    on_stage: Callable[[str], None] = lambda stage: None,
-) -> tuple[RunDir, SimResult, dict]:
-    """Set up (fails before any directory exists on bad input), run, and write the run."""
+) -> SimulationOutcome:
+    """Set up (fails before any directory exists on bad input), run, record while running."""
+    stop = stop if stop is not None else StopRequest()
     sim = Simulation(config, profile, duration_s)
-    run = RunDir.create(out_root, config.name, "sim", command)
-    config_toml = dump_toml(config)
-    profile_toml = dump_toml(profile)
-    run.write("config.toml", config_toml)
-    run.write("profile.toml", profile_toml)
-    if on_start is not None:
-        on_start(run, sim.n_ticks)
-    try:
-        result = sim.run(on_progress)
-    except KeyboardInterrupt:
-        run.finish("aborted", "interrupted by the user before the first samples were kept")
-        raise
-    try:
-        return _write_results(run, result, config, profile, config_toml, profile_toml, on_stage)
-    except BaseException as e:
-        run.finish("failed", f"writing the run failed: {type(e).__name__}: {e}")
-        raise
-
-
-def _write_results(run, result, config, profile, config_toml, profile_toml, on_stage):
-    status = "completed" if result.completed else ("aborted" if result.aborted else "failed")
-    events = segment_events(result)
-    if result.failure:
-        events.append({"t_s": result.failure_time_s, "kind": "fault", "message": result.failure})
-    events.append({"t_s": float(result.data[-1, 0]), "kind": "status", "message": status})
-    on_stage("writing samples.parquet")
-    write_samples(
-        run.path / "samples.parquet",
-        result.columns,
-        result.data,
-        {"backend": "sim", "config": config.name, "profile": profile.name, "status": status},
-    )
-    on_stage("writing log.mcap")
-    write_mcap(
-        run.path / "log.mcap",
+    run = RunDir.create(out_root, config.name, sim.backend.name, command)
+    config_toml, profile_toml = dump_toml(config), dump_toml(profile)
+    run.write(layout.CONFIG, config_toml)
+    run.write(layout.PROFILE, profile_toml)
+    acc = new_accumulator(sim)
+    index = {c: i for i, c in enumerate(sim.columns)}
+    identity = {"config": config.name, "profile": profile.name, "backend": sim.backend.name}
+    recorder = Recorder(
+        run.path,
+        sim.columns,
+        sim.groups,
         run.started,
-        result.columns,
-        result.data,
-        result.groups,
-        events,
-        metadata={
+        file_metadata={**identity, "format_version": str(layout.FORMAT_VERSION)},
+        log_metadata={
             "eleg": {"config_name": config.name, "profile": profile.name, "backend": "sim"},
             "config": {"config.toml": config_toml, "profile.toml": profile_toml},
         },
         attachments={"config.toml": config_toml, "profile.toml": profile_toml},
+        consumers=(lambda rows: acc.feed_rows(rows, index),),
     )
-    summary = run_summary(result.to_pandas())
-    summary["status"] = status
-    run.write_json("summary.json", summary)
-    run.finish(status, result.failure, ticks=int(len(result.data)))
-    return run, result, summary
+    if on_start is not None:
+        on_start(run, sim.n_ticks)
+    last_t, ticks = -math.inf, 0
+
+    def record(rows: np.ndarray) -> None:
+        nonlocal last_t, ticks
+        until = float(rows[-1, 0])
+        recorder.add_events(segment_events(sim.refs, until, last_t))
+        recorder.write(rows)
+        last_t, ticks = until, ticks + len(rows)
+        if on_progress is not None:
+            on_progress(ticks)
+
+    try:
+        result = sim.run(record, stop)
+        status, reason = end_of_run(sim, result.outcome, result.failure, stop)
+        end_t = float(sim.refs.t_s[max(result.outcome.ticks - 1, 0)])
+        if result.failure:
+            recorder.add_events([{"t_s": end_t, "kind": "fault", "message": result.failure}])
+        recorder.add_events([{"t_s": end_t, "kind": "status", "message": status}])
+        recorder.close()
+    except RecorderError as e:
+        status, reason = "failed", str(e)
+    except BaseException as e:
+        run.finish("failed", f"{type(e).__name__}: {e}", ticks=recorder.rows_written)
+        raise
+    summary = finite_or_none({**acc.summary(), "status": status, "failure_reason": reason})
+    try:
+        run.write_json(layout.SUMMARY, summary)
+    except OSError as e:
+        status, reason = "failed", f"writing {layout.SUMMARY} failed: {e}"
+    run.finish(status, reason, ticks=recorder.rows_written)
+    return SimulationOutcome(run, summary, status, reason)
+
+
+def simulate_one(
+    config: Config, profile: Profile, duration_s: float | None = None
+) -> tuple[dict, str | None]:
+    """The summary.json numbers of one simulation and its failure reason, without writing
+    anything: what a sweep point computes."""
+    sim = Simulation(config, profile, duration_s)
+    acc = new_accumulator(sim)
+    index = {c: i for i, c in enumerate(sim.columns)}
+    result = sim.run(lambda rows: acc.feed_rows(rows, index))
+    status, reason = end_of_run(sim, result.outcome, result.failure, StopRequest())
+    return finite_or_none({**acc.summary(), "status": status}), reason

@@ -8,9 +8,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from eleg_cli import names  # noqa: E402
 from eleg_cli.analysis.energy import positive_power_W, sample_period_s  # noqa: E402
 
-JOINTS = ("ankle", "knee", "hip")
+JOINTS = names.JOINTS
 CONFIG_COLOURS = {"sea": "tab:blue", "mono": "tab:orange", "bi": "tab:green"}
 OTHER_COLOURS = ["tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan", "tab:red"]
 MAX_POINTS = 4000  # per plotted line: 1 kHz over 140 s would make heavy SVGs for no visible gain
@@ -39,13 +40,15 @@ def profile_figure(df: pd.DataFrame, title: str):
     d = _thin(df)
     fig, (ax, ax_hip) = plt.subplots(1, 2, figsize=(12, 4), gridspec_kw={"width_ratios": [2.2, 1]})
     for j, c in zip(JOINTS, ("tab:green", "tab:red", "tab:blue"), strict=True):
-        ax.plot(d["t_s"], np.degrees(d[f"q_ref_{j}_rad"]), color=c, label=f"{j} q_ref")
+        ax.plot(d[names.TIME], np.degrees(d[names.q_ref(j)]), color=c, label=f"{j} q_ref")
     ax.set_xlabel("time [s]")
     ax.set_ylabel("joint reference [deg]")
     ax.set_title("joint references")
     ax.legend()
     ax.grid(alpha=0.3)
-    ax_hip.plot(d["hip_ref_x_m"] * 100, d["hip_ref_y_m"] * 100, color="k", lw=1, label="hip path")
+    ax_hip.plot(
+        d[names.HIP_REF[0]] * 100, d[names.HIP_REF[1]] * 100, color="k", lw=1, label="hip path"
+    )
     ax_hip.set_xlabel("hip x relative to the ankle [cm]")
     ax_hip.set_ylabel("hip y [cm]")
     ax_hip.set_aspect("equal", adjustable="datalim")
@@ -80,8 +83,8 @@ def tracking_figure(runs: dict[str, pd.DataFrame], colours: dict[str, str]):
     """Per configuration (columns): tracking error per joint over time."""
 
     def draw(ax, d, label, j):
-        err = (d[f"q_ref_{j}_rad"] - d[f"q_{j}_rad"]) * 1e3
-        ax.plot(d["t_s"], err, color=colours[label], lw=0.8, label=f"{label}: q_ref − q")
+        err = (d[names.q_ref(j)] - d[names.q(j)]) * 1e3
+        ax.plot(d[names.TIME], err, color=colours[label], lw=0.8, label=f"{label}: q_ref − q")
 
     return _joint_grid(runs, 7, draw, "{joint} tracking error [mrad]")
 
@@ -90,9 +93,16 @@ def torque_figure(runs: dict[str, pd.DataFrame], colours: dict[str, str]):
     """Per configuration (columns) and joint (rows): SEA, ESB and net torque (Fig. 14a–i)."""
 
     def draw(ax, d, label, j):
-        ax.plot(d["t_s"], d[f"tau_net_{j}_Nm"], color="0.3", lw=1.2, label="net")
-        ax.plot(d["t_s"], d[f"tau_pb_{j}_Nm"], color=colours[label], lw=1, label="SEA (PB)")
-        ax.plot(d["t_s"], d[f"tau_esb_{j}_Nm"], color=colours[label], lw=1, ls="--", label="ESB")
+        ax.plot(d[names.TIME], d[names.tau_net(j)], color="0.3", lw=1.2, label="net")
+        ax.plot(d[names.TIME], d[names.tau_pb(j)], color=colours[label], lw=1, label="SEA (PB)")
+        ax.plot(
+            d[names.TIME],
+            d[names.tau_esb_total(j)],
+            color=colours[label],
+            lw=1,
+            ls="--",
+            label="ESB",
+        )
 
     return _joint_grid(runs, 8, draw, "{joint} torque [N m]")
 
@@ -110,10 +120,13 @@ def power_figure(
         avg = averages[label]
         for row, branch in enumerate(("pb", "esb")):
             ax = axes[row, col]
-            cols = [c for c in df.columns if c.startswith(f"power_{branch}_")]
+            cols = [
+                names.power(b, slot) for b, slot in names.motors(names.ESB_SLOTS) if b == branch
+            ]
+            cols = [c for c in cols if c in df.columns]
             if cols:
                 ax.plot(
-                    d["t_s"],
+                    d[names.TIME],
                     d[cols].sum(axis=1),
                     color=colours[label],
                     lw=0.7,
@@ -146,8 +159,10 @@ def tendon_work_figure(
     d = _thin(flows)
     fig, ax = plt.subplots(figsize=(9, 4))
     for j, ls in zip(joints, ("-", "--"), strict=False):
-        ax.plot(d["t_s"], d[f"work_{tendon}_on_{j}_J"], color=colour, ls=ls, label=f"on the {j}")
-    ax.plot(d["t_s"], d[f"work_{tendon}_net_J"], color="k", lw=2, label="net work")
+        ax.plot(
+            d[names.TIME], d[f"work_{tendon}_on_{j}_J"], color=colour, ls=ls, label=f"on the {j}"
+        )
+    ax.plot(d[names.TIME], d[f"work_{tendon}_net_J"], color="k", lw=2, label="net work")
     ax.set_xlabel("time [s]")
     ax.set_ylabel("cumulative work [J]")
     ax.set_title(f"{label}: work of the {'-'.join(joints)} tendon")
@@ -164,7 +179,7 @@ def cumulative_energy_figure(runs: dict[str, pd.DataFrame], colours: dict[str, s
         energy = cumulative_consumed_energy_J(df)
         step = max(1, len(df) // MAX_POINTS)
         ax.plot(
-            df["t_s"].to_numpy()[::step],
+            df[names.TIME].to_numpy()[::step],
             energy[::step],
             color=colours[label],
             lw=2,
@@ -185,15 +200,15 @@ def difference_figure(a: pd.DataFrame, b: pd.DataFrame, label_a: str, label_b: s
     n = min(len(a), len(b))
     a, b = a.iloc[:n].reset_index(drop=True), b.iloc[:n].reset_index(drop=True)
     step = max(1, n // MAX_POINTS)
-    t = a["t_s"].to_numpy()[::step]
+    t = a[names.TIME].to_numpy()[::step]
     fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
     for j, c in zip(JOINTS, ("tab:green", "tab:red", "tab:blue"), strict=True):
-        err_a = a[f"q_ref_{j}_rad"] - a[f"q_{j}_rad"]
-        err_b = b[f"q_ref_{j}_rad"] - b[f"q_{j}_rad"]
+        err_a = a[names.q_ref(j)] - a[names.q(j)]
+        err_b = b[names.q_ref(j)] - b[names.q(j)]
         axes[0].plot(t, 1e3 * (err_b - err_a).to_numpy()[::step], color=c, lw=0.8, label=j)
         axes[1].plot(
             t,
-            (b[f"tau_pb_{j}_Nm"] - a[f"tau_pb_{j}_Nm"]).to_numpy()[::step],
+            (b[names.tau_pb(j)] - a[names.tau_pb(j)]).to_numpy()[::step],
             color=c,
             lw=0.8,
             label=j,

@@ -7,6 +7,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from eleg_cli import names
+
 JOINT_COLOURS = {"ankle": "tab:green", "knee": "tab:red"}
 
 
@@ -14,7 +16,7 @@ def torque_landscapes(q_rad, minus_gravity_Nm, esb_torque_Nm, title: str):
     """ESB torque (coloured) against −G (grey) over the workspace, ankle and knee."""
     fig = plt.figure(figsize=(11, 4.8))
     q1, q2 = np.degrees(q_rad[:, 0]), np.degrees(q_rad[:, 1])
-    for i, joint in enumerate(("ankle", "knee")):
+    for i, joint in enumerate(names.ESB_SLOTS):
         ax = fig.add_subplot(1, 2, i + 1, projection="3d")
         ax.plot_trisurf(q1, q2, minus_gravity_Nm[:, i], color="0.6", alpha=0.55, linewidth=0)
         ax.plot_trisurf(

@@ -1,23 +1,31 @@
-"""MCAP logs that Foxglove opens: signal groups as fixed-layout ROS 2 messages, events as JSON.
+"""The run's MCAP log, written while the run goes: signal groups as fixed-layout ROS 2 messages,
+events as JSON, one zstd chunk per chunk of samples (≤ 2 s), flushed to the OS at once so a
+killed run loses at most the chunk being filled.
 
 Each signal group is one topic `/eleg/<group>` whose `.msg` schema is a flat list of float64
 fields named like the Parquet columns but lowercased, as ROS 2 requires (`tau_net_knee_Nm` →
-`tau_net_knee_nm`), t_s first, CDR-encoded (little endian). All-float64
-layouts need no padding, so a message is the 4-byte CDR header followed by the row's bytes:
-we encode whole columns with NumPy instead of one field at a time.
+`tau_net_knee_nm`), t_s first, CDR-encoded (little endian). All-float64 layouts need no
+padding, so a message is the 4-byte CDR header followed by the row's bytes: whole columns are
+encoded with NumPy instead of one field at a time.
 """
 
+import bisect
 import json
+from collections.abc import Iterator
 from datetime import datetime
 from pathlib import Path
 
 import numpy as np
+from mcap.exceptions import McapError
+from mcap.reader import NonSeekingReader
 from mcap.writer import CompressionType, Writer
 
-from eleg_cli import __version__
+from eleg_cli import __version__, names
+from eleg_cli.names import Group
 
 CDR_LE_HEADER = b"\x00\x01\x00\x00"
 SCHEMA_PACKAGE = "eleg_msgs"
+EVENTS_TOPIC = "/eleg/events"
 EVENT_SCHEMA = {
     "type": "object",
     "title": "eleg event",
@@ -28,6 +36,7 @@ EVENT_SCHEMA = {
     },
     "required": ["t_s", "kind", "message"],
 }
+CHUNK_SIZE_LIMIT = 1 << 30  # chunks are closed by `write_chunk`, never by size
 
 
 def ros2_type_name(group: str) -> str:
@@ -37,10 +46,10 @@ def ros2_type_name(group: str) -> str:
 
 def ros2_field_names(columns: list[str]) -> list[str]:
     """ROS 2 field names (lowercase) for Parquet column names; refuses names that collide."""
-    names = [c.lower() for c in columns]
-    if len(set(names)) != len(names):
+    lowered = [c.lower() for c in columns]
+    if len(set(lowered)) != len(lowered):
         raise ValueError(f"columns collide when lowercased for ROS 2: {columns}")
-    return names
+    return lowered
 
 
 def ros2_schema(fields: list[str]) -> bytes:
@@ -58,67 +67,97 @@ def cdr_messages(values: np.ndarray) -> list[bytes]:
     return [blob[i : i + width] for i in range(0, len(blob), width)]
 
 
-def write_mcap(
-    path: Path,
-    start: datetime,
-    columns: list[str],
-    data: np.ndarray,
-    groups: list[tuple[str, list[str]]],
-    events: list[dict],
-    metadata: dict[str, dict[str, str]],
-    attachments: dict[str, str],
-) -> None:
-    """Write the run log. Log times are the run's start (UTC) plus the sample time t_s."""
-    start_ns = int(start.timestamp() * 1e9)
-    index = {c: i for i, c in enumerate(columns)}
-    t_ns = start_ns + np.round(data[:, index["t_s"]] * 1e9).astype(np.int64)
-    tmp = path.with_name(path.name + ".partial")
-    with tmp.open("wb") as f:
-        writer = Writer(f, compression=CompressionType.ZSTD, chunk_size=4 * 1024 * 1024)
-        writer.start(profile="ros2", library=f"eleg {__version__}")
-        channels = []
-        for group, fields in groups:
-            fields = ["t_s", *fields]
-            sid = writer.register_schema(
-                name=ros2_type_name(group), encoding="ros2msg", data=ros2_schema(fields)
+class McapLog:
+    """An open log: `write_chunk` per chunk of rows, `add_events` any time, `close` once."""
+
+    def __init__(
+        self,
+        path: Path,
+        start: datetime,
+        columns: list[str],
+        groups: list[Group],
+        metadata: dict[str, dict[str, str]],
+        attachments: dict[str, str],
+    ):
+        self.start_ns = int(start.timestamp() * 1e9)
+        self.file = path.open("wb")
+        w = Writer(self.file, compression=CompressionType.ZSTD, chunk_size=CHUNK_SIZE_LIMIT)
+        w.start(profile="ros2", library=f"eleg {__version__}")
+        index = {c: i for i, c in enumerate(columns)}
+        self.channels = []
+        for g in groups:
+            fields = [names.TIME, *g.columns]
+            sid = w.register_schema(
+                name=ros2_type_name(g.name), encoding="ros2msg", data=ros2_schema(fields)
             )
-            cid = writer.register_channel(
-                topic=f"/eleg/{group}", message_encoding="cdr", schema_id=sid
-            )
-            channels.append((cid, cdr_messages(data[:, [index[c] for c in fields]])))
-        ev_sid = writer.register_schema(
+            cid = w.register_channel(topic=f"/eleg/{g.name}", message_encoding="cdr", schema_id=sid)
+            self.channels.append((cid, [index[c] for c in fields]))
+        ev_sid = w.register_schema(
             name="eleg.Event", encoding="jsonschema", data=json.dumps(EVENT_SCHEMA).encode()
         )
-        ev_cid = writer.register_channel(
-            topic="/eleg/events", message_encoding="json", schema_id=ev_sid
+        self.events_channel = w.register_channel(
+            topic=EVENTS_TOPIC, message_encoding="json", schema_id=ev_sid
         )
-        pending = sorted(events, key=lambda e: e["t_s"])
-        ev_i = 0
-        times = t_ns.tolist()
-        for k, t in enumerate(times):
-            while ev_i < len(pending) and start_ns + round(pending[ev_i]["t_s"] * 1e9) <= t:
-                _write_event(writer, ev_cid, start_ns, pending[ev_i])
-                ev_i += 1
-            for cid, messages in channels:
-                writer.add_message(channel_id=cid, log_time=t, publish_time=t, data=messages[k])
-        for ev in pending[ev_i:]:
-            _write_event(writer, ev_cid, start_ns, ev)
+        # the config goes in first, so that a log cut short still says what ran
         for name, record in metadata.items():
-            writer.add_metadata(name=name, data=record)
+            w.add_metadata(name=name, data=record)
         for name, text in attachments.items():
-            writer.add_attachment(
-                create_time=start_ns,
-                log_time=start_ns,
+            w.add_attachment(
+                create_time=self.start_ns,
+                log_time=self.start_ns,
                 name=name,
                 media_type="application/toml",
                 data=text.encode(),
             )
-        writer.finish()
-    tmp.replace(path)
+        w.flush()
+        self.writer = w
+        self.pending: list[tuple[int, dict]] = []  # (log time ns, event), sorted
+
+    def _time_ns(self, t_s: float) -> int:
+        return self.start_ns + round(t_s * 1e9)
+
+    def add_events(self, events: list[dict]) -> None:
+        """Events {t_s, kind, message}; each is written in time order among the samples."""
+        for ev in events:
+            t = float(ev["t_s"])  # an event without a time is a bug: fail here, not at the end
+            bisect.insort(self.pending, (self._time_ns(t), {**ev, "t_s": t}), key=lambda x: x[0])
+
+    def _write_events_until(self, t_ns: int | None) -> None:
+        while self.pending and (t_ns is None or self.pending[0][0] <= t_ns):
+            t, ev = self.pending.pop(0)
+            self.writer.add_message(
+                channel_id=self.events_channel,
+                log_time=t,
+                publish_time=t,
+                data=json.dumps(ev).encode(),
+            )
+
+    def write_chunk(self, rows: np.ndarray) -> None:
+        """The messages of every group for these rows, closed as one chunk and flushed."""
+        if len(rows) == 0:
+            return
+        times = (self.start_ns + np.round(rows[:, 0] * 1e9).astype(np.int64)).tolist()
+        channels = [(cid, cdr_messages(rows[:, cols])) for cid, cols in self.channels]
+        add = self.writer.add_message
+        for k, t in enumerate(times):
+            if self.pending and self.pending[0][0] <= t:
+                self._write_events_until(t)
+            for cid, messages in channels:
+                add(channel_id=cid, log_time=t, publish_time=t, data=messages[k])
+        self.writer.flush()
+
+    def close(self) -> None:
+        """Write the remaining events and the summary section (indexes, statistics)."""
+        self._write_events_until(None)
+        self.writer.finish()
+        self.file.close()
 
 
-def _write_event(writer: Writer, channel_id: int, start_ns: int, event: dict) -> None:
-    t = start_ns + round(event["t_s"] * 1e9)
-    writer.add_message(
-        channel_id=channel_id, log_time=t, publish_time=t, data=json.dumps(event).encode()
-    )
+def read_messages(path: Path, topics: list[str] | None = None) -> Iterator[tuple]:
+    """(schema, channel, message) of every whole chunk of a log, also of one a crash cut short
+    (no summary section, a torn last record): what was flushed is read, the torn end ignored."""
+    with Path(path).open("rb") as f:
+        try:
+            yield from NonSeekingReader(f).iter_messages(topics=topics)
+        except (McapError, EOFError, ValueError):
+            return

@@ -6,7 +6,6 @@ temporary name and renamed, so a file that exists is whole.
 """
 
 import json
-import os
 import subprocess
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -14,8 +13,8 @@ from pathlib import Path
 from typing import Any
 
 from eleg_cli import __version__
+from eleg_cli.store.layout import FORMAT_VERSION, METADATA, write_atomic
 
-FORMAT_VERSION = 1
 STATUSES = ("running", "completed", "failed", "aborted")
 
 
@@ -43,13 +42,6 @@ def git_revision() -> str:
 
 def utc_now() -> datetime:
     return datetime.now(UTC)
-
-
-def write_atomic(path: Path, data: bytes | str) -> None:
-    """Write a file so that it either exists whole or not at all."""
-    tmp = path.with_name(path.name + ".partial")
-    tmp.write_bytes(data.encode() if isinstance(data, str) else data)
-    os.replace(tmp, path)
 
 
 @dataclass
@@ -96,7 +88,7 @@ class RunDir:
         return datetime.fromisoformat(self.metadata["started_utc"])
 
     def save_metadata(self) -> None:
-        write_atomic(self.path / "metadata.json", json.dumps(self.metadata, indent=2) + "\n")
+        write_atomic(self.path / METADATA, json.dumps(self.metadata, indent=2) + "\n")
 
     def write(self, name: str, data: bytes | str) -> Path:
         path = self.path / name

@@ -1,4 +1,8 @@
-"""Reading finished run directories back: metadata, resolved config, profile and samples."""
+"""Reading run directories back: metadata (format checked), resolved config, profile, samples.
+
+A run that did not complete (status running, failed or aborted) is read like any other, and
+says so: `Run.incomplete` is the sentence a command shows beside its results.
+"""
 
 import json
 import tomllib
@@ -8,8 +12,11 @@ from typing import Any
 
 import pandas as pd
 
-from eleg_cli.config.schema import EsbMotor
+from eleg_cli.config.loader import validate
+from eleg_cli.config.schema import Config
 from eleg_cli.errors import ElegError
+from eleg_cli.store import layout
+from eleg_cli.store.tables import read_samples
 
 
 class RunError(ElegError):
@@ -22,7 +29,7 @@ class RunError(ElegError):
 class Run:
     path: Path
     metadata: dict[str, Any]
-    config: dict[str, Any]
+    config: Config
     profile_text: str | None
 
     @property
@@ -33,61 +40,51 @@ class Run:
     def backend(self) -> str:
         return self.metadata.get("backend", "?")
 
-    def samples(self) -> pd.DataFrame:
-        return pd.read_parquet(self.path / "samples.parquet")
+    @property
+    def status(self) -> str:
+        return self.metadata.get("status", "?")
 
-    def tendons(self) -> dict[str, tuple]:
-        """ESB name → (topology row, stiffness N/m) from the resolved config."""
-        esb = self.config.get("esb", {})
-        return {
-            name: (tuple(esb[name]["topology_m_per_rad"]), float(esb[name]["stiffness_N_per_m"]))
-            for name in sorted(esb)
-        }
+    @property
+    def incomplete(self) -> str | None:
+        """None for a completed run, else what happened to it."""
+        if self.status == "completed":
+            return None
+        reason = self.metadata.get("failure_reason")
+        if self.status == "running":
+            reason = "it never finished: killed, or still running"
+        return f"{self.path} is {self.status} ({reason or 'no reason recorded'})"
 
-    def motor_constants(self) -> dict[str, tuple[float, float, str]]:
-        """Motor name → (R Ω, back-EMF per unit rate, rate column) from the resolved config."""
-        pb, em = self.config["power_branch"], self.config["esb_motor"]
-        out = {
-            f"{j}_pb": (
-                pb["resistance_ohm"],
-                pb["torque_constant_Nm_per_A"] * pb["gear_ratio"],
-                f"thetad_m_{j}_radps",
-            )
-            for j in ("ankle", "knee", "hip")
-        }
-        ratio = EsbMotor.model_validate(em).ratio_rad_per_m
-        for e in self.config.get("esb", {}):
-            out[f"{e}_esb"] = (
-                em["resistance_ohm"],
-                em["torque_constant_Nm_per_A"] * ratio,
-                f"pd_{e}_mps",
-            )
-        return out
+    def samples(self, columns: list[str] | None = None) -> pd.DataFrame:
+        return read_samples(self.path / layout.SAMPLES, columns)
 
 
-def open_run(path: Path, kind: str | None = "sim", require_completed: bool = True) -> Run:
+def open_run(path: Path, kind: str | None = "sim") -> Run:
     """A run directory of `kind`: 'sim' (simulate or run-hardware samples), 'optimize', or
-    None for either."""
+    None for either. Any status is opened; see `Run.incomplete`."""
     path = Path(path)
-    meta_path = path / "metadata.json"
+    meta_path = path / layout.METADATA
     if not meta_path.is_file():
-        raise RunError(f"{path}: not a run directory (no metadata.json)")
+        raise RunError(f"{path}: not a run directory (no {layout.METADATA})")
     try:
         metadata = json.loads(meta_path.read_text())
-    except json.JSONDecodeError as e:
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise RunError(f"{meta_path}: unreadable metadata ({e})") from None
-    status = metadata.get("status")
-    if require_completed and status != "completed":
-        reason = metadata.get("failure_reason") or "no reason recorded"
-        raise RunError(f"{path}: the run is {status} ({reason}); only completed runs are analysed")
+    if not isinstance(metadata, dict):
+        raise RunError(f"{meta_path}: expected a JSON object, found {type(metadata).__name__}")
+    layout.check_format_version(metadata, meta_path)
     is_optimize = metadata.get("backend") == "optimize"
     if kind is not None and (kind == "optimize") != is_optimize:
         want = "an optimize run" if kind == "optimize" else "a simulate or run-hardware run"
         raise RunError(f"{path}: expected {want}, this one's backend is {metadata.get('backend')}")
-    needed = ["config.toml"] + (["workspace.parquet"] if is_optimize else ["samples.parquet"])
+    needed = [layout.CONFIG] + (["workspace.parquet"] if is_optimize else [layout.SAMPLES])
     for name in needed:
-        if not (path / name).is_file():
+        if not (path / name).exists():
             raise RunError(f"{path}: {name} is missing")
-    config = tomllib.loads((path / "config.toml").read_text())
-    profile = path / "profile.toml"
+    config_path = path / layout.CONFIG
+    try:
+        data = tomllib.loads(config_path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise RunError(f"{config_path}: malformed TOML ({e})") from None
+    config = validate(Config, data, str(config_path))
+    profile = path / layout.PROFILE
     return Run(path, metadata, config, profile.read_text() if profile.is_file() else None)

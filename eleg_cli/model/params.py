@@ -1,20 +1,21 @@
-"""Config objects → the numeric parameter tuples the compiled model and controllers take."""
+"""Config → the numeric parameter tuples of the leg and actuator equations (PyBaMM's split:
+the equations do not know the numbers; configs hold them)."""
 
 import numpy as np
 
 from eleg_cli.config.schema import Config
-from eleg_cli.control.controller import ControlParams
-from eleg_cli.control.filters import lowpass_coefficient
 from eleg_cli.model.actuators import ActuatorParams
 from eleg_cli.model.leg import LegParams
+from eleg_cli.names import ESB_SLOTS
 
 
-def esb_names(config: Config) -> tuple[str, ...]:
-    """ESB names (= the motor driving each) in a fixed order: ankle before knee."""
-    return tuple(name for name in ("ankle", "knee") if name in config.esb)
+def esb_slots(config: Config) -> tuple[str, ...]:
+    """The config's ESB slots (named after the motor driving each) in a fixed order."""
+    return tuple(name for name in ESB_SLOTS if name in config.esb)
 
 
 def leg_params(config: Config) -> LegParams:
+    """The leg's masses, lengths, contact and joint limits (SI)."""
     leg, c = config.leg, config.contact
     lim = leg.joint_limits_deg
     return LegParams(
@@ -50,8 +51,9 @@ def leg_params(config: Config) -> LegParams:
 
 
 def actuator_params(config: Config) -> ActuatorParams:
+    """The power branches, ESB motors and tendons (SI), ESBs in `esb_slots` order."""
     pb, em = config.power_branch, config.esb_motor
-    esbs = [config.esb[n] for n in esb_names(config)]
+    esbs = [config.esb[n] for n in esb_slots(config)]
     return ActuatorParams(
         pb_stiffness=pb.spring_stiffness_Nm_per_rad,
         pb_damping=pb.spring_damping_Nms_per_rad,
@@ -74,33 +76,4 @@ def actuator_params(config: Config) -> ActuatorParams:
         esb_voltage_max=em.voltage_max_V,
         pretension_min=np.array([e.pretension_range_m[0] for e in esbs], dtype=float),
         pretension_max=np.array([e.pretension_range_m[1] for e in esbs], dtype=float),
-    )
-
-
-def control_params(config: Config, ap: ActuatorParams) -> ControlParams:
-    c, ts = config.control, config.simulation.control_period_s
-    margin = c.pretension.range_margin_m
-    return ControlParams(
-        period_s=ts,
-        kp=np.full(3, c.impedance.stiffness_Nm_per_rad),
-        kd=np.full(3, c.impedance.damping_Nms_per_rad),
-        impedance_filter_a=lowpass_coefficient(ts, c.impedance.velocity_filter_Hz),
-        pb_stiffness=ap.pb_stiffness,
-        pb_gear_ratio=ap.pb_gear_ratio,
-        pb_torque_constant=ap.pb_torque_constant,
-        sea_gain=c.sea.gain_Nm_per_rad,
-        sea_damping_s=c.sea.damping_s,
-        sea_filter_a=lowpass_coefficient(ts, c.sea.rate_filter_Hz),
-        topology=ap.topology.copy(),
-        stiffness_hat=ap.tendon_stiffness.copy(),
-        torque_weights=np.array(c.pretension.torque_weights, dtype=float),
-        pretension_gain=c.pretension.gain,
-        min_elongation_m=c.pretension.min_elongation_m,
-        pretension_lo=ap.pretension_min + margin,
-        pretension_hi=ap.pretension_max - margin,
-        esb_ratio=ap.esb_ratio,
-        esb_torque_constant=ap.esb_torque_constant,
-        esb_gain=c.esb_motor.gain_Nm_per_m,
-        esb_damping_s=c.esb_motor.damping_s,
-        esb_filter_a=lowpass_coefficient(ts, c.esb_motor.rate_filter_Hz),
     )

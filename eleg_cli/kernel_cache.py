@@ -1,0 +1,31 @@
+"""Where numba keeps eleg's compiled kernels: one directory per version of eleg's source.
+
+numba checks a cached kernel against its own file only, not against the files of the functions
+it inlines, so a kernel could outlive a change to its callees. Keying the cache directory by a
+hash of every source file means a changed tree never loads an old kernel. Set before numba is
+imported; a NUMBA_CACHE_DIR the user chose is left alone.
+"""
+
+import hashlib
+import os
+from pathlib import Path
+
+PACKAGE = Path(__file__).resolve().parent
+
+
+def source_digest() -> str:
+    """A short hash of every .py file of the package (paths and contents)."""
+    h = hashlib.sha256()
+    for path in sorted(PACKAGE.rglob("*.py")):
+        h.update(str(path.relative_to(PACKAGE)).encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def cache_dir() -> Path:
+    root = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    return root / "eleg" / f"kernels-{source_digest()}"
+
+
+def configure() -> None:
+    os.environ.setdefault("NUMBA_CACHE_DIR", str(cache_dir()))

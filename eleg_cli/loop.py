@@ -1,0 +1,202 @@
+"""The one control loop every backend runs: observe → control → actuate → record → advance.
+
+`run_loop` drives any `Backend` tick by tick. A backend may also offer `run_chunk`, a fused
+compiled version of the same tick built from the same compiled pieces (the simulator's fast
+path); the loop then hands it whole chunks. Either way the loop, not the backend, decides when
+to stop: at the end of the references, on a fault, or when `stop` is set (a signal).
+
+`record_measured` fills the measured columns of one samples row in `names.columns` order.
+"""
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from eleg_cli.backend import Backend
+from eleg_cli.control.controller import ControllerState, ControlParams, control_tick
+from eleg_cli.control.profile import References
+from eleg_cli.control.records import Setpoint
+from eleg_cli.control.safety import OK, SafetyLimits, measurement_fault
+from eleg_cli.model.actuators import ActuatorParams, tendon_elongation
+from eleg_cli.model.leg import N_JOINTS
+
+CHUNK_TICKS = 2000  # rows handed to the recorder at once: ≤ 2 s at 1 kHz
+
+
+class Controller(NamedTuple):
+    """Everything the tick needs besides the backend: gains, state, limits, and the actuator
+    constants the derived signals (SEA torque, elongation) are computed with."""
+
+    params: ControlParams
+    state: ControllerState
+    limits: SafetyLimits
+    actuators: ActuatorParams
+
+
+@njit(cache=True)
+def record_measured(row, t, hip, sp, meas, out, p_ref, applied, ap):
+    """Fill the measured columns of one row (references, sensors, controller, drives) and
+    return the index of the next column. Derived signals use the config's actuator constants,
+    so a hardware run computes them exactly as a simulation does. Written out joint by joint:
+    this runs every tick and temporaries would cost more than the arithmetic."""
+    q, qd = meas.q_rad, meas.qd_radps
+    n = N_JOINTS
+    row[0] = t
+    row[1] = hip[0]
+    row[2] = hip[1]
+    c = 3
+    positive = 0.0
+    net = 0.0
+    for j in range(n):
+        defl = meas.motor_rad[j] - q[j]
+        tau_pb = ap.pb_stiffness * defl + ap.pb_damping * (meas.motor_radps[j] - qd[j])
+        tau_esb = out.tau_esb_Nm[j]
+        row[c + j] = sp.q_rad[j]
+        row[c + n + j] = sp.qd_radps[j]
+        row[c + 2 * n + j] = q[j]
+        row[c + 3 * n + j] = qd[j]
+        row[c + 4 * n + j] = out.tau_ref_Nm[j]
+        row[c + 5 * n + j] = tau_pb
+        row[c + 6 * n + j] = tau_esb
+        row[c + 7 * n + j] = tau_pb + tau_esb
+        a = c + 8 * n + 1  # after the foot pitch: the PB actuator block
+        power = applied.v_pb_V[j] * applied.i_pb_A[j]
+        row[a + j] = meas.motor_rad[j]
+        row[a + n + j] = meas.motor_radps[j]
+        row[a + 2 * n + j] = defl
+        row[a + 3 * n + j] = applied.i_pb_A[j]
+        row[a + 4 * n + j] = applied.v_pb_V[j]
+        row[a + 5 * n + j] = power
+        positive += max(power, 0.0)
+        net += power
+    row[c + 8 * n] = meas.foot_pitch_rad
+    c += 8 * n + 1 + 6 * n
+    F = meas.tendon_force_N
+    for e in range(F.shape[0]):
+        power = applied.v_esb_V[e] * applied.i_esb_A[e]
+        row[c] = meas.slider_m[e]
+        row[c + 1] = meas.slider_mps[e]
+        row[c + 2] = p_ref[e]
+        row[c + 3] = tendon_elongation(meas.slider_m[e], ap.topology[e], q)
+        row[c + 4] = F[e]
+        c += 5
+        for j in range(n):
+            row[c] = -ap.topology[e, j] * F[e]
+            c += 1
+        row[c] = applied.i_esb_A[e]
+        row[c + 1] = applied.v_esb_V[e]
+        row[c + 2] = power
+        c += 3
+        positive += max(power, 0.0)
+        net += power
+    row[c] = positive
+    row[c + 1] = net
+    return c + 2
+
+
+@njit(cache=True)
+def check_and_record(row, t, hip, sp, meas, out, applied, p_ref, ap, limits):
+    """Record one tick's measured columns; (first truth column, code, index of a safety trip)."""
+    c = record_measured(row, t, hip, sp, meas, out, p_ref, applied, ap)
+    code, index = measurement_fault(meas, limits)
+    return c, code, index
+
+
+class StopRequest:
+    """Set by whoever wants the run to end early (the CLI's signal handlers); the loop asks it
+    between chunks. Calling it says whether a stop was requested."""
+
+    def __init__(self) -> None:
+        self.reason: str | None = None
+
+    def set(self, reason: str) -> None:
+        if self.reason is None:
+            self.reason = reason
+
+    def __call__(self) -> bool:
+        return self.reason is not None
+
+
+@dataclass
+class LoopOutcome:
+    """How a loop ended: ticks recorded, a fault (code, index) or OK, and the stop request."""
+
+    ticks: int
+    code: int = OK
+    index: int = -1
+    stopped: bool = False
+
+
+def run_loop(
+    backend: Backend,
+    controller: Controller,
+    refs: References,
+    record: Callable[[np.ndarray], None],
+    n_columns: int,
+    stop: Callable[[], bool] = lambda: False,
+    fused: bool = True,
+) -> LoopOutcome:
+    """Tick `backend` through `refs`; every chunk of rows (≤ CHUNK_TICKS) goes to `record`.
+
+    A faulty tick is recorded and ends the loop; `stop()` is asked between chunks (and every
+    tick on the generic path), so a signal ends the run with every tick before it recorded.
+    """
+    n = refs.t_s.size
+    k = 0
+    outcome = LoopOutcome(0)
+    use_chunks = fused and hasattr(backend, "run_chunk")
+    while k < n:
+        if stop():
+            outcome.stopped = True
+            break
+        k1 = min(k + CHUNK_TICKS, n)
+        rows = np.empty((k1 - k, n_columns))
+        if use_chunks:
+            done, code, index = backend.run_chunk(k, k1, refs, controller, rows)
+        else:
+            done, code, index = _generic_chunk(backend, controller, refs, k, k1, rows, stop)
+        record(rows[: done - k])
+        k = done
+        outcome.ticks = k
+        if code != OK:
+            outcome.code, outcome.index = code, index
+            break
+        if done < k1:  # the generic path saw a stop request mid-chunk
+            outcome.stopped = True
+            break
+    return outcome
+
+
+def _generic_chunk(backend, ctl, refs, k0, k1, rows, stop):
+    """Ticks k0..k1−1 through the Backend interface, one call per step."""
+    for k in range(k0, k1):
+        if k > k0 and stop():
+            return k, OK, -1
+        meas = backend.observe()
+        code, index = backend.fault()
+        sp = Setpoint(refs.q_ref_rad[k], refs.qd_ref_radps[k])
+        out = control_tick(meas, sp, ctl.params, ctl.state)
+        applied = backend.actuate(out)
+        row = rows[k - k0]
+        c, trip, trip_index = check_and_record(
+            row,
+            refs.t_s[k],
+            refs.hip_m[k],
+            sp,
+            meas,
+            out,
+            applied,
+            ctl.state.pretension_ref,
+            ctl.actuators,
+            ctl.limits,
+        )
+        backend.record_truth(row[c:])
+        if code == OK:
+            code, index = trip, trip_index
+        if code != OK:
+            return k + 1, code, index
+        backend.advance()
+    return k1, OK, -1

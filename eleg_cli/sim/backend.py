@@ -1,0 +1,185 @@
+"""The simulation backend: the plant of model/ behind ideal sensors and current-source drives.
+
+Its compiled pieces (`sense`, `drives`, `plant_fault`, `record_truth`) are what the generic
+loop calls one by one through `SimBackend`, and what the fused fast path `run_ticks` inlines;
+both therefore compute the same samples.
+"""
+
+import numpy as np
+from numba import njit
+
+from eleg_cli.config.schema import Config
+from eleg_cli.control.controller import control_tick
+from eleg_cli.control.records import Applied, Measurements, Setpoint
+from eleg_cli.control.safety import DIVERGED, OK
+from eleg_cli.errors import ModelError
+from eleg_cli.loop import check_and_record
+from eleg_cli.model.actuators import tendon_elongations, tendon_forces
+from eleg_cli.model.electrical import drive_output
+from eleg_cli.model.equilibrium import rest_state
+from eleg_cli.model.leg import N_JOINTS, N_Q, contact_forces, contact_points
+from eleg_cli.model.params import actuator_params, leg_params
+from eleg_cli.model.plant import SCHEME_RK4, SCHEME_SEMI_IMPLICIT, advance, split_state
+
+
+@njit(cache=True)
+def sense(pos, vel, ap):
+    """Ideal sensors: output encoders, motor encoders, sliders, tendon force gauges, an IMU."""
+    q, qd, theta_m, thetad_m, p, pd = split_state(pos, vel)
+    elong, elong_rate = tendon_elongations(p, pd, q[3:], qd[3:], ap.topology)
+    force = tendon_forces(elong, elong_rate, ap.tendon_stiffness, ap.tendon_damping)
+    return Measurements(q[3:], qd[3:], theta_m, thetad_m, p, pd, force, q[2])
+
+
+def new_applied(n_esb: int) -> Applied:
+    """Buffers that `drives` fills each tick."""
+    return Applied(np.zeros(N_JOINTS), np.zeros(N_JOINTS), np.zeros(n_esb), np.zeros(n_esb))
+
+
+@njit(cache=True)
+def drives(out, vel, ap, applied):
+    """Fill `applied` with the current and voltage each drive delivers for the commands, with
+    the back-EMF of the plant's rotor and slider speeds (MODEL.md 4); returns it."""
+    thetad_m, pd = vel[N_Q : N_Q + N_JOINTS], vel[N_Q + N_JOINTS :]
+    pb_bemf = ap.pb_torque_constant * ap.pb_gear_ratio
+    esb_bemf = ap.esb_torque_constant * ap.esb_ratio
+    for j in range(N_JOINTS):
+        applied.i_pb_A[j], applied.v_pb_V[j] = drive_output(
+            out.i_pb_A[j],
+            pb_bemf * thetad_m[j],
+            ap.pb_resistance,
+            ap.pb_current_max,
+            ap.pb_voltage_max,
+        )
+    for e in range(pd.shape[0]):
+        applied.i_esb_A[e], applied.v_esb_V[e] = drive_output(
+            out.i_esb_A[e],
+            esb_bemf * pd[e],
+            ap.esb_resistance,
+            ap.esb_current_max,
+            ap.esb_voltage_max,
+        )
+    return applied
+
+
+@njit(cache=True)
+def plant_fault(pos, vel):
+    """DIVERGED if any coordinate of the plant is NaN or inf."""
+    for i in range(pos.shape[0]):
+        if not (np.isfinite(pos[i]) and np.isfinite(vel[i])):
+            return DIVERGED, i
+    return OK, -1
+
+
+@njit(cache=True)
+def record_truth(row, pos, vel, lp):
+    """The plant-truth columns (names.base_columns): floating base, heel/toe GRF, CoP."""
+    q, qd = pos[:6], vel[:6]
+    cpos, cvel, _ = contact_points(q, qd, lp)
+    grf, _ = contact_forces(cpos, cvel, lp)
+    for i in range(3):
+        row[i] = q[i]
+        row[3 + i] = qd[i]
+    for i in range(4):
+        row[6 + i] = grf[i]
+    load = grf[1] + grf[3]
+    row[10] = (cpos[0] * grf[1] + cpos[2] * grf[3]) / load if load > 0.0 else np.nan
+
+
+@njit(cache=True, nogil=True)
+def run_ticks(
+    k0, k1, t, hip, q_ref, qd_ref, pos, vel, scheme, substeps, lp, ap, ctl, applied, rows
+):
+    """The fused fast path: ticks k0..k1−1 of observe → control → actuate → record → advance
+    in one compiled loop, rows[k − k0] per tick. Returns (next k, fault code, index)."""
+    cp, cs, limits, ap_log = ctl  # unpacked once: passing the whole tuple costs refcounts
+    p_ref = cs.pretension_ref
+    for k in range(k0, k1):
+        meas = sense(pos, vel, ap)
+        code, index = plant_fault(pos, vel)
+        sp = Setpoint(q_ref[k], qd_ref[k])
+        out = control_tick(meas, sp, cp, cs)
+        drives(out, vel, ap, applied)
+        row = rows[k - k0]
+        c, trip, trip_index = check_and_record(
+            row, t[k], hip[k], sp, meas, out, applied, p_ref, ap_log, limits
+        )
+        record_truth(row[c:], pos, vel, lp)
+        if code == OK:
+            code, index = trip, trip_index
+        if code != OK:
+            return k + 1, code, index
+        advance(pos, vel, applied.i_pb_A, applied.i_esb_A, cp.period_s, scheme, substeps, lp, ap)
+    return k1, OK, -1
+
+
+class SimBackend:
+    """The plant at rest at the first pose, integrated one control period per `advance`."""
+
+    name = "sim"
+    with_truth = True
+
+    def __init__(self, config: Config, initial_q_rad: np.ndarray):
+        self.lp = leg_params(config)
+        self.ap = actuator_params(config)
+        sim = config.simulation
+        self.period_s = sim.control_period_s
+        self.scheme = SCHEME_RK4 if sim.integrator == "rk4" else SCHEME_SEMI_IMPLICIT
+        self.substeps = sim.substeps
+        try:
+            self.pos, self.vel = rest_state(
+                initial_q_rad, self.lp, self.ap, config.control.pretension.range_margin_m
+            )
+        except ValueError as e:
+            raise ModelError(str(e)) from None
+        self._applied = new_applied(self.ap.topology.shape[0])
+
+    @property
+    def pretension_m(self) -> np.ndarray:
+        return split_state(self.pos, self.vel)[4]
+
+    def observe(self) -> Measurements:
+        return sense(self.pos, self.vel, self.ap)
+
+    def fault(self) -> tuple[int, int]:
+        return plant_fault(self.pos, self.vel)
+
+    def actuate(self, out) -> Applied:
+        return drives(out, self.vel, self.ap, self._applied)
+
+    def record_truth(self, row: np.ndarray) -> None:
+        record_truth(row, self.pos, self.vel, self.lp)
+
+    def advance(self) -> None:
+        a = self._applied
+        advance(
+            self.pos,
+            self.vel,
+            a.i_pb_A,
+            a.i_esb_A,
+            self.period_s,
+            self.scheme,
+            self.substeps,
+            self.lp,
+            self.ap,
+        )
+
+    def run_chunk(self, k0, k1, refs, ctl, rows):
+        """Ticks k0..k1−1 on the fused compiled path."""
+        return run_ticks(
+            k0,
+            k1,
+            refs.t_s,
+            refs.hip_m,
+            refs.q_ref_rad,
+            refs.qd_ref_radps,
+            self.pos,
+            self.vel,
+            self.scheme,
+            self.substeps,
+            self.lp,
+            self.ap,
+            ctl,
+            self._applied,
+            rows,
+        )

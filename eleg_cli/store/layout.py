@@ -1,0 +1,68 @@
+"""The run directory's layout: file names, the format version, and the one atomic write.
+
+Format 2 (this one): `samples.parquet` is a directory of Parquet parts, one per chunk of at most
+2 s, written while the run goes (the Spark/Hive dataset layout: pyarrow, pandas, polars and
+DuckDB read it as one table); ESB torque columns are `tau_esb_total_on_<joint>_Nm` and
+`tau_<slot>_esb_on_<joint>_Nm`. Format 1 (eleg 0.1 before the backend seam) wrote one Parquet
+file with the old column names; it is still read.
+"""
+
+import os
+from pathlib import Path
+from typing import Any
+
+from eleg_cli.errors import ElegError
+
+FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, 2)
+
+METADATA = "metadata.json"
+CONFIG = "config.toml"
+PROFILE = "profile.toml"
+SAMPLES = "samples.parquet"
+LOG = "log.mcap"
+SUMMARY = "summary.json"
+PART_GLOB = "part-*.parquet"
+
+
+class FormatError(ElegError):
+    """A run directory written in a format this eleg cannot read."""
+
+    exit_code = 2
+
+
+def part_name(index: int) -> str:
+    """The file name of samples part `index` (zero-padded so names sort in time order)."""
+    return f"part-{index:06d}.parquet"
+
+
+def temporary_name(path: Path) -> Path:
+    """Where `path` is written before it is renamed into place: hidden (a leading dot, which
+    Parquet dataset readers skip) and marked `.partial`."""
+    return path.with_name(f".{path.name}.partial")
+
+
+def write_atomic(path: Path, data: bytes | str) -> None:
+    """Write a file so that it either exists whole or not at all."""
+    tmp = temporary_name(path)
+    try:
+        tmp.write_bytes(data.encode() if isinstance(data, str) else data)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def check_format_version(metadata: dict[str, Any], where: Path) -> int:
+    """The run's format version, refused with a clear reason if this eleg cannot read it."""
+    version = metadata.get("format_version")
+    if not isinstance(version, int) or isinstance(version, bool):
+        raise FormatError(f"{where}: format_version is {version!r}, expected an integer")
+    if version not in READABLE_VERSIONS:
+        newest = max(READABLE_VERSIONS)
+        hint = " (written by a newer eleg: upgrade eleg)" if version > newest else ""
+        raise FormatError(
+            f"{where}: run format {version} is not supported; this eleg reads formats "
+            f"{', '.join(map(str, READABLE_VERSIONS))}{hint}"
+        )
+    return version

@@ -1,0 +1,116 @@
+"""The streaming recorder: chunks of samples rows go through a bounded queue to a writer thread
+that appends them to `samples.parquet/` (one part per chunk) and `log.mcap` (one chunk each).
+
+The loop never touches files and never waits on them unless the writer falls more than
+`max_queued` chunks behind, so memory stays flat in the run's length and writing overlaps
+running. A killed run loses at most the chunks still queued (≤ 2 s each); an error on the writer
+thread (a full disk) is raised to the loop at its next `write`, and by `close`.
+"""
+
+import errno
+import queue
+import threading
+from collections.abc import Callable
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+
+from eleg_cli.errors import ElegError
+from eleg_cli.names import Group
+from eleg_cli.store import layout
+from eleg_cli.store.mcap_log import McapLog
+from eleg_cli.store.tables import samples_schema, write_part
+
+
+class RecorderError(ElegError):
+    """Writing the run's samples failed; the cause is the original error."""
+
+    exit_code = 1
+
+
+def describe_os_error(e: BaseException) -> str:
+    """The cause of a failed write in a few words: "disk full" rather than a traceback."""
+    if isinstance(e, OSError) and e.errno is not None:
+        if e.errno == errno.ENOSPC:
+            return f"disk full ({e.strerror}: {e.filename or ''})".replace(": )", ")")
+        if e.errno == errno.EFBIG:
+            return f"file too large ({e.strerror})"
+        return f"{e.strerror} (errno {e.errno}) writing {e.filename or 'the run'}"
+    return f"{type(e).__name__}: {e}"
+
+
+class Recorder:
+    """Open on a run directory; `write(rows)` per chunk, `add_events`, then `close()` once."""
+
+    def __init__(
+        self,
+        run_path: Path,
+        columns: list[str],
+        groups: list[Group],
+        started: datetime,
+        file_metadata: dict[str, str],
+        log_metadata: dict[str, dict[str, str]],
+        attachments: dict[str, str],
+        consumers: tuple[Callable[[np.ndarray], None], ...] = (),
+        max_queued: int = 4,
+    ):
+        self.samples_dir = run_path / layout.SAMPLES
+        self.samples_dir.mkdir()
+        self.schema = samples_schema(columns, file_metadata)
+        self.log = McapLog(
+            run_path / layout.LOG, started, columns, groups, log_metadata, attachments
+        )
+        self.consumers = consumers
+        self.parts = 0
+        self.rows_written = 0
+        self.error: BaseException | None = None
+        self._queue: queue.Queue = queue.Queue(maxsize=max_queued)
+        self._thread = threading.Thread(target=self._work, name="eleg-recorder", daemon=True)
+        self._thread.start()
+
+    def write(self, rows: np.ndarray) -> None:
+        """Queue one chunk of rows (the recorder keeps the array: do not reuse it)."""
+        self._raise_error()
+        if len(rows):
+            self._queue.put(("rows", rows))
+
+    def add_events(self, events: list[dict]) -> None:
+        """Events {t_s, kind, message} for the log, in order with the rows queued so far."""
+        self._queue.put(("events", events))
+
+    def close(self) -> None:
+        """Write everything queued, finish the log, and raise what went wrong on the way."""
+        self._queue.put(("close", None))
+        self._thread.join()
+        self._raise_error()
+
+    def _raise_error(self) -> None:
+        if self.error is not None:
+            raise RecorderError(
+                f"writing the run failed: {describe_os_error(self.error)}"
+            ) from self.error
+
+    def _work(self) -> None:
+        while True:
+            kind, item = self._queue.get()
+            if self.error is not None and kind != "close":
+                continue  # keep draining, so that the loop never blocks on a dead writer
+            try:
+                if kind == "rows":
+                    write_part(self.samples_dir, self.parts, item, self.schema)
+                    self.parts += 1
+                    self.log.write_chunk(item)
+                    self.rows_written += len(item)
+                    for consume in self.consumers:
+                        consume(item)
+                elif kind == "events":
+                    self.log.add_events(item)
+                else:
+                    if self.error is None:
+                        self.log.close()
+                    else:
+                        self.log.file.close()
+                    return
+            except BaseException as e:  # noqa: BLE001 - handed to the loop thread
+                self.error = e
