@@ -19,7 +19,13 @@ from eleg_cli.backend import Backend
 from eleg_cli.control.controller import ControllerState, ControlParams, control_tick
 from eleg_cli.control.profile import References
 from eleg_cli.control.records import Setpoint
-from eleg_cli.control.safety import OK, SafetyLimits, measurement_fault
+from eleg_cli.control.safety import (
+    BACKEND_FAULT,
+    OK,
+    SafetyLimits,
+    describe_fault,
+    measurement_fault,
+)
 from eleg_cli.model.actuators import ActuatorParams, tendon_elongation
 from eleg_cli.model.leg import N_JOINTS
 
@@ -168,6 +174,13 @@ def run_loop(
             outcome.stopped = True
             break
     return outcome
+
+
+def describe_outcome(backend: Backend, outcome: LoopOutcome, ctl: Controller, slots) -> str:
+    """The sentence for the fault that ended a loop: the backend's own, or a safety trip."""
+    if outcome.code >= BACKEND_FAULT:
+        return backend.describe_fault(outcome.code, outcome.index)
+    return describe_fault(outcome.code, outcome.index, backend.observe(), ctl.limits, slots)
 
 
 def _generic_chunk(backend, ctl, refs, k0, k1, rows, stop):

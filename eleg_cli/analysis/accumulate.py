@@ -16,6 +16,11 @@ PEAK_FROM_S = 1.0
 AVERAGE_WINDOW_S = 5.0
 
 
+def nan_max(a: float, b: float) -> float:
+    """max that keeps a NaN (Python's max(0.0, nan) is 0.0: a silently wrong peak)."""
+    return float(np.maximum(a, b))
+
+
 class ColumnView(Mapping):
     """Columns of a (ticks, columns) array by name, without copying."""
 
@@ -52,7 +57,7 @@ class TrailingPeak:
             return
         c = np.concatenate([[0.0], np.cumsum(x)])
         best = float(np.max((c[n:] - c[:-n]) / n))
-        self.peak = best if self.peak is None else max(self.peak, best)
+        self.peak = best if self.peak is None else nan_max(self.peak, best)
         self.tail = x[x.size - n + 1 :]
 
 
@@ -101,7 +106,7 @@ class RunAccumulator:
             self.net_sum += float(p.sum())
         self.positive_sum += float(positive.sum())
         top = float(positive.max())
-        self.peak_instant = top if self.peak_instant is None else max(self.peak_instant, top)
+        self.peak_instant = top if self.peak_instant is None else nan_max(self.peak_instant, top)
         self.peak_1s.feed(t, positive)
         self.peak_5s.feed(t, positive)
         lo, hi = self.squat_window_s
@@ -111,7 +116,7 @@ class RunAccumulator:
         for i, j in enumerate(names.JOINTS):
             tau = np.asarray(chunk[names.tau_pb(j)], dtype=float)
             self.tau_pb_sum[i] += float(tau.sum())
-            self.tau_pb_peak[i] = max(self.tau_pb_peak[i], float(np.abs(tau).max()))
+            self.tau_pb_peak[i] = nan_max(self.tau_pb_peak[i], float(np.abs(tau).max()))
             err = np.asarray(chunk[names.q_ref(j)], dtype=float) - np.asarray(
                 chunk[names.q(j)], dtype=float
             )

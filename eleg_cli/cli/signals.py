@@ -10,8 +10,9 @@ from eleg_cli.loop import StopRequest
 HANDLED = (signal.SIGINT, signal.SIGTERM)
 
 
-class Interrupted(Exception):
-    """A signal arrived before there was anything to keep."""
+class Interrupted(BaseException):
+    """A signal arrived before there was anything to keep. A BaseException, like
+    KeyboardInterrupt, so that no `except Exception` on the way (numba's compiler) eats it."""
 
     def __init__(self, signum: int):
         self.signum = signum

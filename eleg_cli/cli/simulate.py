@@ -88,8 +88,10 @@ def simulate(config_name, config_dirs, overrides, profile, esb_file, duration, o
         click.echo(json.dumps({"run_dir": str(outcome.run.path), **outcome.summary}))
     else:
         click.echo(format_summary(outcome.run.path, outcome.summary))
-    if outcome.status == "aborted":
-        click.echo(f"run aborted: {outcome.failure}", err=True)
+    if stop.signum is not None:  # the run's status says whether its samples are complete
+        click.echo(
+            f"run {outcome.status}: {outcome.failure or 'signal after the last tick'}", err=True
+        )
         raise click.exceptions.Exit(stop.exit_code)
     if outcome.status != "completed":
         raise click.ClickException(f"run {outcome.status}: {outcome.failure}")
@@ -99,23 +101,26 @@ def _num(x, fmt=".1f", unit=""):
     return "n/a" if x is None else f"{x:{fmt}}{unit}"
 
 
+def _per_joint(values, fmt) -> str:
+    return ", ".join(f"{j} {_num(v, fmt)}" for j, v in zip(names.JOINTS, values, strict=True))
+
+
 def format_summary(run_path: Path, s: dict) -> str:
-    """A few lines a person reads at the end of a run."""
-    motors = ", ".join(f"{m} {v:.1f}" for m, v in s["energy_consumed_by_motor_J"].items())
-    joints = names.JOINTS
+    """A few lines a person reads at the end of a run (n/a where a value is not finite)."""
+    motors = ", ".join(f"{m} {_num(v)}" for m, v in s["energy_consumed_by_motor_J"].items())
     torque = ", ".join(
-        f"{j} {m:+.1f}/{p:.1f}"
-        for j, m, p in zip(joints, s["sea_torque_mean_Nm"], s["sea_torque_peak_Nm"], strict=True)
+        f"{j} {_num(m, '+.1f')}/{_num(p)}"
+        for j, m, p in zip(
+            names.JOINTS, s["sea_torque_mean_Nm"], s["sea_torque_peak_Nm"], strict=True
+        )
     )
-    track = ", ".join(
-        f"{j} {e * 1e3:.2f}" for j, e in zip(joints, s["tracking_error_rms_rad"], strict=True)
-    )
+    track = _per_joint([None if e is None else e * 1e3 for e in s["tracking_error_rms_rad"]], ".2f")
     return "\n".join(
         [
             f"run       {run_path}  ({s['status']}, {s['duration_s']:.1f} s simulated)",
-            f"energy    {s['energy_consumed_J']:.1f} J consumed "
-            f"(PB {s['energy_consumed_pb_J']:.1f} J, ESB {s['energy_consumed_esb_J']:.1f} J), "
-            f"net {s['energy_net_J']:.1f} J",
+            f"energy    {_num(s['energy_consumed_J'])} J consumed "
+            f"(PB {_num(s['energy_consumed_pb_J'])} J, ESB {_num(s['energy_consumed_esb_J'])} J), "
+            f"net {_num(s['energy_net_J'])} J",
             f"          per motor [J]: {motors}",
             f"power     peak {_num(s['peak_electrical_power_W'], unit=' W')} (1 s average), "
             f"{_num(s['peak_electrical_power_instantaneous_W'], unit=' W')} instantaneous, "

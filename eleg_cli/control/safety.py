@@ -12,7 +12,8 @@ from numba import njit
 from eleg_cli.config.schema import Config
 from eleg_cli.names import ESB_SLOTS, JOINTS
 
-OK, NOT_FINITE, FELL, JOINT_LIMIT, PRETENSION_RANGE, DIVERGED = range(6)  # DIVERGED: sim plant
+OK, NOT_FINITE, FELL, JOINT_LIMIT, PRETENSION_RANGE = range(5)
+BACKEND_FAULT = 100  # codes from here on are a backend's own (Backend.describe_fault)
 
 
 class SafetyLimits(NamedTuple):
@@ -67,8 +68,6 @@ def measurement_fault(meas, limits):
 
 def describe_fault(code, index, meas, limits, esb_slots) -> str:
     """The fault as a user reads it, with the measured value and the limit it broke."""
-    if code == DIVERGED:
-        return "the state became non-finite (NaN or inf): the integration diverged"
     if code == NOT_FINITE:
         return "a measurement became non-finite (NaN or inf)"
     if code == FELL:

@@ -11,7 +11,7 @@ from numba import njit
 from eleg_cli.config.schema import Config
 from eleg_cli.control.controller import control_tick
 from eleg_cli.control.records import Applied, Measurements, Setpoint
-from eleg_cli.control.safety import DIVERGED, OK
+from eleg_cli.control.safety import BACKEND_FAULT, OK
 from eleg_cli.errors import ModelError
 from eleg_cli.loop import check_and_record
 from eleg_cli.model.actuators import tendon_elongations, tendon_forces
@@ -20,6 +20,8 @@ from eleg_cli.model.equilibrium import rest_state
 from eleg_cli.model.leg import N_JOINTS, N_Q, contact_forces, contact_points
 from eleg_cli.model.params import actuator_params, leg_params
 from eleg_cli.model.plant import SCHEME_RK4, SCHEME_SEMI_IMPLICIT, advance, split_state
+
+DIVERGED = BACKEND_FAULT  # the plant's state became NaN or inf
 
 
 @njit(cache=True)
@@ -149,6 +151,11 @@ class SimBackend:
 
     def record_truth(self, row: np.ndarray) -> None:
         record_truth(row, self.pos, self.vel, self.lp)
+
+    def describe_fault(self, code: int, index: int) -> str:
+        if code == DIVERGED:
+            return "the state became non-finite (NaN or inf): the integration diverged"
+        raise ValueError(f"not a simulation backend fault: {code}")
 
     def advance(self) -> None:
         a = self._applied

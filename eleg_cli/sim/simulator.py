@@ -13,9 +13,9 @@ from eleg_cli.config.schema import Config, Profile
 from eleg_cli.control.controller import initial_controller_state
 from eleg_cli.control.params import control_params
 from eleg_cli.control.profile import ProfileError, References, sample_references
-from eleg_cli.control.safety import OK, describe_fault, safety_limits
+from eleg_cli.control.safety import OK, safety_limits
 from eleg_cli.errors import ConfigError
-from eleg_cli.loop import Controller, LoopOutcome, run_loop
+from eleg_cli.loop import Controller, LoopOutcome, describe_outcome, run_loop
 from eleg_cli.model.params import esb_slots
 from eleg_cli.sim.backend import SimBackend
 
@@ -114,12 +114,6 @@ class Simulation:
         result = SimResult(self.columns, data, self.refs, outcome)
         if outcome.code != OK:
             result.failure_time_s = float(self.refs.t_s[outcome.ticks - 1])
-            cause = describe_fault(
-                outcome.code,
-                outcome.index,
-                self.backend.observe(),
-                self.controller.limits,
-                self.esb_slots,
-            )
+            cause = describe_outcome(self.backend, outcome, self.controller, self.esb_slots)
             result.failure = f"t = {result.failure_time_s:.3f} s: {cause}"
         return result

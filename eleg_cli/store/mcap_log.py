@@ -158,6 +158,6 @@ def read_messages(path: Path, topics: list[str] | None = None) -> Iterator[tuple
     (no summary section, a torn last record): what was flushed is read, the torn end ignored."""
     with Path(path).open("rb") as f:
         try:
-            yield from NonSeekingReader(f).iter_messages(topics=topics)
+            yield from NonSeekingReader(f).iter_messages(topics=topics, log_time_order=False)
         except (McapError, EOFError, ValueError):
             return

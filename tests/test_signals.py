@@ -1,0 +1,120 @@
+"""Real signals to a real `eleg simulate` process: Ctrl-C and SIGTERM end a run `aborted` with
+every sample before the signal kept and nothing `.partial` left; SIGKILL loses at most the
+chunks not yet written, and what was written is read by pyarrow and the mcap reader."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow.parquet as pq
+import pytest
+from mcap.reader import make_reader
+
+from eleg_cli import names
+from eleg_cli.store.mcap_log import read_messages
+
+ELEG = str(Path(sys.executable).with_name("eleg"))
+TICKS_140_S = 140_000
+
+
+def start(out: Path, *args: str, env=None) -> subprocess.Popen:
+    return subprocess.Popen(
+        [ELEG, "simulate", "--config", "mono", "--out", str(out), "--json", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
+
+
+def wait_for_parts(out: Path, n: int, proc: subprocess.Popen, timeout_s: float = 120) -> Path:
+    """The run directory, once its samples hold at least n parts (n × 2 s)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, proc.communicate()
+        for run in out.glob("*_sim"):
+            if len(list((run / "samples.parquet").glob("part-*.parquet"))) >= n:
+                return run
+        time.sleep(0.005)
+    raise AssertionError(f"no run reached {n} parts in {timeout_s} s")
+
+
+def assert_contiguous_from_zero(t: np.ndarray) -> None:
+    assert t[0] == 0.0
+    np.testing.assert_allclose(np.diff(t), 1e-3, rtol=1e-6)
+
+
+def check_interrupted_run(run: Path, proc: subprocess.Popen, signum: int) -> dict:
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + signum, stderr
+    assert "Traceback" not in stderr
+    assert not list(run.rglob("*.partial")), list(run.rglob("*.partial"))
+    meta = json.loads((run / "metadata.json").read_text())
+    summary = json.loads((run / "summary.json").read_text())
+    assert json.loads(stdout)["status"] == summary["status"] == meta["status"]
+    df = pd.read_parquet(run / "samples.parquet")
+    assert len(df) == meta["ticks"] == summary["ticks"]
+    assert_contiguous_from_zero(df[names.TIME].to_numpy())
+    with (run / "log.mcap").open("rb") as f:
+        stats = make_reader(f).get_summary().statistics  # a finished log: summary section
+    assert stats.message_count >= 3 * meta["ticks"]
+    if meta["status"] == "aborted":
+        assert signal.Signals(signum).name in meta["failure_reason"]
+        assert meta["ticks"] < TICKS_140_S
+    else:  # the signal came after the last tick: the data is whole, the exit code says why
+        assert meta["status"] == "completed" and meta["ticks"] == TICKS_140_S
+    return meta
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_mid_run_aborts_it_with_every_sample_before_it_kept(tmp_path, signum):
+    proc = start(tmp_path)
+    run = wait_for_parts(tmp_path, 5, proc)
+    proc.send_signal(signum)
+    meta = check_interrupted_run(run, proc, signum)
+    assert meta["status"] == "aborted" and meta["ticks"] >= 10_000
+
+
+def test_a_signal_at_the_end_of_the_run_still_leaves_a_whole_run(tmp_path):
+    proc = start(tmp_path)
+    run = wait_for_parts(tmp_path, 62, proc)
+    proc.send_signal(signal.SIGINT)
+    check_interrupted_run(run, proc, signal.SIGINT)
+
+
+def test_a_signal_while_compiling_exits_at_once_and_writes_nothing(tmp_path):
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cold-cache")}
+    out = tmp_path / "runs"
+    proc = start(out, env=env)
+    time.sleep(4.0)  # imports done, kernels compiling (a cold cache takes > 20 s)
+    assert proc.poll() is None
+    t0 = time.monotonic()
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and time.monotonic() - t0 < 10
+    assert "before the run started" in stderr and "Traceback" not in stderr
+    assert json.loads(stdout)["status"] == "aborted"
+    assert not out.exists() or not any(out.iterdir())
+
+
+def test_sigkill_loses_at_most_the_chunks_not_yet_written(tmp_path):
+    proc = start(tmp_path)
+    run = wait_for_parts(tmp_path, 35, proc)  # 70 s of the 140 s on disk
+    proc.kill()
+    proc.wait()
+    assert json.loads((run / "metadata.json").read_text())["status"] == "running"
+    table = pq.read_table(run / "samples.parquet")  # the dataset, hidden .partial files skipped
+    t = table.column(names.TIME).to_numpy()
+    assert_contiguous_from_zero(t)
+    assert t[-1] >= 66.0
+    logged = [
+        m.log_time for _, c, m in read_messages(run / "log.mcap") if c.topic == "/eleg/joints"
+    ]
+    assert len(logged) >= 66_000
+    assert (logged[-1] - logged[0]) / 1e9 >= 66.0 - 1e-3
