@@ -17,7 +17,7 @@ from numba import njit
 
 from eleg_cli.backend import Backend
 from eleg_cli.control.controller import ControllerState, ControlParams, control_tick
-from eleg_cli.control.profile import References
+from eleg_cli.control.profile import ReferenceStream
 from eleg_cli.control.records import Setpoint
 from eleg_cli.control.safety import (
     BACKEND_FAULT,
@@ -139,7 +139,7 @@ class LoopOutcome:
 def run_loop(
     backend: Backend,
     controller: Controller,
-    refs: References,
+    refs: ReferenceStream,
     record: Callable[[np.ndarray], None],
     n_columns: int,
     stop: Callable[[], bool] = lambda: False,
@@ -147,30 +147,30 @@ def run_loop(
 ) -> LoopOutcome:
     """Tick `backend` through `refs`; every chunk of rows (≤ CHUNK_TICKS) goes to `record`.
 
-    A faulty tick is recorded and ends the loop; `stop()` is asked between chunks (and every
-    tick on the generic path), so a signal ends the run with every tick before it recorded.
+    References are computed a chunk at a time, so memory does not grow with the run. A faulty
+    tick is recorded and ends the loop; `stop()` is asked between chunks (and every tick on the
+    generic path), so a signal ends the run with every tick before it recorded.
     """
-    n = refs.t_s.size
     k = 0
     outcome = LoopOutcome(0)
     use_chunks = fused and hasattr(backend, "run_chunk")
-    while k < n:
+    while k < refs.n_ticks:
         if stop():
             outcome.stopped = True
             break
-        k1 = min(k + CHUNK_TICKS, n)
-        rows = np.empty((k1 - k, n_columns))
+        chunk = refs.chunk(k, k + CHUNK_TICKS)
+        rows = np.empty((chunk.t_s.size, n_columns))
         if use_chunks:
-            done, code, index = backend.run_chunk(k, k1, refs, controller, rows)
+            done, code, index = backend.run_chunk(chunk, controller, rows)
         else:
-            done, code, index = _generic_chunk(backend, controller, refs, k, k1, rows, stop)
-        record(rows[: done - k])
-        k = done
+            done, code, index = _generic_chunk(backend, controller, chunk, rows, stop)
+        record(rows[:done])
+        k += done
         outcome.ticks = k
         if code != OK:
             outcome.code, outcome.index = code, index
             break
-        if done < k1:  # the generic path saw a stop request mid-chunk
+        if done < chunk.t_s.size:  # the generic path saw a stop request mid-chunk
             outcome.stopped = True
             break
     return outcome
@@ -183,17 +183,19 @@ def describe_outcome(backend: Backend, outcome: LoopOutcome, ctl: Controller, sl
     return describe_fault(outcome.code, outcome.index, backend.observe(), ctl.limits, slots)
 
 
-def _generic_chunk(backend, ctl, refs, k0, k1, rows, stop):
-    """Ticks k0..k1−1 through the Backend interface, one call per step."""
-    for k in range(k0, k1):
-        if k > k0 and stop():
+def _generic_chunk(backend, ctl, refs, rows, stop):
+    """The ticks of one chunk of references through the Backend interface, one call per step.
+    Returns (ticks done, fault code, index)."""
+    n = refs.t_s.size
+    for k in range(n):
+        if k > 0 and stop():
             return k, OK, -1
         meas = backend.observe()
         code, index = backend.fault()
         sp = Setpoint(refs.q_ref_rad[k], refs.qd_ref_radps[k])
         out = control_tick(meas, sp, ctl.params, ctl.state)
         applied = backend.actuate(out)
-        row = rows[k - k0]
+        row = rows[k]
         c, trip, trip_index = check_and_record(
             row,
             refs.t_s[k],
@@ -212,4 +214,4 @@ def _generic_chunk(backend, ctl, refs, k0, k1, rows, stop):
         if code != OK:
             return k + 1, code, index
         backend.advance()
-    return k1, OK, -1
+    return n, OK, -1

@@ -43,7 +43,7 @@ def test_a_stop_request_ends_the_loop_between_chunks_with_every_tick_recorded():
     result = sim.run(record=chunks.append, stop=lambda: len(chunks) >= 2)
     assert result.outcome.stopped and result.outcome.ticks == 4000
     t = np.concatenate([c[:, 0] for c in chunks])
-    np.testing.assert_allclose(t, sim.refs.t_s[:4000])
+    np.testing.assert_allclose(t, np.arange(4000) * 1e-3)
 
 
 def test_the_simulation_backend_speaks_the_backend_protocol():

@@ -118,3 +118,27 @@ def test_sigkill_loses_at_most_the_chunks_not_yet_written(tmp_path):
     ]
     assert len(logged) >= 66_000
     assert (logged[-1] - logged[0]) / 1e9 >= 66.0 - 1e-3
+
+
+def peak_rss_mib(args: list[str]) -> float:
+    """Peak RSS of one child process (MiB), as getrusage reports it after it exits."""
+    code = (
+        "import resource, subprocess, sys; subprocess.run(sys.argv[1:], check=True, "
+        "capture_output=True); print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)"
+    )
+    out = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    return int(out.stdout) / 1024
+
+
+@pytest.mark.slow
+def test_memory_is_flat_in_the_length_of_the_run(tmp_path):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from profiles import repeated_profile
+
+    profile = Path(__file__).resolve().parents[1] / "configs" / "profiles" / "eleg140.toml"
+    long = repeated_profile(profile, 10, tmp_path / "eleg1400.toml")
+    base = [ELEG, "simulate", "--config", "mono", "--out", str(tmp_path), "--json"]
+    short_rss = peak_rss_mib(base)
+    long_rss = peak_rss_mib([*base, "--profile", str(long)])
+    assert long_rss <= 1.5 * short_rss, (short_rss, long_rss)

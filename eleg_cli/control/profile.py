@@ -13,7 +13,7 @@ from eleg_cli.config.schema import EllipseSegment, HoldSegment, MoveSegment, Pro
 
 @dataclass(frozen=True)
 class References:
-    """Sampled references, one row per control tick."""
+    """Sampled references, one row per control tick (of a whole profile or of one chunk)."""
 
     t_s: np.ndarray  # (n,)
     hip_m: np.ndarray  # (n, 2) hip relative to the ankle
@@ -79,30 +79,64 @@ def _segment_evaluator(profile: Profile, i: int, start_state):
     return lambda tau: _poly_eval(c, tau)
 
 
+class ReferenceStream:
+    """A profile's references at t = k·Ts, computed chunk by chunk so that memory does not grow
+    with the profile's length. The segments (and each one's entry state) are set up once."""
+
+    def __init__(
+        self,
+        profile: Profile,
+        period_s: float,
+        shank_m: float,
+        thigh_m: float,
+        duration_s: float | None = None,
+    ):
+        total = profile.duration_s if duration_s is None else min(duration_s, profile.duration_s)
+        self.period_s = period_s
+        self.n_ticks = int(round(total / period_s))
+        self.shank_m, self.thigh_m = shank_m, thigh_m
+        self.segments = []  # (start s, end s, evaluator)
+        state = (np.asarray(profile.poses[profile.start], dtype=float), np.zeros(2), np.zeros(2))
+        t0 = 0.0
+        for i, seg in enumerate(profile.segments):
+            evaluate = _segment_evaluator(profile, i, state)
+            self.segments.append((t0, t0 + seg.duration_s, evaluate))
+            pe, ve, ae = evaluate(np.array([seg.duration_s]))
+            state = (pe[0], ve[0], ae[0])
+            t0 += seg.duration_s
+        self.segment_starts_s = np.array([s[0] for s in self.segments])
+        self.segment_labels = tuple(_label(s) for s in profile.segments)
+
+    def hip(self, k0: int, k1: int):
+        """Times, hip positions and velocities (s, m, m/s) of ticks k0..k1−1."""
+        t = np.arange(k0, k1) * self.period_s
+        pos = np.empty((t.size, 2))
+        vel = np.empty((t.size, 2))
+        if t.size == 0:
+            return t, pos, vel
+        for t0, t1, evaluate in self.segments:
+            if t1 - 1e-12 <= t[0] or t0 - 1e-12 > t[-1]:
+                continue
+            sel = (t >= t0 - 1e-12) & (t < t1 - 1e-12)
+            if sel.any():
+                p, v, _ = evaluate(t[sel] - t0)
+                pos[sel] = p
+                vel[sel] = v
+        return t, pos, vel
+
+    def chunk(self, k0: int, k1: int) -> References:
+        """The references of ticks k0..k1−1 (clipped to the profile's end)."""
+        k1 = min(k1, self.n_ticks)
+        t, hip, hip_vel = self.hip(k0, k1)
+        q, qd = inverse_kinematics(hip, hip_vel, self.shank_m, self.thigh_m)
+        return References(t, hip, q, qd, self.segment_starts_s, self.segment_labels)
+
+
 def hip_path(profile: Profile, period_s: float, duration_s: float | None = None):
     """Hip position and velocity (m, m/s) at ticks t = k·Ts over the profile (or its first part)."""
-    total = profile.duration_s if duration_s is None else min(duration_s, profile.duration_s)
-    n = int(round(total / period_s))
-    t = np.arange(n) * period_s
-    pos = np.empty((n, 2))
-    vel = np.empty((n, 2))
-    state = (np.asarray(profile.poses[profile.start], dtype=float), np.zeros(2), np.zeros(2))
-    starts = []
-    t0 = 0.0
-    for i, seg in enumerate(profile.segments):
-        evaluate = _segment_evaluator(profile, i, state)
-        starts.append(t0)
-        t1 = t0 + seg.duration_s
-        sel = (t >= t0 - 1e-12) & (t < t1 - 1e-12)
-        if sel.any():
-            p, v, _ = evaluate(t[sel] - t0)
-            pos[sel] = p
-            vel[sel] = v
-        pe, ve, ae = evaluate(np.array([seg.duration_s]))
-        state = (pe[0], ve[0], ae[0])
-        t0 = t1
-    labels = tuple(_label(s) for s in profile.segments)
-    return t, pos, vel, np.array(starts), labels
+    stream = ReferenceStream(profile, period_s, 1.0, 1.0, duration_s)
+    t, pos, vel = stream.hip(0, stream.n_ticks)
+    return t, pos, vel, stream.segment_starts_s, stream.segment_labels
 
 
 def _label(seg) -> str:
@@ -152,7 +186,6 @@ def inverse_kinematics(hip_m, hip_vel_mps, shank_m: float, thigh_m: float):
 def sample_references(
     profile: Profile, period_s: float, shank_m: float, thigh_m: float, duration_s=None
 ) -> References:
-    """Joint references at every control tick of the profile."""
-    t, hip, hip_vel, starts, labels = hip_path(profile, period_s, duration_s)
-    q, qd = inverse_kinematics(hip, hip_vel, shank_m, thigh_m)
-    return References(t, hip, q, qd, starts, labels)
+    """Joint references at every control tick of the profile, all at once."""
+    stream = ReferenceStream(profile, period_s, shank_m, thigh_m, duration_s)
+    return stream.chunk(0, stream.n_ticks)

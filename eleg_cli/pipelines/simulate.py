@@ -12,7 +12,7 @@ from eleg_cli import names
 from eleg_cli.analysis.accumulate import RunAccumulator
 from eleg_cli.config.loader import dump_toml
 from eleg_cli.config.schema import Config, Profile
-from eleg_cli.control.profile import References
+from eleg_cli.control.profile import ReferenceStream
 from eleg_cli.control.safety import OK
 from eleg_cli.loop import LoopOutcome, StopRequest
 from eleg_cli.sim.simulator import Simulation
@@ -42,7 +42,7 @@ def finite_or_none(value):
     return value
 
 
-def segment_events(refs: References, until_s: float, after_s: float = -math.inf) -> list[dict]:
+def segment_events(refs: ReferenceStream, until_s: float, after_s: float = -math.inf) -> list[dict]:
     """Events for the profile segments that start in (after_s, until_s]."""
     return [
         {"t_s": float(t), "kind": "segment", "message": label}
@@ -62,7 +62,7 @@ def end_of_run(sim: Simulation, outcome: LoopOutcome, failure: str | None, stop:
     if outcome.code != OK:
         return "failed", failure
     if outcome.stopped:
-        t = sim.refs.t_s[outcome.ticks - 1] if outcome.ticks else 0.0
+        t = sim.time_of_tick(max(outcome.ticks - 1, 0))
         return "aborted", f"interrupted by {stop.reason} at t = {t:.3f} s"
     return "completed", None
 
@@ -116,7 +116,7 @@ def run_simulation(
     try:
         result = sim.run(record, stop)
         status, reason = end_of_run(sim, result.outcome, result.failure, stop)
-        end_t = float(sim.refs.t_s[max(result.outcome.ticks - 1, 0)])
+        end_t = sim.time_of_tick(max(result.outcome.ticks - 1, 0))
         if result.failure:
             recorder.add_events([{"t_s": end_t, "kind": "fault", "message": result.failure}])
         recorder.add_events([{"t_s": end_t, "kind": "status", "message": status}])

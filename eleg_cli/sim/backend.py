@@ -171,11 +171,11 @@ class SimBackend:
             self.ap,
         )
 
-    def run_chunk(self, k0, k1, refs, ctl, rows):
-        """Ticks k0..k1−1 on the fused compiled path."""
+    def run_chunk(self, refs, ctl, rows):
+        """The ticks of one chunk of references on the fused compiled path."""
         return run_ticks(
-            k0,
-            k1,
+            0,
+            refs.t_s.size,
             refs.t_s,
             refs.hip_m,
             refs.q_ref_rad,

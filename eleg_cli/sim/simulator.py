@@ -12,12 +12,14 @@ from eleg_cli import names
 from eleg_cli.config.schema import Config, Profile
 from eleg_cli.control.controller import initial_controller_state
 from eleg_cli.control.params import control_params
-from eleg_cli.control.profile import ProfileError, References, sample_references
+from eleg_cli.control.profile import ProfileError, References, ReferenceStream
 from eleg_cli.control.safety import OK, safety_limits
 from eleg_cli.errors import ConfigError
 from eleg_cli.loop import Controller, LoopOutcome, describe_outcome, run_loop
 from eleg_cli.model.params import esb_slots
 from eleg_cli.sim.backend import SimBackend
+
+CHECK_TICKS = 100_000  # references checked against the joint limits this many at a time
 
 
 @dataclass
@@ -26,7 +28,6 @@ class SimResult:
 
     columns: list[str]
     data: np.ndarray  # (ticks run, columns)
-    references: References
     outcome: LoopOutcome
     failure: str | None = None
     failure_time_s: float | None = None
@@ -40,33 +41,40 @@ class SimResult:
         return pd.DataFrame(self.data, columns=self.columns)
 
 
-def references_for(config: Config, profile: Profile, duration_s: float | None) -> References:
-    """The profile sampled at the control period, refused if the leg cannot follow it."""
+def references_for(config: Config, profile: Profile, duration_s: float | None) -> ReferenceStream:
+    """The profile's reference stream, refused if the leg cannot follow it anywhere (checked
+    chunk by chunk, so that a long profile costs time here but no memory)."""
     try:
-        refs = sample_references(
+        refs = ReferenceStream(
             profile,
             config.simulation.control_period_s,
             config.leg.shank.length_m,
             config.leg.thigh.length_m,
             duration_s,
         )
+        if refs.n_ticks == 0:
+            raise ConfigError("--duration", f"{duration_s} s is shorter than one control period")
+        limits = safety_limits(config)
+        for k0 in range(0, refs.n_ticks, CHECK_TICKS):
+            chunk = refs.chunk(k0, k0 + CHECK_TICKS)
+            check_inside_limits(chunk, limits)
     except ProfileError as e:
         raise ConfigError(profile.name, str(e), key="poses") from None
-    if refs.t_s.size == 0:
-        raise ConfigError("--duration", f"{duration_s} s is shorter than one control period")
-    limits = safety_limits(config)
+    return refs
+
+
+def check_inside_limits(chunk: References, limits) -> None:
     for j, name in enumerate(names.JOINTS):
         lo, hi = limits.q_min[j], limits.q_max[j]
-        bad = np.flatnonzero((refs.q_ref_rad[:, j] < lo) | (refs.q_ref_rad[:, j] > hi))
+        bad = np.flatnonzero((chunk.q_ref_rad[:, j] < lo) | (chunk.q_ref_rad[:, j] > hi))
         if bad.size:
             k = bad[0]
             raise ConfigError(
                 "profile",
-                f"at t = {refs.t_s[k]:.3f} s the {name} reference "
-                f"{np.degrees(refs.q_ref_rad[k, j]):.1f}° is outside its limits "
+                f"at t = {chunk.t_s[k]:.3f} s the {name} reference "
+                f"{np.degrees(chunk.q_ref_rad[k, j]):.1f}° is outside its limits "
                 f"[{np.degrees(lo):.1f}°, {np.degrees(hi):.1f}°]",
             )
-    return refs
 
 
 class Simulation:
@@ -80,7 +88,7 @@ class Simulation:
         self.config = config
         self.esb_slots = esb_slots(config)
         self.refs = references_for(config, profile, duration_s)
-        self.backend = SimBackend(config, self.refs.q_ref_rad[0])
+        self.backend = SimBackend(config, self.refs.chunk(0, 1).q_ref_rad[0])
         self.controller = Controller(
             control_params(config),
             initial_controller_state(self.backend.pretension_m),
@@ -89,11 +97,14 @@ class Simulation:
         )
         self.groups = names.signal_groups(self.esb_slots)
         self.columns = names.columns(self.esb_slots)
-        self.backend.run_chunk(0, 0, self.refs, self.controller, self._rows(0))  # compile/load
+        self.backend.run_chunk(self.refs.chunk(0, 0), self.controller, self._rows(0))  # compile
 
     @property
     def n_ticks(self) -> int:
-        return int(self.refs.t_s.size)
+        return self.refs.n_ticks
+
+    def time_of_tick(self, k: int) -> float:
+        return k * self.refs.period_s
 
     def _rows(self, n: int) -> np.ndarray:
         return np.empty((n, len(self.columns)))
@@ -111,9 +122,9 @@ class Simulation:
             self.backend, self.controller, self.refs, sink, len(self.columns), stop, fused
         )
         data = np.concatenate(kept) if kept else self._rows(0)
-        result = SimResult(self.columns, data, self.refs, outcome)
+        result = SimResult(self.columns, data, outcome)
         if outcome.code != OK:
-            result.failure_time_s = float(self.refs.t_s[outcome.ticks - 1])
+            result.failure_time_s = self.time_of_tick(outcome.ticks - 1)
             cause = describe_outcome(self.backend, outcome, self.controller, self.esb_slots)
             result.failure = f"t = {result.failure_time_s:.3f} s: {cause}"
         return result

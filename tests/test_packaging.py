@@ -1,0 +1,77 @@
+"""A non-editable install (what a sweep worker or a lab machine has) finds the shipped configs
+as package data, from any working directory."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def installed(tmp_path_factory) -> Path:
+    """The project built as a wheel and installed (without dependencies) into a directory."""
+    tmp = tmp_path_factory.mktemp("install")
+    pip = [sys.executable, "-m", "pip", "-q"]
+    subprocess.run(
+        [*pip, "wheel", "--no-deps", "--no-build-isolation", "-w", tmp / "wheel", REPO],
+        check=True,
+        capture_output=True,
+    )
+    wheel = next((tmp / "wheel").glob("eleg-*.whl"))
+    subprocess.run(
+        [*pip, "install", "--no-deps", "--target", tmp / "site", wheel],
+        check=True,
+        capture_output=True,
+    )
+    return tmp / "site"
+
+
+def run_installed(site: Path, code: str, cwd: Path, timeout: float = 60):
+    env = {"PYTHONPATH": str(site), "PATH": "/usr/bin:/bin", "HOME": str(cwd)}
+    return subprocess.run(
+        [sys.executable, "-c", code],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+def test_the_wheel_ships_the_configs_and_finds_them_from_anywhere(installed, tmp_path):
+    code = (
+        "import eleg_cli; from eleg_cli.config.loader import load_config, resolve_profile_path\n"
+        "c, p = load_config('bi'); print(eleg_cli.__file__); print(p)\n"
+        "print(resolve_profile_path(c, p, None)); print(c.leg.thigh.mass_kg)"
+    )
+    out = run_installed(installed, code, tmp_path)
+    assert out.returncode == 0, out.stderr
+    module, config, profile, mass = out.stdout.split()
+    assert module.startswith(str(installed))  # the installed copy, not the source tree
+    assert config == str(installed / "eleg_cli" / "configs" / "bi.toml")
+    assert profile.endswith("eleg_cli/configs/profiles/eleg140.toml")
+    assert float(mass) == pytest.approx(4.237)
+
+
+def test_a_config_dir_of_your_own_comes_first(installed, tmp_path):
+    mine = tmp_path / "lab-configs"
+    mine.mkdir()
+    (mine / "mono.toml").write_text('extends = "../elsewhere.toml"\n')
+    code = "from eleg_cli.config import loader; print(loader.find_config('mono', ['lab-configs']))"
+    out = run_installed(installed, code, tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "lab-configs/mono.toml"
+
+
+@pytest.mark.slow
+def test_eleg_simulate_runs_from_a_non_editable_install(installed, tmp_path):
+    code = (
+        "import sys; from eleg_cli.cli.main import cli; "
+        "sys.argv = ['eleg', 'simulate', '--config', 'mono', '--duration', '1', '--json']; cli()"
+    )
+    out = run_installed(installed, code, tmp_path, timeout=600)
+    assert out.returncode == 0, out.stderr
+    assert '"status": "completed"' in out.stdout
