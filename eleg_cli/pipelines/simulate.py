@@ -86,15 +86,19 @@ def run_simulation(
     run.write(layout.PROFILE, profile_toml)
     acc = new_accumulator(sim)
     index = {c: i for i, c in enumerate(sim.columns)}
-    identity = {"config": config.name, "profile": profile.name, "backend": sim.backend.name}
+    identity = {"profile": profile.name, "backend": sim.backend.name}
     recorder = Recorder(
         run.path,
         sim.columns,
         sim.groups,
         run.started,
-        file_metadata={**identity, "format_version": str(layout.FORMAT_VERSION)},
+        file_metadata={
+            "config": config.name,
+            **identity,
+            "format_version": str(layout.FORMAT_VERSION),
+        },
         log_metadata={
-            "eleg": {"config_name": config.name, "profile": profile.name, "backend": "sim"},
+            "eleg": {"config_name": config.name, **identity},
             "config": {"config.toml": config_toml, "profile.toml": profile_toml},
         },
         attachments={"config.toml": config_toml, "profile.toml": profile_toml},

@@ -8,7 +8,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from eleg_cli import names
-from eleg_cli.store.layout import PART_GLOB, part_name, temporary_name
+from eleg_cli.store.layout import PART_GLOB, part_name, write_atomic
 
 # format 1 → 2: the ESB torque columns were renamed so that each name says what it is
 FORMAT_1_RENAMES = {f"tau_esb_{j}_Nm": names.tau_esb_total(j) for j in names.JOINTS} | {
@@ -27,10 +27,12 @@ def write_part(directory: Path, index: int, rows: np.ndarray, schema: pa.Schema)
     by_column = np.ascontiguousarray(rows.T)
     table = pa.Table.from_arrays([pa.array(c) for c in by_column], schema=schema)
     path = directory / part_name(index)
-    tmp = temporary_name(path)
+    sink = pa.BufferOutputStream()
     # dictionary encoding only costs time on continuous signals; byte-stream-split helps zstd
-    pq.write_table(table, tmp, compression="zstd", use_dictionary=False, use_byte_stream_split=True)
-    tmp.replace(path)
+    pq.write_table(
+        table, sink, compression="zstd", use_dictionary=False, use_byte_stream_split=True
+    )
+    write_atomic(path, sink.getvalue().to_pybytes())
     return path
 
 
