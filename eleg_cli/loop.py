@@ -42,7 +42,7 @@ class Controller(NamedTuple):
     actuators: ActuatorParams
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def record_measured(row, t, hip, sp, meas, out, p_ref, applied, ap):
     """Fill the measured columns of one row (references, sensors, controller, drives) and
     return the index of the next column. Derived signals use the config's actuator constants,
@@ -103,7 +103,7 @@ def record_measured(row, t, hip, sp, meas, out, p_ref, applied, ap):
     return c + 2
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def check_and_record(row, t, hip, sp, meas, out, applied, p_ref, ap, limits):
     """Record one tick's measured columns; (first truth column, code, index of a safety trip)."""
     c = record_measured(row, t, hip, sp, meas, out, p_ref, applied, ap)

@@ -71,7 +71,7 @@ def initial_controller_state(pretension_m: np.ndarray) -> ControllerState:
     )
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def measured_pose(meas, q):
     """Fill q = [x1, y1, θ1, q1, q2, q3] as the sensors know it: the foot's position is unknown
     and does not matter (G depends on the link angles only); its pitch is measured."""

@@ -44,7 +44,7 @@ def _finite(*arrays):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def measurement_fault(meas, limits):
     """(code, index) of the first limit the measurements break, (OK, −1) if none."""
     m = meas

@@ -24,7 +24,7 @@ from eleg_cli.model.plant import SCHEME_RK4, SCHEME_SEMI_IMPLICIT, advance, spli
 DIVERGED = BACKEND_FAULT  # the plant's state became NaN or inf
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def sense(pos, vel, ap):
     """Ideal sensors: output encoders, motor encoders, sliders, tendon force gauges, an IMU."""
     q, qd, theta_m, thetad_m, p, pd = split_state(pos, vel)
@@ -38,7 +38,7 @@ def new_applied(n_esb: int) -> Applied:
     return Applied(np.zeros(N_JOINTS), np.zeros(N_JOINTS), np.zeros(n_esb), np.zeros(n_esb))
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def drives(out, vel, ap, applied):
     """Fill `applied` with the current and voltage each drive delivers for the commands, with
     the back-EMF of the plant's rotor and slider speeds (MODEL.md 4); returns it."""
@@ -64,7 +64,7 @@ def drives(out, vel, ap, applied):
     return applied
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def plant_fault(pos, vel):
     """DIVERGED if any coordinate of the plant is NaN or inf."""
     for i in range(pos.shape[0]):
@@ -73,7 +73,7 @@ def plant_fault(pos, vel):
     return OK, -1
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def record_truth(row, pos, vel, lp):
     """The plant-truth columns (names.base_columns): floating base, heel/toe GRF, CoP."""
     q, qd = pos[:6], vel[:6]
