@@ -17,6 +17,8 @@ from eleg_cli.errors import ConfigError
 
 BACKENDS: dict[str, str] = {
     "sim": "eleg_cli.sim.backend:SimBackend",
+    "hw": "eleg_cli.hardware.canopen_backend:CanopenBackend",
+    "emulated": "eleg_cli.hardware.canopen_backend:CanopenBackend",  # the same, to `eleg emulate`
 }
 
 

@@ -17,8 +17,8 @@ from numba import njit
 
 from eleg_cli.backend import Backend
 from eleg_cli.control.controller import ControllerState, ControlParams, control_tick
-from eleg_cli.control.profile import ReferenceStream
-from eleg_cli.control.records import Setpoint
+from eleg_cli.control.profile import References, ReferenceStream
+from eleg_cli.control.records import Applied, Measurements, Setpoint
 from eleg_cli.control.safety import (
     BACKEND_FAULT,
     OK,
@@ -215,3 +215,65 @@ def _generic_chunk(backend, ctl, refs, rows, stop):
             return k + 1, code, index
         backend.advance()
     return n, OK, -1
+
+
+def controlled_stop(
+    backend: Backend,
+    ctl: Controller,
+    hold: References,
+    ramp_s: float,
+    record: Callable[[np.ndarray], None],
+    n_columns: int,
+) -> int:
+    """HARDWARE.md's stop: hold the pose in `hold` (one row of references: the measured pose,
+    at rest) under impedance control while the current commands ramp linearly to zero over
+    `ramp_s`; every tick is recorded. Returns the ticks it took. Faults no longer end it."""
+    period = ctl.params.period_s
+    n = max(1, int(round(ramp_s / period)))
+    rows = np.empty((n, n_columns))
+    sp = Setpoint(hold.q_ref_rad[0], np.zeros(3))
+    for k in range(n):
+        meas = backend.observe()
+        out = control_tick(meas, sp, ctl.params, ctl.state)
+        scale = 1.0 - (k + 1) / n
+        out = out._replace(i_pb_A=out.i_pb_A * scale, i_esb_A=out.i_esb_A * scale)
+        applied = backend.actuate(out)
+        c, _, _ = check_and_record(
+            rows[k],
+            hold.t_s[0] + (k + 1) * period,
+            hold.hip_m[0],
+            sp,
+            meas,
+            out,
+            applied,
+            ctl.state.pretension_ref,
+            ctl.actuators,
+            ctl.limits,
+        )
+        backend.record_truth(rows[k, c:])
+        backend.advance()
+    record(rows)
+    return n
+
+
+def warm_up(ctl: Controller, n_columns: int, n_esb: int) -> None:
+    """Compile (or load) what the generic loop calls, on throw-away state, so that a hardware
+    run's first ticks are not spent in the compiler."""
+    meas = Measurements(*(np.zeros(k) for k in (3, 3, 3, 3, n_esb, n_esb, n_esb)), 0.0)
+    scratch = ctl.state.__class__(*(a.copy() for a in ctl.state))
+    sp = Setpoint(np.zeros(3), np.zeros(3))
+    out = control_tick(meas, sp, ctl.params, scratch)
+    applied = Applied(np.zeros(3), np.zeros(3), np.zeros(n_esb), np.zeros(n_esb))
+    row = np.empty(n_columns)
+    check_and_record(
+        row,
+        0.0,
+        np.zeros(2),
+        sp,
+        meas,
+        out,
+        applied,
+        scratch.pretension_ref,
+        ctl.actuators,
+        ctl.limits,
+    )

@@ -176,14 +176,21 @@ def base_columns() -> tuple[str, ...]:
     return (*BASE, *GRF, COP)
 
 
+TIMING = ("tick_period_s", "tick_lateness_s", "round_trip_s")  # hardware: per tick
+
+
 def signal_groups(esb_slots: tuple[str, ...], with_truth: bool = True) -> list[Group]:
-    """The groups of a run in row order after `t_s`; the truth group only for a simulation."""
+    """The groups of a run in row order after `t_s`. The last group is the backend's own: the
+    plant truth of a simulation, or the tick timing of a hardware run (period, how late its
+    commands left, SYNC-to-feedback round trip)."""
     groups = [
         Group("joints", MEASURED, joint_columns()),
         Group("actuators", MEASURED, actuator_columns(esb_slots)),
     ]
     if with_truth:
         groups.append(Group("base", TRUTH, base_columns()))
+    else:
+        groups.append(Group("timing", MEASURED, TIMING))
     return groups
 
 

@@ -24,8 +24,8 @@ def test_every_column_names_its_unit_and_survives_ros2_lowercasing():
 def test_truth_columns_are_only_in_a_simulated_run():
     hw = names.columns(names.ESB_SLOTS, with_truth=False)
     sim = names.columns(names.ESB_SLOTS)
-    truth = set(sim) - set(hw)
-    assert truth == set(names.base_columns())
+    assert set(sim) - set(hw) == set(names.base_columns())
+    assert set(hw) - set(sim) == set(names.TIMING)
     groups = names.signal_groups(names.ESB_SLOTS)
     assert [g.kind for g in groups] == [names.MEASURED, names.MEASURED, names.TRUTH]
 
@@ -75,7 +75,7 @@ def test_record_measured_fills_every_measured_column_in_names_order():
         np.array([4.0, 5.0]),
     )
     sp = Setpoint(np.array([0.3, 0.4, 0.5]), np.array([0.0, 0.1, 0.2]))
-    cols = names.columns(slots, with_truth=False)
+    cols = names.columns(slots, with_truth=False)[: -len(names.TIMING)]
     row = np.full(len(cols), np.nan)
     end = record_measured(
         row, 1.5, np.array([0.01, 0.6]), sp, meas, out, np.array([0.03, 0.04]), applied, ap

@@ -10,7 +10,7 @@ from tqdm import tqdm
 from eleg_cli import names
 from eleg_cli.cli.errors import CliError
 from eleg_cli.cli.options import config_options, output_options
-from eleg_cli.cli.signals import Interrupted, interrupted, signal_stop
+from eleg_cli.cli.signals import signal_stop
 from eleg_cli.config.loader import load_config, load_profile, resolve_profile_path
 from eleg_cli.errors import ElegError
 from eleg_cli.pipelines.simulate import run_simulation
@@ -68,7 +68,7 @@ def simulate(config_name, config_dirs, overrides, profile, esb_file, duration, o
     def on_progress(k):
         bar.update(k - bar.n)
 
-    with signal_stop() as stop:
+    with signal_stop(as_json) as stop:
         try:
             config, config_path = load_config(config_name, overrides, esb_file, config_dirs)
             profile_def = load_profile(
@@ -77,8 +77,6 @@ def simulate(config_name, config_dirs, overrides, profile, esb_file, duration, o
             outcome = run_simulation(
                 config, profile_def, out_root, sys.argv, duration, stop, on_start, on_progress
             )
-        except Interrupted as e:
-            raise click.exceptions.Exit(interrupted(e, as_json)) from None
         except ElegError as e:
             raise CliError(e) from None
         finally:

@@ -192,3 +192,17 @@ def load_profile(path: Path) -> Profile:
 def dump_toml(model: BaseModel) -> str:
     """The object as TOML with every default applied (for the run directory's config.toml)."""
     return tomli_w.dumps(model.model_dump(mode="json", exclude_none=True))
+
+
+def load_hardware(name_or_path: str, search: Sequence[Path] = ()):
+    """The validated hardware config: a path, or a name in a configs directory's hardware/."""
+    from eleg_cli.config.hardware import Hardware
+
+    path = Path(name_or_path)
+    if not path.is_file() and path.suffix != ".toml":
+        for d in config_dirs(search):
+            candidate = d / "hardware" / f"{name_or_path}.toml"
+            if candidate.is_file():
+                path = candidate
+                break
+    return validate(Hardware, read_toml(path), str(path)), path

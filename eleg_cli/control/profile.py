@@ -8,7 +8,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from eleg_cli.config.schema import EllipseSegment, HoldSegment, MoveSegment, Profile
+from eleg_cli import names
+from eleg_cli.config.schema import Config, EllipseSegment, HoldSegment, MoveSegment, Profile
+from eleg_cli.control.safety import SafetyLimits, safety_limits
+from eleg_cli.errors import ConfigError
+
+CHECK_TICKS = 100_000  # references checked against the joint limits this many at a time
 
 
 @dataclass(frozen=True)
@@ -189,3 +194,40 @@ def sample_references(
     """Joint references at every control tick of the profile, all at once."""
     stream = ReferenceStream(profile, period_s, shank_m, thigh_m, duration_s)
     return stream.chunk(0, stream.n_ticks)
+
+
+def references_for(config: Config, profile: Profile, duration_s: float | None) -> ReferenceStream:
+    """The profile's reference stream, refused if the leg cannot follow it anywhere (checked
+    chunk by chunk, so that a long profile costs time here but no memory)."""
+    try:
+        refs = ReferenceStream(
+            profile,
+            config.simulation.control_period_s,
+            config.leg.shank.length_m,
+            config.leg.thigh.length_m,
+            duration_s,
+        )
+        if refs.n_ticks == 0:
+            raise ConfigError("--duration", f"{duration_s} s is shorter than one control period")
+        limits = safety_limits(config)
+        for k0 in range(0, refs.n_ticks, CHECK_TICKS):
+            chunk = refs.chunk(k0, k0 + CHECK_TICKS)
+            check_inside_limits(chunk, limits)
+    except ProfileError as e:
+        raise ConfigError(profile.name, str(e), key="poses") from None
+    return refs
+
+
+def check_inside_limits(chunk: References, limits: SafetyLimits) -> None:
+    """ConfigError at the first reference outside the joint limits."""
+    for j, name in enumerate(names.JOINTS):
+        lo, hi = limits.q_min[j], limits.q_max[j]
+        bad = np.flatnonzero((chunk.q_ref_rad[:, j] < lo) | (chunk.q_ref_rad[:, j] > hi))
+        if bad.size:
+            k = bad[0]
+            raise ConfigError(
+                "profile",
+                f"at t = {chunk.t_s[k]:.3f} s the {name} reference "
+                f"{np.degrees(chunk.q_ref_rad[k, j]):.1f}° is outside its limits "
+                f"[{np.degrees(lo):.1f}°, {np.degrees(hi):.1f}°]",
+            )

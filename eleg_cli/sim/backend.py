@@ -10,7 +10,7 @@ from numba import njit
 
 from eleg_cli.config.schema import Config
 from eleg_cli.control.controller import control_tick
-from eleg_cli.control.records import Applied, Measurements, Setpoint
+from eleg_cli.control.records import Applied, ControlOutput, Measurements, Setpoint
 from eleg_cli.control.safety import BACKEND_FAULT, OK
 from eleg_cli.errors import ModelError
 from eleg_cli.loop import check_and_record
@@ -170,6 +170,16 @@ class SimBackend:
             self.lp,
             self.ap,
         )
+
+    def warm_up(self) -> None:
+        """Compile (or load) observe, actuate and advance now, leaving the state as it was: an
+        emulator must not spend its first SYNCs in the compiler."""
+        pos, vel = self.pos.copy(), self.vel.copy()
+        n = self.ap.topology.shape[0]
+        self.actuate(ControlOutput(np.zeros(3), np.zeros(n), np.zeros(3), np.zeros(3)))
+        self.observe()
+        self.advance()
+        self.pos[:], self.vel[:] = pos, vel
 
     def run_chunk(self, refs, ctl, rows):
         """The ticks of one chunk of references on the fused compiled path."""

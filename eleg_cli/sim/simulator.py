@@ -12,14 +12,11 @@ from eleg_cli import names
 from eleg_cli.config.schema import Config, Profile
 from eleg_cli.control.controller import initial_controller_state
 from eleg_cli.control.params import control_params
-from eleg_cli.control.profile import ProfileError, References, ReferenceStream
+from eleg_cli.control.profile import references_for
 from eleg_cli.control.safety import OK, safety_limits
-from eleg_cli.errors import ConfigError
 from eleg_cli.loop import Controller, LoopOutcome, describe_outcome, run_loop
 from eleg_cli.model.params import esb_slots
 from eleg_cli.sim.backend import SimBackend
-
-CHECK_TICKS = 100_000  # references checked against the joint limits this many at a time
 
 
 @dataclass
@@ -39,42 +36,6 @@ class SimResult:
     def to_pandas(self) -> pd.DataFrame:
         """The samples as a table with the Parquet column names."""
         return pd.DataFrame(self.data, columns=self.columns)
-
-
-def references_for(config: Config, profile: Profile, duration_s: float | None) -> ReferenceStream:
-    """The profile's reference stream, refused if the leg cannot follow it anywhere (checked
-    chunk by chunk, so that a long profile costs time here but no memory)."""
-    try:
-        refs = ReferenceStream(
-            profile,
-            config.simulation.control_period_s,
-            config.leg.shank.length_m,
-            config.leg.thigh.length_m,
-            duration_s,
-        )
-        if refs.n_ticks == 0:
-            raise ConfigError("--duration", f"{duration_s} s is shorter than one control period")
-        limits = safety_limits(config)
-        for k0 in range(0, refs.n_ticks, CHECK_TICKS):
-            chunk = refs.chunk(k0, k0 + CHECK_TICKS)
-            check_inside_limits(chunk, limits)
-    except ProfileError as e:
-        raise ConfigError(profile.name, str(e), key="poses") from None
-    return refs
-
-
-def check_inside_limits(chunk: References, limits) -> None:
-    for j, name in enumerate(names.JOINTS):
-        lo, hi = limits.q_min[j], limits.q_max[j]
-        bad = np.flatnonzero((chunk.q_ref_rad[:, j] < lo) | (chunk.q_ref_rad[:, j] > hi))
-        if bad.size:
-            k = bad[0]
-            raise ConfigError(
-                "profile",
-                f"at t = {chunk.t_s[k]:.3f} s the {name} reference "
-                f"{np.degrees(chunk.q_ref_rad[k, j]):.1f}° is outside its limits "
-                f"[{np.degrees(lo):.1f}°, {np.degrees(hi):.1f}°]",
-            )
 
 
 class Simulation:

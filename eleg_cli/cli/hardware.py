@@ -1,0 +1,258 @@
+"""`eleg run-hardware` and `eleg emulate`: the controllers on a real or an emulated leg."""
+
+import json
+import sys
+import threading
+
+import click
+
+from eleg_cli.cli.errors import CliError
+from eleg_cli.cli.options import config_options, output_options
+from eleg_cli.cli.signals import signal_stop
+from eleg_cli.config.loader import load_config, load_hardware, load_profile, resolve_profile_path
+from eleg_cli.errors import ConfigError, ElegError
+
+FAULT_KINDS = (
+    "silent",
+    "emcy",
+    "drive-fault",
+    "spike",
+    "bus-silent",
+    "drop-every",
+    "late",
+    "reject-mapping",
+    "stuck-fault",
+    "identity",
+)
+
+
+def hardware_option(f):
+    return click.option(
+        "--hardware",
+        "hardware_name",
+        required=True,
+        help="The hardware config: a TOML path, or a name in configs/hardware "
+        "(eleg-can, eleg-udp, eleg-virtual).",
+    )(f)
+
+
+def profile_option(f):
+    return click.option("--profile", default=None, help="Motion profile (as for `eleg simulate`).")(
+        f
+    )
+
+
+@click.command("run-hardware")
+@config_options("control.pretension.gain=1e-6")
+@hardware_option
+@profile_option
+@click.option(
+    "--duration",
+    type=click.FloatRange(min=0, min_open=True),
+    default=None,
+    help="Run only the first DURATION seconds of the profile.",
+)
+@click.option(
+    "--dry-run",
+    is_flag=True,
+    help="Commission and check everything (bus load, identities, PDO mapping, "
+    "watchdogs, state machine up to Switched On), then stop without enabling.",
+)
+@click.option("--yes", is_flag=True, help="Enable the drives without asking.")
+@click.option(
+    "--step-locked",
+    is_flag=True,
+    help="Do not pace the loop: for an emulator started with --step-locked (tests).",
+)
+@output_options("Print one JSON object instead of text.")
+def run_hardware_command(
+    config_name,
+    config_dirs,
+    overrides,
+    hardware_name,
+    profile,
+    duration,
+    dry_run,
+    yes,
+    step_locked,
+    out_root,
+    as_json,
+):
+    """Run the profile on the leg with the same controllers as `eleg simulate`; writes the same
+    run directory (`runs/<time>_<name>_hw/` or `_emulated/`).
+
+    Exit codes: 0 completed (or a dry run that passed), 2 bad input or commissioning refused
+    (nothing was enabled), 3 safety trip (limits, deflection, current), 4 communication
+    (stale feedback, bus error, missed deadlines), 5 drive fault or EMCY, 130/143 stopped by
+    SIGINT/SIGTERM (a controlled stop). Every trip ends in the controlled stop.
+
+    \b
+    Examples:
+      eleg run-hardware --config mono --hardware eleg-can --dry-run
+      eleg emulate --config mono --hardware eleg-udp &
+      eleg run-hardware --config mono --hardware eleg-udp --yes
+    """
+    from eleg_cli.pipelines.run_hardware import run_hardware
+
+    with signal_stop(as_json) as stop:
+        try:
+            config, config_path = load_config(config_name, overrides, None, config_dirs)
+            hw, hw_path = load_hardware(hardware_name, config_dirs)
+            profile_def = load_profile(
+                resolve_profile_path(config, config_path, profile, config_dirs)
+            )
+
+            def confirm() -> bool:
+                if yes or not hw.confirm_before_enable:
+                    return True
+                if not sys.stdin.isatty():
+                    raise ConfigError(
+                        "--yes",
+                        "the drives ask for confirmation: no terminal "
+                        "to ask on, pass --yes to enable them",
+                    )
+                return click.confirm(f"Enable the drives of {hw.name} and run?", err=True)
+
+            outcome = run_hardware(
+                config,
+                profile_def,
+                hw,
+                hw_path,
+                out_root,
+                sys.argv,
+                duration,
+                stop,
+                dry_run=dry_run,
+                confirm=confirm,
+                step_locked=step_locked,
+                on_start=lambda run, n: stop.arm(),
+            )
+        except ElegError as e:
+            raise CliError(e) from None
+    if as_json:
+        click.echo(
+            json.dumps(
+                {
+                    "run_dir": str(outcome.run.path) if outcome.run else None,
+                    "status": outcome.status,
+                    "commissioning": outcome.report,
+                    **outcome.summary,
+                }
+            )
+        )
+    else:
+        for b in outcome.report.get("buses", []):
+            click.echo(f"bus {b['bus']}: {b['drives']} drives, load {100 * b['load']:.1f} %")
+        if outcome.run is None:
+            click.echo("dry run: every drive found, checked and configured; nothing enabled")
+        else:
+            t = outcome.summary.get("timing", {})
+            click.echo(f"run       {outcome.run.path}  ({outcome.status})")
+            click.echo(f"energy    {outcome.summary.get('energy_consumed_J') or 0:.1f} J consumed")
+            if t:
+                click.echo(
+                    f"timing    {t['missed_deadlines']} missed deadlines of {t['ticks']} "
+                    f"ticks; period p99 {1e3 * t['period_s']['p99']:.3f} ms"
+                )
+    if stop.signum is not None:
+        raise click.exceptions.Exit(stop.exit_code)
+    if outcome.exit_code:
+        click.echo(f"Error: run {outcome.status}: {outcome.failure}", err=True)
+        raise click.exceptions.Exit(outcome.exit_code)
+
+
+def parse_fault(text: str, faults) -> None:
+    """`kind:target@tick`, `spike:role@tick=offset`, `drop-every:n`, `late:seconds`,
+    `reject-mapping:role`, `stuck-fault:role`, `identity:role=product code`."""
+    kind, _, rest = text.partition(":")
+    if kind not in FAULT_KINDS or not rest:
+        raise ConfigError(
+            "--fault",
+            f"expected one of {', '.join(FAULT_KINDS)} as kind:target[@tick][=value], got {text!r}",
+        )
+    try:
+        if kind == "drop-every":
+            faults.drop_every = int(rest)
+        elif kind == "late":
+            faults.late_s = float(rest)
+        elif kind == "reject-mapping":
+            faults.reject_mapping.add(rest)
+        elif kind == "stuck-fault":
+            faults.stuck_in_fault.add(rest)
+        elif kind == "identity":
+            role, _, code = rest.partition("=")
+            faults.identity[role] = int(code, 0)
+        else:
+            target, _, tick = rest.partition("@")
+            tick, _, value = tick.partition("=")
+            field = {
+                "silent": faults.silent,
+                "emcy": faults.emcy,
+                "bus-silent": faults.bus_silent,
+                "drive-fault": faults.drive_fault,
+                "spike": faults.spike,
+            }[kind]
+            field[target] = (int(tick), float(value)) if kind == "spike" else int(tick)
+    except ValueError:
+        raise ConfigError("--fault", f"cannot read the number in {text!r}") from None
+
+
+@click.command("emulate")
+@config_options("leg.trunk.mass_kg=15")
+@hardware_option
+@profile_option
+@click.option(
+    "--step-locked",
+    is_flag=True,
+    help="Advance the plant one period per SYNC whatever the wall clock says "
+    "(deterministic), and arm no watchdog.",
+)
+@click.option(
+    "--fault",
+    "fault_specs",
+    multiple=True,
+    metavar="KIND:TARGET[@TICK][=VALUE]",
+    help="Inject a fault (repeatable): silent:knee_pb@2000, emcy:ankle_esb@500, "
+    "drive-fault:hip_pb@100, spike:knee_pb@300=0.5, bus-silent:a@1000, drop-every:10, "
+    "late:0.002, reject-mapping:knee_pb, stuck-fault:hip_pb, identity:knee_pb=0x12.",
+)
+def emulate_command(
+    config_name, config_dirs, overrides, hardware_name, profile, step_locked, fault_specs
+):
+    """An emulated eLeg on the buses of a hardware config: one CANopen node per drive (the
+    shipped EDS), CiA 402, TPDOs on SYNC, the simulation as its plant, at rest at the
+    profile's first pose. Serves until Ctrl-C or SIGTERM.
+
+    \b
+    Examples:
+      eleg emulate --config mono --hardware eleg-udp &
+      eleg emulate --config bi --hardware eleg-udp --fault emcy:knee_esb@5000
+    """
+    from eleg_cli.hardware.emulator import Faults
+    from eleg_cli.pipelines.emulate import build_emulator
+
+    with signal_stop() as stop:
+        try:
+            config, config_path = load_config(config_name, overrides, None, config_dirs)
+            hw, hw_path = load_hardware(hardware_name, config_dirs)
+            profile_def = load_profile(
+                resolve_profile_path(config, config_path, profile, config_dirs)
+            )
+            faults = Faults()
+            for spec in fault_specs:
+                parse_fault(spec, faults)
+            emulator = build_emulator(config, profile_def, hw, hw_path, step_locked, faults)
+        except ElegError as e:
+            raise CliError(e) from None
+        stop.arm()
+        click.echo(
+            f"emulating {hw.name} ({config.name}): {len(hw.nodes)} drives on "
+            f"{len(hw.buses)} buses, {'step-locked' if step_locked else 'real-time'}; "
+            "Ctrl-C to stop",
+            err=True,
+        )
+        worker = threading.Thread(target=emulator.run, args=(stop,), daemon=True)
+        worker.start()
+        while worker.is_alive():
+            worker.join(timeout=0.2)
+    click.echo(f"emulator stopped after {emulator.ticks} ticks", err=True)

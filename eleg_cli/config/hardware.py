@@ -1,0 +1,115 @@
+"""The hardware config of `eleg run-hardware` and `eleg emulate`: buses, nodes, scaling, limits,
+timing and safety (../shared/docs/HARDWARE.md). Validated like the leg configs."""
+
+from pathlib import Path
+from typing import Annotated, Literal
+
+from pydantic import Field, model_validator
+
+from eleg_cli.config.schema import Positive, Strict
+
+ROLES = ("ankle_pb", "knee_pb", "hip_pb", "ankle_esb", "knee_esb")
+NodeId = Annotated[int, Field(ge=1, le=127)]
+
+
+class Bus(Strict):
+    """One CAN bus, opened with python-can: any interface it supports, chosen here."""
+
+    name: str
+    interface: str  # socketcan, pcan, kvaser, udp_multicast, virtual, slcan, ...
+    channel: str
+    bitrate_bps: Annotated[int, Field(ge=10_000, le=8_000_000)]
+    fd: bool = False
+    data_bitrate_bps: Annotated[int, Field(ge=10_000, le=8_000_000)] | None = None
+    # further keyword arguments of can.Bus for this interface (e.g. udp_multicast's port)
+    options: dict[str, int | float | str | bool] = Field(default_factory=dict)
+
+
+class Node(Strict):
+    """A drive: its role (the motor it drives), bus, node id, EDS and expected identity."""
+
+    role: Literal["ankle_pb", "knee_pb", "hip_pb", "ankle_esb", "knee_esb"]
+    bus: str
+    node_id: NodeId
+    eds: str  # relative to the hardware config
+    vendor_id: Annotated[int, Field(ge=0)]
+    product_code: Annotated[int, Field(ge=0)]
+
+
+class Scaling(Strict):
+    """Counts and units of the cyclic PDOs (see the EDS)."""
+
+    joint_counts_per_rad: Positive  # output encoder, int32
+    motor_counts_per_rad: Positive  # PB motor encoder after the gear, int32
+    velocity_counts_per_radps: Positive  # int16 velocities of PB drives
+    slider_counts_per_m: Positive  # ESB slider, int32
+    slider_velocity_counts_per_mps: Positive  # int16
+    force_counts_per_N: Positive  # tendon force, int32
+    current_counts_per_A: Positive  # current actual (0x2003), int16
+    # target torque 0x6071 is in ‰ of the rated torque 0x6076 = k_t × rated current 0x6075:
+    # one ‰ commands one thousandth of the rated current
+    pb_rated_current_A: Positive
+    esb_rated_current_A: Positive
+
+
+class Timing(Strict):
+    rate_Hz: Positive  # cyclic rate; must match the controller's control period
+    feedback_timeout_s: Positive  # how long a tick waits for its TPDOs
+    stale_ticks_max: Annotated[int, Field(ge=1)]  # consecutive ticks without fresh feedback
+    missed_deadlines_max: Annotated[int, Field(ge=1)]  # consecutive late ticks
+    spin_s: Annotated[float, Field(ge=0, le=0.01)]  # busy-wait this long before each deadline
+    heartbeat_period_s: Positive  # host heartbeat, consumed by the drives (0x1016)
+    heartbeat_timeout_s: Positive  # drive heartbeat, consumed by the host
+    sync_watchdog_s: Positive  # a drive faults when SYNC stops this long
+    commissioning_timeout_s: Positive  # SDO and state-machine answers
+
+
+class Safety(Strict):
+    joint_limit_margin_deg: Annotated[float, Field(ge=0)]
+    sea_deflection_max_rad: Positive
+    stop_ramp_s: Positive  # torque ramp to zero of the controlled stop
+    bus_load_max: Annotated[float, Field(gt=0, le=1)]  # refuse a bus above this load
+    current_margin: Annotated[float, Field(ge=1)]  # measured |i| > margin · i_max trips
+
+
+class FootPitch(Strict):
+    source: Literal["flat", "imu"]
+    imu_node_id: NodeId | None = None
+
+
+class Hardware(Strict):
+    name: str
+    description: str = ""
+    buses: Annotated[list[Bus], Field(min_length=1)]
+    nodes: Annotated[list[Node], Field(min_length=3)]
+    scaling: Scaling
+    timing: Timing
+    safety: Safety
+    foot_pitch: FootPitch
+    confirm_before_enable: bool = True  # a real leg asks first; `--yes` skips it
+    emulated: bool = False  # the drives are `eleg emulate`: the run directory says `_emulated`
+
+    @model_validator(mode="after")
+    def _consistent(self):
+        buses = [b.name for b in self.buses]
+        if len(set(buses)) != len(buses):
+            raise ValueError(f"bus names must be unique, got {buses}")
+        roles = [n.role for n in self.nodes]
+        if len(set(roles)) != len(roles):
+            raise ValueError(f"each role once: got {roles}")
+        for n in self.nodes:
+            if n.bus not in buses:
+                raise ValueError(f"node {n.role} is on bus {n.bus!r}, which is not in [[buses]]")
+        ids = [(n.bus, n.node_id) for n in self.nodes]
+        if len(set(ids)) != len(ids):
+            raise ValueError("two nodes share a node id on one bus")
+        if self.foot_pitch.source == "imu":
+            raise ValueError("foot_pitch.source = 'imu' is not supported yet; use 'flat'")
+        return self
+
+    def node(self, role: str) -> Node | None:
+        return next((n for n in self.nodes if n.role == role), None)
+
+
+def eds_path(hardware_file: Path, node: Node) -> Path:
+    return (hardware_file.parent / node.eds).resolve()

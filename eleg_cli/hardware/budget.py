@@ -1,0 +1,63 @@
+"""Each bus's load before anything moves: frames per tick from the PDO layout, bits per frame
+from classical CAN framing, against the configured limit (HARDWARE.md, "Bus budget")."""
+
+from dataclasses import dataclass
+
+from eleg_cli.config.hardware import Hardware
+from eleg_cli.errors import ElegError
+from eleg_cli.hardware import protocol
+
+
+class BusBudgetError(ElegError):
+    """A bus would be loaded above the configured limit."""
+
+    exit_code = 2
+
+
+@dataclass(frozen=True)
+class BusLoad:
+    bus: str
+    drives: int
+    bits_per_tick: int
+    load: float  # fraction of the bitrate
+
+
+def bits_per_tick(drives: int) -> int:
+    """SYNC (1 byte) + per drive TPDO1 (8) + TPDO2 (8) + RPDO1 (4)."""
+    per_drive = 2 * protocol.frame_bits(8) + protocol.frame_bits(protocol.RPDO1_LAYOUT.size)
+    return protocol.frame_bits(1) + drives * per_drive
+
+
+def bus_loads(hw: Hardware) -> list[BusLoad]:
+    out = []
+    for bus in hw.buses:
+        n = sum(1 for node in hw.nodes if node.bus == bus.name)
+        bits = bits_per_tick(n)
+        rate = bus.data_bitrate_bps if bus.fd and bus.data_bitrate_bps else bus.bitrate_bps
+        out.append(BusLoad(bus.name, n, bits, bits * hw.timing.rate_Hz / rate))
+    return out
+
+
+def check_budget(hw: Hardware, source: str) -> list[BusLoad]:
+    """The loads, or a BusBudgetError naming each bus over the limit and what to change."""
+    loads = bus_loads(hw)
+    limit = hw.safety.bus_load_max
+    over = [b for b in loads if b.load > limit]
+    if over:
+        worst = max(over, key=lambda b: b.load)
+        per_drive = (worst.bits_per_tick - protocol.frame_bits(1)) / max(worst.drives, 1)
+        room = limit * _rate(hw, worst.bus) / hw.timing.rate_Hz - protocol.frame_bits(1)
+        fits = max(int(room // per_drive), 0)
+        detail = ", ".join(f"{b.bus} {100 * b.load:.0f}% ({b.drives} drives)" for b in over)
+        raise BusBudgetError(
+            f"{source}: bus load above {100 * limit:.0f}% at {hw.timing.rate_Hz:g} Hz: {detail}. "
+            f"At this rate a bus carries at most {fits} drives: split the drives over more "
+            f"[[buses]], lower timing.rate_Hz (and the controller's period with it), or use "
+            f"CAN-FD (fd = true, data_bitrate_bps)"
+        )
+    return loads
+
+
+def _rate(hw: Hardware, name: str) -> int:
+    bus = next(b for b in hw.buses if b.name == name)
+    return bus.data_bitrate_bps if bus.fd and bus.data_bitrate_bps else bus.bitrate_bps

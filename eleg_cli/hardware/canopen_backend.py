@@ -1,0 +1,448 @@
+"""The CANopen backend: the eLeg's drives over python-can, commissioned with canopen, then
+driven by a raw-frame cyclic exchange on the loop's thread (HARDWARE.md).
+
+Commissioning (before anything moves): the bus budget; every node found over SDO and its
+identity checked; PDO mapping, SYNC watchdog, heartbeats and the CiA 402 mode configured; NMT
+start; the state machine walked to Switched On (a dry run stops there) or Operation Enabled.
+Then canopen's notifier is stopped and each tick is: SYNC → TPDOs (stale ones rejected by the
+SYNC counter echo) → control → RPDOs, with period, lateness and round trip recorded.
+"""
+
+import struct
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import can
+import canopen
+import numpy as np
+from canopen.sdo import SdoAbortedError, SdoCommunicationError
+
+from eleg_cli.config.hardware import Hardware, eds_path
+from eleg_cli.config.schema import Config
+from eleg_cli.control.records import Applied, ControlOutput, Measurements
+from eleg_cli.control.safety import BACKEND_FAULT, OK
+from eleg_cli.errors import ElegError
+from eleg_cli.hardware import cia402, protocol
+from eleg_cli.hardware.budget import check_budget
+from eleg_cli.hardware.cia402 import State
+from eleg_cli.hardware.emulator import HOST_NODE_ID, open_buses
+from eleg_cli.names import JOINTS
+
+STALE, EMCY, DRIVE_FAULT, HEARTBEAT_LOST, BUS_ERROR, DEADLINES, CURRENT, DEFLECTION = range(
+    BACKEND_FAULT, BACKEND_FAULT + 8
+)
+COMMUNICATION_FAULTS = (STALE, HEARTBEAT_LOST, BUS_ERROR, DEADLINES)
+DRIVE_FAULTS = (EMCY, DRIVE_FAULT)
+
+
+class CommissioningError(ElegError):
+    """The leg cannot be started safely; nothing was enabled."""
+
+    exit_code = 2
+
+
+@dataclass
+class Drive:
+    role: str
+    branch: str  # pb | esb
+    slot: str  # joint (pb) or ESB slot (esb)
+    index: int  # into the joint or ESB arrays
+    bus: str
+    node_id: int
+    remote: canopen.RemoteNode | None = None
+    fresh: bool = False
+    stale_ticks: int = 0
+    status: int = 0
+    tp1: tuple | None = None
+    tp2: tuple | None = None
+
+
+class CanopenBackend:
+    """A leg of five CiA 402 drives on one or more CAN buses (real, or `eleg emulate`)."""
+
+    with_truth = False
+
+    def __init__(
+        self,
+        hw: Hardware,
+        hw_file: Path,
+        config: Config,
+        esb_slots: tuple[str, ...],
+        step_locked: bool = False,
+        buses: dict[str, can.BusABC] | None = None,
+    ):
+        self.hw, self.hw_file, self.config = hw, hw_file, config
+        self.name = "emulated" if hw.emulated else "hw"
+        self.step_locked = step_locked
+        self.esb_slots = esb_slots
+        self.loads = check_budget(hw, str(hw_file))
+        self.period_s = 1.0 / hw.timing.rate_Hz
+        if abs(self.period_s - config.simulation.control_period_s) > 1e-12:
+            raise CommissioningError(
+                f"{hw_file}: timing.rate_Hz = {hw.timing.rate_Hz:g} does not match the "
+                f"controller's period simulation.control_period_s = "
+                f"{config.simulation.control_period_s:g} s of {config.name}"
+            )
+        self.drives: list[Drive] = []
+        for j, joint in enumerate(JOINTS):
+            self.drives.append(self._drive(f"{joint}_pb", "pb", joint, j))
+        for e, slot in enumerate(esb_slots):
+            self.drives.append(self._drive(f"{slot}_esb", "esb", slot, e))
+        self.own_buses = buses is None
+        self.buses = buses or {}
+        self.networks: dict[str, canopen.Network] = {}
+        self.counter = 0
+        self.fault_code, self.fault_index, self.fault_detail = OK, -1, ""
+        self.meas: Measurements | None = None
+        self.applied: Applied | None = None
+        self.deadline: float | None = None
+        self.last_tick_start: float | None = None
+        self.late_ticks = 0
+        self.timing = np.zeros(3)  # period, lateness, round trip (s) of the last tick
+        self.heartbeat_due = 0.0
+        self.enabled = False
+        self._measured_current = {"pb": np.zeros(3), "esb": np.zeros(len(esb_slots))}
+        pb, em = config.power_branch, config.esb_motor
+        self.i_max = {"pb": pb.current_max_A, "esb": em.current_max_A}
+        self.resistance = {"pb": pb.resistance_ohm, "esb": em.resistance_ohm}
+        self.bemf = {
+            "pb": pb.torque_constant_Nm_per_A * pb.gear_ratio,
+            "esb": em.torque_constant_Nm_per_A * em.ratio_rad_per_m,
+        }
+        self.rated = {"pb": hw.scaling.pb_rated_current_A, "esb": hw.scaling.esb_rated_current_A}
+
+    def _drive(self, role, branch, slot, index) -> Drive:
+        node = self.hw.node(role)
+        if node is None:
+            raise CommissioningError(f"{self.hw_file}: no node has role {role!r} in [[nodes]]")
+        return Drive(role, branch, slot, index, node.bus, node.node_id)
+
+    # --- commissioning ----------------------------------------------------------------------
+    def open(self) -> None:
+        if not self.buses:
+            self.buses = open_buses(self.hw, self.hw_file)
+        for name, bus in self.buses.items():
+            network = canopen.Network(bus)
+            network.connect()
+            self.networks[name] = network
+
+    def commission(self) -> None:
+        """Find, check and configure every drive, walk CiA 402 to Switched On and start the
+        nodes; CommissioningError on the first problem. Nothing is enabled yet."""
+        t = self.hw.timing
+        for d in self.drives:
+            node = self.hw.node(d.role)
+            remote = canopen.RemoteNode(d.node_id, str(eds_path(self.hw_file, node)))
+            remote.sdo.RESPONSE_TIMEOUT = t.commissioning_timeout_s
+            remote.sdo.MAX_RETRIES = 1  # one attempt: canopen counts the first as a retry
+            self.networks[d.bus].add_node(remote)
+            d.remote = remote
+            where = f"{d.role} (node {d.node_id} on bus {d.bus})"
+            try:
+                vendor = self._u32(d, 0x1018, 1)
+                product = self._u32(d, 0x1018, 2)
+            except SdoCommunicationError:
+                raise CommissioningError(
+                    f"{where} does not answer over SDO: is it powered, wired and on this node id?"
+                ) from None
+            if (vendor, product) != (node.vendor_id, node.product_code):
+                raise CommissioningError(
+                    f"{where} is vendor 0x{vendor:08X} product 0x{product:08X}, the hardware "
+                    f"config expects 0x{node.vendor_id:08X} / 0x{node.product_code:08X}"
+                )
+            self._configure(d, where)
+        for d in self.drives:
+            self._walk(d, cia402.State.SWITCHED_ON)
+        for network in self.networks.values():
+            network.nmt.send_command(0x01)  # start every node: PDOs flow
+
+    def enable(self, confirm: Callable[[], bool] = lambda: True) -> None:
+        """Ask, then walk every drive to Operation Enabled. From here on SYNC must not stop for
+        longer than the drives' watchdog: the cyclic loop should start at once."""
+        if not confirm():
+            raise CommissioningError("not confirmed: the drives were not enabled")
+        for d in self.drives:
+            self._walk(d, cia402.State.OPERATION_ENABLED)
+        self.enabled = True
+        for network in self.networks.values():
+            network.notifier.stop()  # from here on the loop's thread owns the bus
+            network.notifier = None
+
+    def _u32(self, d: Drive, index: int, sub: int) -> int:
+        return int.from_bytes(d.remote.sdo.upload(index, sub), "little")
+
+    def _write(self, d: Drive, index: int, sub: int, fmt: str, value: int, where: str) -> None:
+        try:
+            d.remote.sdo.download(index, sub, struct.pack(fmt, value))
+        except SdoAbortedError as e:
+            raise CommissioningError(
+                f"{where} refused 0x{index:04X}:{sub} = 0x{value:X} ({e})"
+            ) from None
+
+    def _configure(self, d: Drive, where: str) -> None:
+        t = self.hw.timing
+        tpdo1 = protocol.PB_TPDO1_MAP if d.branch == "pb" else protocol.ESB_TPDO1_MAP
+        tpdo2 = protocol.PB_TPDO2_MAP if d.branch == "pb" else protocol.ESB_TPDO2_MAP
+        for comm, mapping, entries, cob in (
+            (0x1400, 0x1600, protocol.RPDO1_MAP, protocol.RPDO1),
+            (0x1800, 0x1A00, tpdo1, protocol.TPDO1),
+            (0x1801, 0x1A01, tpdo2, protocol.TPDO2),
+        ):
+            self._write(d, comm, 1, "<I", 0x80000000 | (cob + d.node_id), where)  # disable
+            self._write(d, comm, 2, "<B", 1, where)  # synchronous, every SYNC
+            self._write(d, mapping, 0, "<B", 0, where)
+            for i, entry in enumerate(entries, start=1):
+                self._write(d, mapping, i, "<I", entry, where)
+            self._write(d, mapping, 0, "<B", len(entries), where)
+            self._write(d, comm, 1, "<I", cob + d.node_id, where)  # enable
+        self._write(d, 0x1006, 0, "<I", int(t.sync_watchdog_s * 1e6), where)
+        beat_ms = int(t.heartbeat_timeout_s * 1e3)
+        self._write(d, 0x1016, 1, "<I", (HOST_NODE_ID << 16) | beat_ms, where)
+        self._write(d, 0x1017, 0, "<H", int(t.heartbeat_period_s * 1e3), where)
+        self._write(d, 0x6060, 0, "<b", cia402.MODE_CST, where)
+        mode = int.from_bytes(d.remote.sdo.upload(0x6061, 0), "little", signed=True)
+        if mode != cia402.MODE_CST:
+            raise CommissioningError(f"{where} reports mode {mode}, not {cia402.MODE_CST} (CST)")
+
+    def _status(self, d: Drive) -> int:
+        return int.from_bytes(d.remote.sdo.upload(0x6041, 0), "little")
+
+    def _walk(self, d: Drive, target: State) -> None:
+        where = f"{d.role} (node {d.node_id} on bus {d.bus})"
+        state = cia402.state_of(self._status(d))
+        if state == State.FAULT:
+            self._write(d, 0x6040, 0, "<H", cia402.FAULT_RESET, where)
+            self._write(d, 0x6040, 0, "<H", 0, where)
+            if cia402.state_of(self._status(d)) == State.FAULT:
+                raise CommissioningError(
+                    f"{where} is in FAULT and a fault reset does not clear it: read its error "
+                    "register (0x1001) and EMCY history, fix the cause, then try again"
+                )
+        for controlword in cia402.path_to(target):
+            self._write(d, 0x6040, 0, "<H", controlword, where)
+        state = cia402.state_of(self._status(d))
+        if state != target:
+            raise CommissioningError(f"{where} is in {state} after the walk to {target.name}")
+
+    def first_feedback(self) -> np.ndarray:
+        """The joint angles of the first exchange in which every drive answered (within the
+        commissioning timeout); CommissioningError naming the drives that never did."""
+        give_up = time.perf_counter() + self.hw.timing.commissioning_timeout_s
+        while True:
+            meas = self.observe(self.hw.timing.commissioning_timeout_s)
+            silent = [d.role for d in self.drives if not d.fresh]
+            if not silent:
+                break
+            if time.perf_counter() > give_up:
+                raise CommissioningError(f"no cyclic feedback (TPDO) from {', '.join(silent)}")
+        for d in self.drives:
+            d.stale_ticks = 0
+        self.fault_code, self.fault_index, self.fault_detail = OK, -1, ""
+        self.last_tick_start = None
+        return meas.q_rad.copy()
+
+    # --- the cyclic exchange ----------------------------------------------------------------
+    def observe(self, timeout_s: float | None = None) -> Measurements:
+        """SYNC on every bus, then each drive's TPDOs of this SYNC (until the feedback
+        timeout); drives that did not answer keep their last values and count as stale."""
+        start = time.perf_counter()
+        if self.last_tick_start is not None:
+            self.timing[0] = start - self.last_tick_start
+        self.last_tick_start = start
+        self.counter = self.counter % 240 + 1
+        sync = protocol.SYNC_LAYOUT.pack(self.counter)
+        for bus in self.buses.values():
+            self._send(bus, protocol.SYNC, sync)
+        self._beat(start)
+        for d in self.drives:
+            d.fresh = False
+            d.tp1 = None
+        timeout = (
+            self.hw.timing.commissioning_timeout_s
+            if self.step_locked
+            else (self.hw.timing.feedback_timeout_s)
+        )
+        for name, bus in self.buses.items():
+            self._receive(name, bus, start + timeout)
+        self.timing[2] = time.perf_counter() - start
+        self.meas = self._measurements()
+        return self.meas
+
+    def _send(self, bus: can.BusABC, cob: int, data: bytes) -> None:
+        try:
+            bus.send(can.Message(arbitration_id=cob, data=data, is_extended_id=False))
+        except can.CanError as e:
+            self._trip(BUS_ERROR, -1, f"sending 0x{cob:03X} failed: {e}")
+
+    def _beat(self, now: float) -> None:
+        if now >= self.heartbeat_due:
+            self.heartbeat_due = now + self.hw.timing.heartbeat_period_s
+            for bus in self.buses.values():
+                self._send(bus, protocol.HEARTBEAT + HOST_NODE_ID, b"\x05")
+
+    def _receive(self, name: str, bus: can.BusABC, deadline: float) -> None:
+        # a drive already given up on is not waited for (a controlled stop must not stall)
+        max_stale = self.hw.timing.stale_ticks_max
+        waiting = {d.node_id: d for d in self.drives if d.bus == name and d.stale_ticks < max_stale}
+        while waiting:
+            left = deadline - time.perf_counter()
+            if left <= 0:
+                break
+            msg = bus.recv(timeout=left)
+            if msg is None:
+                break
+            if msg.is_error_frame:
+                self._trip(BUS_ERROR, -1, f"error frame on bus {name}")
+                continue
+            cob, data = msg.arbitration_id, bytes(msg.data)
+            kind, node_id = cob & 0x780, cob & 0x7F
+            d = waiting.get(node_id) or next(
+                (x for x in self.drives if x.bus == name and x.node_id == node_id), None
+            )
+            if kind == protocol.EMCY and node_id and d is not None and data[:2] != b"\x00\x00":
+                code = int.from_bytes(data[:2], "little")
+                self._trip(EMCY, self.drives.index(d), f"EMCY 0x{code:04X} from {d.role}")
+            elif kind == protocol.TPDO1 and d is not None and len(data) == 8:
+                d.tp1 = protocol.TPDO1_LAYOUT.unpack(data)
+            elif kind == protocol.TPDO2 and d is not None and len(data) == 8:
+                values = protocol.TPDO2_LAYOUT.unpack(data)
+                if values[4] == self.counter and d.tp1 is not None and node_id in waiting:
+                    d.tp2 = values
+                    d.status = values[3]
+                    d.fresh = True
+                    del waiting[node_id]
+
+    def _measurements(self) -> Measurements:
+        s = self.hw.scaling
+        n = len(self.esb_slots)
+        prev = self.meas or Measurements(*(np.zeros(k) for k in (3, 3, 3, 3, n, n, n)), 0.0)
+        q, qd, m, md, p, pd, force = (a.copy() for a in prev[:7])  # stale drives keep these
+        current = {"pb": np.zeros(3), "esb": np.zeros(n)}
+        if self.applied is not None:
+            current = {"pb": self.applied.i_pb_A.copy(), "esb": self.applied.i_esb_A.copy()}
+        for k, d in enumerate(self.drives):
+            if not d.fresh:
+                d.stale_ticks += 1
+                if d.stale_ticks >= self.hw.timing.stale_ticks_max:
+                    self._trip(
+                        STALE, k, f"no fresh feedback from {d.role} for {d.stale_ticks} ticks"
+                    )
+                continue
+            d.stale_ticks = 0
+            a, b = d.tp1
+            rate, rate2, amps, status, _ = d.tp2
+            i = d.index
+            if d.branch == "pb":
+                q[i], m[i] = a / s.joint_counts_per_rad, b / s.motor_counts_per_rad
+                qd[i] = rate / s.velocity_counts_per_radps
+                md[i] = rate2 / s.velocity_counts_per_radps
+            else:
+                p[i], force[i] = a / s.slider_counts_per_m, b / s.force_counts_per_N
+                pd[i] = rate / s.slider_velocity_counts_per_mps
+                amps = rate2  # ESB TPDO2: rate, current, reserved
+            current[d.branch][i] = amps / s.current_counts_per_A
+            if self.enabled and cia402.state_of(status) == State.FAULT:
+                self._trip(DRIVE_FAULT, k, f"{d.role} reports FAULT")
+        self._measured_current = current
+        return Measurements(q, qd, m, md, p, pd, force, 0.0)
+
+    def fault(self) -> tuple[int, int]:
+        meas = self.meas
+        t = self.hw.safety
+        if meas is not None and self.fault_code == OK:
+            defl = np.abs(meas.motor_rad - meas.q_rad)
+            if defl.max() > t.sea_deflection_max_rad:
+                j = int(defl.argmax())
+                self._trip(
+                    DEFLECTION,
+                    j,
+                    f"{JOINTS[j]} SEA deflection {defl[j]:.4f} rad "
+                    f"beyond {t.sea_deflection_max_rad} rad",
+                )
+            for branch, amps in self._measured_current.items():
+                over = np.abs(amps) > t.current_margin * self.i_max[branch]
+                if over.any():
+                    k = int(np.argmax(over))
+                    self._trip(
+                        CURRENT,
+                        k,
+                        f"{branch} current {amps[k]:.2f} A above "
+                        f"{t.current_margin} × {self.i_max[branch]} A",
+                    )
+        return self.fault_code, self.fault_index
+
+    def _trip(self, code: int, index: int, detail: str) -> None:
+        if self.fault_code == OK:  # the first trip latches
+            self.fault_code, self.fault_index, self.fault_detail = code, index, detail
+
+    def describe_fault(self, code: int, index: int) -> str:
+        return self.fault_detail or f"backend fault {code}"
+
+    def actuate(
+        self, out: ControlOutput, controlword: int = cia402.ENABLE_OPERATION, scale: float = 1.0
+    ) -> Applied:
+        """Clamp the current commands, send them as target torques, and return what the drives
+        report they delivered (winding current) with v = R i + kₑ ω from the motor model."""
+        cmd = {"pb": out.i_pb_A, "esb": out.i_esb_A}
+        for d in self.drives:
+            i = float(
+                np.clip(cmd[d.branch][d.index] * scale, -self.i_max[d.branch], self.i_max[d.branch])
+            )
+            permille = protocol.int16(1000.0 * i / self.rated[d.branch])
+            data = protocol.RPDO1_LAYOUT.pack(controlword, permille)
+            self._send(self.buses[d.bus], protocol.RPDO1 + d.node_id, data)
+        meas = self.meas
+        i_pb, i_esb = self._measured_current["pb"], self._measured_current["esb"]
+        v_pb = self.resistance["pb"] * i_pb + self.bemf["pb"] * meas.motor_radps
+        v_esb = self.resistance["esb"] * i_esb + self.bemf["esb"] * meas.slider_mps
+        self.applied = Applied(i_pb, v_pb, i_esb, v_esb)
+        sent = time.perf_counter()
+        if self.deadline is not None:
+            self.timing[1] = max(0.0, sent - self.deadline)
+            late = self.timing[1] > 0.5 * self.period_s
+            self.late_ticks = self.late_ticks + 1 if late else 0
+            if self.late_ticks >= self.hw.timing.missed_deadlines_max and not self.step_locked:
+                self._trip(DEADLINES, -1, f"{self.late_ticks} consecutive missed deadlines")
+        return self.applied
+
+    def record_truth(self, row: np.ndarray) -> None:
+        """The backend's own columns: tick period, lateness and round trip (s)."""
+        row[:3] = self.timing
+
+    def advance(self) -> None:
+        """Wait for the next tick: sleep, then spin the last `spin_s` (no wait when step-locked)."""
+        now = time.perf_counter()
+        self.deadline = (self.deadline or now) + self.period_s
+        if self.step_locked:
+            return
+        if self.deadline < now:  # far behind: do not try to catch up in a burst
+            self.deadline = now
+            return
+        sleep = self.deadline - now - self.hw.timing.spin_s
+        if sleep > 0:
+            time.sleep(sleep)
+        while time.perf_counter() < self.deadline:
+            pass
+
+    def disable(self) -> None:
+        """Quick stop, then disable voltage, over the cyclic RPDOs (the drives hold nothing)."""
+        zero = ControlOutput(np.zeros(3), np.zeros(len(self.esb_slots)), np.zeros(3), np.zeros(3))
+        for controlword in (cia402.QUICK_STOP, cia402.DISABLE_VOLTAGE):
+            self.observe()
+            self.actuate(zero, controlword=controlword)
+        self.observe()  # the drives latch the last RPDO at this SYNC
+        self.enabled = False
+
+    def close(self) -> None:
+        for network in self.networks.values():
+            try:
+                network.nmt.send_command(0x80)  # back to pre-operational
+            except can.CanError:
+                pass
+            if network.notifier is not None:
+                network.notifier.stop()
+        if self.own_buses:
+            for bus in self.buses.values():
+                bus.shutdown()

@@ -1,0 +1,82 @@
+"""The CiA 402 drive state machine: controlwords the host sends, states the statusword shows,
+and the transitions an (emulated) drive makes (CiA 402 figure 'state machine')."""
+
+from enum import IntEnum
+
+# controlwords
+SHUTDOWN = 0x0006
+SWITCH_ON = 0x0007
+ENABLE_OPERATION = 0x000F
+DISABLE_VOLTAGE = 0x0000
+QUICK_STOP = 0x0002
+DISABLE_OPERATION = 0x0007
+FAULT_RESET = 0x0080
+MODE_CST = 10  # 0x6060: cyclic synchronous torque
+
+
+class State(IntEnum):
+    """States with the statusword bits (low byte) that show them."""
+
+    NOT_READY = 0x00
+    SWITCH_ON_DISABLED = 0x40
+    READY_TO_SWITCH_ON = 0x21
+    SWITCHED_ON = 0x23
+    OPERATION_ENABLED = 0x27
+    QUICK_STOP_ACTIVE = 0x07
+    FAULT = 0x08
+
+
+def state_of(status: int) -> State | None:
+    """The state a statusword (or its low byte) shows; None if it shows none."""
+    if status & 0x4F == 0x40:
+        return State.SWITCH_ON_DISABLED
+    if status & 0x4F == 0x08 or status & 0x4F == 0x0F:
+        return State.FAULT
+    masked = status & 0x6F
+    for s in (
+        State.READY_TO_SWITCH_ON,
+        State.SWITCHED_ON,
+        State.OPERATION_ENABLED,
+        State.QUICK_STOP_ACTIVE,
+    ):
+        if masked == s:
+            return s
+    if status & 0x4F == 0x00:
+        return State.NOT_READY
+    return None
+
+
+def next_state(state: State, controlword: int, previous_controlword: int) -> State:
+    """The drive's state after it receives `controlword` in `state`."""
+    if state == State.FAULT:
+        if controlword & FAULT_RESET and not previous_controlword & FAULT_RESET:
+            return State.SWITCH_ON_DISABLED
+        return State.FAULT
+    low = controlword & 0x0F
+    if low & 0x02 == 0:  # disable voltage
+        return State.SWITCH_ON_DISABLED
+    if low & 0x04 == 0:  # quick stop
+        if state == State.OPERATION_ENABLED:
+            return State.QUICK_STOP_ACTIVE
+        return State.SWITCH_ON_DISABLED
+    if low == 0x06:  # shutdown
+        return State.READY_TO_SWITCH_ON if state != State.NOT_READY else state
+    if low == 0x07:  # switch on / disable operation
+        if state in (State.READY_TO_SWITCH_ON, State.OPERATION_ENABLED, State.SWITCHED_ON):
+            return State.SWITCHED_ON
+        return state
+    if low == 0x0F:  # enable operation
+        if state in (State.SWITCHED_ON, State.OPERATION_ENABLED):
+            return State.OPERATION_ENABLED
+        return state
+    return state
+
+
+def path_to(target: State) -> list[int]:
+    """Controlwords that walk a drive from switch on disabled to `target`."""
+    steps = {
+        State.READY_TO_SWITCH_ON: [SHUTDOWN],
+        State.SWITCHED_ON: [SHUTDOWN, SWITCH_ON],
+        State.OPERATION_ENABLED: [SHUTDOWN, SWITCH_ON, ENABLE_OPERATION],
+    }
+    return steps[target]

@@ -1,0 +1,378 @@
+"""An emulated eLeg: one canopen `LocalNode` per drive (with the project's EDS), the CiA 402
+state machine, TPDOs answered and RPDOs applied on SYNC, drive-side watchdogs, faults on
+demand, and a plant injected from outside (this package knows no physics model).
+
+Frames of every bus go through one inbox to one thread, so a tick sees all buses at once: the
+plant advances when SYNC k has arrived on every bus (each bus delivers its RPDOs of tick k − 1
+before its SYNC k), then every drive answers with its TPDOs.
+
+* step-locked: the plant advances one control period per tick; deterministic (CI tests).
+* real-time: the plant advances as many periods as the wall clock says have passed since the
+  last tick, and the drives fault on their own when SYNC or the host heartbeat stops.
+"""
+
+import queue
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol
+
+import can
+import canopen
+import numpy as np
+from canopen.sdo import SdoAbortedError
+
+from eleg_cli.config.hardware import Hardware, Node, eds_path
+from eleg_cli.control.records import Applied, ControlOutput, Measurements
+from eleg_cli.errors import ElegError
+from eleg_cli.hardware import cia402, protocol
+from eleg_cli.hardware.cia402 import State
+from eleg_cli.names import JOINTS
+
+EMCY_GENERIC = 0x1000
+EMCY_HEARTBEAT = 0x8130  # life guard / heartbeat error
+EMCY_SYNC_LOST = 0x8240  # unexpected SYNC data length / SYNC lost (manufacturer use)
+HOST_NODE_ID = 0x7F  # the host's heartbeat id, which the drives consume
+
+
+class BusError(ElegError):
+    """A bus of the hardware config cannot be opened."""
+
+    exit_code = 2
+
+
+def open_buses(hw: Hardware, hw_file: Path) -> dict[str, can.BusABC]:
+    """Every bus of the config, opened with python-can; BusError naming the one that fails."""
+    buses = {}
+    for b in hw.buses:
+        try:
+            buses[b.name] = can.Bus(
+                interface=b.interface, channel=b.channel, bitrate=b.bitrate_bps, **b.options
+            )
+        except (can.CanError, OSError, ValueError, ImportError) as e:
+            for bus in buses.values():
+                bus.shutdown()
+            raise BusError(
+                f"{hw_file}: bus {b.name} ({b.interface} {b.channel}) cannot be opened: {e}"
+            ) from None
+    return buses
+
+
+class Plant(Protocol):
+    """What the emulator drives (the simulation backend fits): sensors, drives, integration."""
+
+    def observe(self) -> Measurements: ...
+
+    def actuate(self, out: ControlOutput) -> Applied: ...
+
+    def advance(self) -> None: ...
+
+
+@dataclass
+class Faults:
+    """Faults on demand, by role and tick (ticks counted from the first SYNC)."""
+
+    silent: dict[str, int] = field(default_factory=dict)  # role → tick it stops answering
+    drop_every: int = 0  # drop every n-th TPDO2 of every drive (0: never)
+    late_s: float = 0.0  # delay every TPDO by this long (real-time soak tests)
+    emcy: dict[str, int] = field(default_factory=dict)  # role → tick it sends an EMCY
+    drive_fault: dict[str, int] = field(default_factory=dict)  # role → tick it enters FAULT
+    spike: dict[str, tuple[int, float]] = field(default_factory=dict)  # role → (tick, rad or m)
+    bus_silent: dict[str, int] = field(default_factory=dict)  # bus → tick it goes quiet
+    reject_mapping: set[str] = field(default_factory=set)  # roles whose PDO mapping is refused
+    stuck_in_fault: set[str] = field(default_factory=set)  # roles that start in FAULT for good
+    identity: dict[str, int] = field(default_factory=dict)  # role → wrong product code
+
+
+class EmulatedDrive:
+    """One drive: its LocalNode (SDO, NMT, EMCY), CiA 402 state and the latched command."""
+
+    def __init__(self, node: Node, od_path: Path, network: canopen.Network, faults: Faults):
+        self.role = node.role
+        self.bus = node.bus
+        self.node_id = node.node_id
+        self.local = canopen.LocalNode(node.node_id, str(od_path))
+        network.add_node(self.local)
+        self.state = State.FAULT if node.role in faults.stuck_in_fault else State.SWITCH_ON_DISABLED
+        self.stuck = node.role in faults.stuck_in_fault
+        self.controlword = 0
+        self.torque_permille = 0
+        self.latched: tuple[int, int] | None = None
+        self.mode = 0
+        if node.role in faults.identity:
+            self.local.data_store.setdefault(0x1018, {})[2] = faults.identity[node.role].to_bytes(
+                4, "little"
+            )
+        self.local.add_read_callback(self._read)
+        self.local.add_write_callback(self._write)
+        self.reject_mapping = node.role in faults.reject_mapping
+
+    def _read(self, index, subindex, od):
+        if index == 0x6041:
+            return int(self.state)
+        if index == 0x6061:
+            return self.mode
+        return None
+
+    def _write(self, index, subindex, od, data):
+        if index == 0x6040:
+            self.command(int.from_bytes(data, "little"))
+        elif index == 0x6060:
+            self.mode = int.from_bytes(data, "little", signed=True)
+        elif index in (0x1600, 0x1A00, 0x1A01) and self.reject_mapping and subindex > 0:
+            raise SdoAbortedError(0x06040041)  # object cannot be mapped
+
+    def command(self, controlword: int) -> None:
+        new = cia402.next_state(self.state, controlword, self.controlword)
+        if not (self.stuck and self.state == State.FAULT):
+            self.state = new
+        self.controlword = controlword
+
+    def fault(self) -> None:
+        self.state = State.FAULT
+        self.local.emcy.send(EMCY_GENERIC, 0x01)
+
+    def apply_latched(self) -> None:
+        if self.latched is not None:
+            controlword, torque = self.latched
+            self.command(controlword)
+            self.torque_permille = torque
+            self.latched = None
+        if self.state == State.QUICK_STOP_ACTIVE:
+            self.state = State.SWITCH_ON_DISABLED
+
+    def current_A(self, rated_A: float) -> float:
+        if self.state != State.OPERATION_ENABLED:
+            return 0.0
+        return self.torque_permille * rated_A / 1000.0
+
+
+class Emulator:
+    """The emulated leg on the buses of a hardware config; `run()` until `stop()` is true."""
+
+    def __init__(
+        self,
+        hw: Hardware,
+        hw_file: Path,
+        plant: Plant,
+        esb_slots: tuple[str, ...],
+        step_locked: bool = True,
+        faults: Faults | None = None,
+        buses: dict[str, can.BusABC] | None = None,
+    ):
+        self.hw = hw
+        self.plant = plant
+        self.esb_slots = esb_slots
+        self.step_locked = step_locked
+        self.faults = faults or Faults()
+        self.period_s = 1.0 / hw.timing.rate_Hz
+        self.own_buses = buses is None
+        self.buses = buses or open_buses(hw, hw_file)
+        self.networks = {}
+        for name, bus in self.buses.items():
+            network = canopen.Network(bus)  # no notifier: this class reads the bus itself
+            self.networks[name] = network
+        self.drives = {
+            n.role: EmulatedDrive(n, eds_path(hw_file, n), self.networks[n.bus], self.faults)
+            for n in hw.nodes
+        }
+        self.by_id = {(d.bus, d.node_id): d for d in self.drives.values()}
+        self.inbox: queue.Queue = queue.Queue()
+        self.sync_seen: dict[str, int | None] = {name: None for name in self.buses}
+        self.ticks = 0
+        self.last_tick_time: float | None = None
+        self.last_host_heartbeat: float | None = None
+        self.last_heartbeat_sent = 0.0
+        self.applied: Applied | None = None
+        self.running = True
+        self._readers = [
+            threading.Thread(target=self._read, args=(name, bus), daemon=True)
+            for name, bus in self.buses.items()
+        ]
+
+    # --- frames in -------------------------------------------------------------------------
+    def _read(self, name: str, bus: can.BusABC) -> None:
+        while self.running:
+            try:
+                msg = bus.recv(timeout=0.05)
+            except can.CanError:
+                continue
+            if msg is not None and not msg.is_error_frame:
+                self.inbox.put((name, msg))
+
+    def run(self, stop: Callable[[], bool] = lambda: False) -> None:
+        """Serve until `stop()`; then close the buses this emulator opened."""
+        for r in self._readers:
+            r.start()
+        try:
+            while self.running and not stop():
+                try:
+                    bus, msg = self.inbox.get(timeout=0.01)
+                except queue.Empty:
+                    self._housekeeping()
+                    continue
+                self._dispatch(bus, msg)
+                self._housekeeping()
+        finally:
+            self.close()
+
+    def close(self) -> None:
+        self.running = False
+        for r in self._readers:
+            if r.is_alive():
+                r.join(timeout=1.0)
+        if self.own_buses:
+            for bus in self.buses.values():
+                bus.shutdown()
+
+    def _dispatch(self, bus: str, msg: can.Message) -> None:
+        cob = msg.arbitration_id
+        data = bytes(msg.data)
+        if cob == protocol.NMT:
+            for d in self.drives.values():
+                if d.bus == bus:
+                    d.local.nmt.on_command(cob, data, msg.timestamp)
+        elif cob == protocol.SYNC:
+            self.sync_seen[bus] = data[0] if data else 0
+            counters = set(self.sync_seen.values())
+            if len(counters) == 1 and None not in counters:
+                self._tick(counters.pop())
+                for name in self.sync_seen:
+                    self.sync_seen[name] = None
+        elif protocol.RPDO1 < cob <= protocol.RPDO1 + 0x7F:
+            d = self.by_id.get((bus, cob - protocol.RPDO1))
+            if d is not None and len(data) == protocol.RPDO1_LAYOUT.size:
+                d.latched = protocol.RPDO1_LAYOUT.unpack(data)
+        elif protocol.SDO_RX < cob <= protocol.SDO_RX + 0x7F:
+            d = self.by_id.get((bus, cob - protocol.SDO_RX))
+            if d is not None:
+                d.local.sdo.on_request(cob, data, msg.timestamp)
+        elif cob == protocol.HEARTBEAT + HOST_NODE_ID:
+            self.last_host_heartbeat = time.monotonic()
+
+    # --- the tick ---------------------------------------------------------------------------
+    def _tick(self, counter: int) -> None:
+        now = time.monotonic()
+        for d in self.drives.values():
+            d.apply_latched()
+        self._inject_faults()
+        if self.ticks > 0:
+            periods = 1
+            if not self.step_locked and self.last_tick_time is not None:
+                periods = max(1, round((now - self.last_tick_time) / self.period_s))
+            self.applied = self.plant.actuate(self._commands())
+            for _ in range(periods):
+                self.plant.advance()
+        elif self.applied is None:
+            self.applied = self.plant.actuate(self._commands())  # zero: nothing enabled yet
+        self.last_tick_time = now
+        meas = self.plant.observe()
+        if self.faults.late_s:
+            time.sleep(self.faults.late_s)
+        for d in self.drives.values():
+            self._answer(d, meas, counter)
+        self.ticks += 1
+
+    def _commands(self) -> ControlOutput:
+        s = self.hw.scaling
+        i_pb = np.array([self.drives[f"{j}_pb"].current_A(s.pb_rated_current_A) for j in JOINTS])
+        i_esb = np.array(
+            [self.drives[f"{e}_esb"].current_A(s.esb_rated_current_A) for e in self.esb_slots]
+        )
+        zero = np.zeros(3)
+        return ControlOutput(i_pb, i_esb, zero, zero)
+
+    def _inject_faults(self) -> None:
+        f, k = self.faults, self.ticks
+        for role, tick in f.emcy.items():
+            if tick == k:
+                self.drives[role].local.emcy.send(EMCY_GENERIC, 0x01)
+        for role, tick in f.drive_fault.items():
+            if tick == k:
+                self.drives[role].fault()
+
+    def _answer(self, d: EmulatedDrive, meas: Measurements, counter: int) -> None:
+        f, k = self.faults, self.ticks
+        if k >= f.silent.get(d.role, 1 << 62) or k >= f.bus_silent.get(d.bus, 1 << 62):
+            return
+        if d.local.nmt.state != "OPERATIONAL":
+            return
+        s = self.hw.scaling
+        slot, branch = d.role.split("_")
+        spike_tick, spike = f.spike.get(d.role, (-1, 0.0))
+        offset = spike if spike_tick == k else 0.0
+        status = int(d.state) & 0xFF
+        if branch == "pb":
+            j = JOINTS.index(slot)
+            tp1 = protocol.TPDO1_LAYOUT.pack(
+                protocol.int32((meas.q_rad[j] + offset) * s.joint_counts_per_rad),
+                protocol.int32(meas.motor_rad[j] * s.motor_counts_per_rad),
+            )
+            tp2 = protocol.TPDO2_LAYOUT.pack(
+                protocol.int16(meas.qd_radps[j] * s.velocity_counts_per_radps),
+                protocol.int16(meas.motor_radps[j] * s.velocity_counts_per_radps),
+                protocol.int16(self.applied.i_pb_A[j] * s.current_counts_per_A),
+                status,
+                counter,
+            )
+        else:
+            if slot not in self.esb_slots:
+                return  # no tendon in this configuration: the drive stays unused
+            e = self.esb_slots.index(slot)
+            tp1 = protocol.TPDO1_LAYOUT.pack(
+                protocol.int32((meas.slider_m[e] + offset) * s.slider_counts_per_m),
+                protocol.int32(meas.tendon_force_N[e] * s.force_counts_per_N),
+            )
+            tp2 = protocol.TPDO2_LAYOUT.pack(
+                protocol.int16(meas.slider_mps[e] * s.slider_velocity_counts_per_mps),
+                protocol.int16(self.applied.i_esb_A[e] * s.current_counts_per_A),
+                0,
+                status,
+                counter,
+            )
+        bus = self.buses[d.bus]
+        bus.send(
+            can.Message(arbitration_id=protocol.TPDO1 + d.node_id, data=tp1, is_extended_id=False)
+        )
+        if not (f.drop_every and (k + 1) % f.drop_every == 0):
+            bus.send(
+                can.Message(
+                    arbitration_id=protocol.TPDO2 + d.node_id, data=tp2, is_extended_id=False
+                )
+            )
+
+    # --- watchdogs and heartbeats -----------------------------------------------------------
+    def _housekeeping(self) -> None:
+        now = time.monotonic()
+        t = self.hw.timing
+        if now - self.last_heartbeat_sent >= t.heartbeat_period_s:
+            self.last_heartbeat_sent = now
+            for d in self.drives.values():
+                state = {"OPERATIONAL": 0x05, "PRE-OPERATIONAL": 0x7F, "STOPPED": 0x04}.get(
+                    d.local.nmt.state, 0x7F
+                )
+                if self.ticks < self.faults.bus_silent.get(d.bus, 1 << 62):
+                    self.networks[d.bus].send_message(
+                        protocol.HEARTBEAT + d.node_id, bytes([state])
+                    )
+        if self.step_locked:
+            return
+        sync_lost = (
+            self.last_tick_time is not None and now - self.last_tick_time > t.sync_watchdog_s
+        )
+        host_lost = (
+            self.last_host_heartbeat is not None
+            and now - self.last_host_heartbeat > t.heartbeat_timeout_s
+        )
+        if sync_lost or host_lost:
+            for d in self.drives.values():
+                if d.state == State.OPERATION_ENABLED:
+                    d.state = State.FAULT
+                    d.local.emcy.send(EMCY_SYNC_LOST if sync_lost else EMCY_HEARTBEAT, 0x10)
+            if sync_lost:
+                # a leg whose drives are off still falls under gravity: keep integrating
+                self.applied = self.plant.actuate(self._commands())
+                self.plant.advance()
+                self.last_tick_time = now

@@ -1,0 +1,43 @@
+"""`eleg emulate`: the emulated eLeg, with the simulation backend as its plant, at rest at the
+profile's first pose, serving the buses of a hardware config until it is stopped."""
+
+from collections.abc import Callable
+from pathlib import Path
+
+from eleg_cli.config.hardware import Hardware
+from eleg_cli.config.schema import Config, Profile
+from eleg_cli.control.profile import references_for
+from eleg_cli.hardware.emulator import Emulator, Faults
+from eleg_cli.model.params import esb_slots
+from eleg_cli.sim.backend import SimBackend
+
+
+def build_emulator(
+    config: Config,
+    profile: Profile,
+    hw: Hardware,
+    hw_file: Path,
+    step_locked: bool = True,
+    faults: Faults | None = None,
+    buses: dict | None = None,
+) -> Emulator:
+    """The emulator with its plant injected (the hardware package imports no physics)."""
+    first = references_for(config, profile, None).chunk(0, 1)
+    plant = SimBackend(config, first.q_ref_rad[0])
+    plant.warm_up()
+    return Emulator(hw, hw_file, plant, esb_slots(config), step_locked, faults, buses)
+
+
+def emulate(
+    config: Config,
+    profile: Profile,
+    hw: Hardware,
+    hw_file: Path,
+    step_locked: bool,
+    faults: Faults | None,
+    stop: Callable[[], bool],
+) -> int:
+    """Serve until `stop()`; returns the ticks the emulated leg ran."""
+    emulator = build_emulator(config, profile, hw, hw_file, step_locked, faults)
+    emulator.run(stop)
+    return emulator.ticks

@@ -1,0 +1,251 @@
+"""`eleg run-hardware`: the controllers and profile of `simulate` on a real (or emulated) leg,
+through the CANopen backend, recorded into the same run directory as a simulation."""
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from eleg_cli import names
+from eleg_cli.analysis.accumulate import RunAccumulator
+from eleg_cli.config.hardware import Hardware
+from eleg_cli.config.loader import dump_toml
+from eleg_cli.config.schema import Config, Profile
+from eleg_cli.control.controller import initial_controller_state
+from eleg_cli.control.params import control_params
+from eleg_cli.control.profile import References, references_for
+from eleg_cli.control.safety import OK, SafetyLimits, safety_limits
+from eleg_cli.hardware.canopen_backend import (
+    COMMUNICATION_FAULTS,
+    DRIVE_FAULTS,
+    CanopenBackend,
+    CommissioningError,
+)
+from eleg_cli.loop import (
+    Controller,
+    StopRequest,
+    controlled_stop,
+    describe_outcome,
+    run_loop,
+    warm_up,
+)
+from eleg_cli.model.params import actuator_params, esb_slots
+from eleg_cli.pipelines.simulate import SQUAT_WINDOW_S, finite_or_none, segment_events
+from eleg_cli.store import layout
+from eleg_cli.store.recorder import Recorder, RecorderError
+from eleg_cli.store.rundir import RunDir
+
+EXIT_SAFETY, EXIT_COMMUNICATION, EXIT_DRIVE = 3, 4, 5
+START_POSE_TOLERANCE_RAD = np.radians(3.0)
+
+
+@dataclass
+class HardwareOutcome:
+    run: RunDir | None
+    summary: dict
+    status: str  # completed | failed | aborted | commissioned (a dry run)
+    failure: str | None
+    exit_code: int
+    report: dict = field(default_factory=dict)
+
+
+def hardware_limits(config: Config, hw: Hardware) -> SafetyLimits:
+    """The config's limits, tightened by the hardware's joint-limit margin."""
+    lim = safety_limits(config)
+    margin = np.radians(hw.safety.joint_limit_margin_deg)
+    return lim._replace(q_min=lim.q_min + margin, q_max=lim.q_max - margin)
+
+
+def exit_code_of(code: int) -> int:
+    if code in COMMUNICATION_FAULTS:
+        return EXIT_COMMUNICATION
+    if code in DRIVE_FAULTS:
+        return EXIT_DRIVE
+    return EXIT_SAFETY
+
+
+def commissioning_report(backend: CanopenBackend) -> dict:
+    return {
+        "buses": [
+            {"bus": b.bus, "drives": b.drives, "load": round(b.load, 4)} for b in backend.loads
+        ],
+        "nodes": [{"role": d.role, "bus": d.bus, "node_id": d.node_id} for d in backend.drives],
+    }
+
+
+def run_hardware(
+    config: Config,
+    profile: Profile,
+    hw: Hardware,
+    hw_file: Path,
+    out_root: Path,
+    command: list[str],
+    duration_s: float | None = None,
+    stop: StopRequest | None = None,
+    dry_run: bool = False,
+    confirm: Callable[[], bool] = lambda: True,
+    step_locked: bool = False,
+    buses: dict | None = None,
+    on_start: Callable[[RunDir, int], None] | None = None,
+) -> HardwareOutcome:
+    """Commission, check, run the profile, stop under control, and write the run directory."""
+    stop = stop if stop is not None else StopRequest()
+    slots = esb_slots(config)
+    refs = references_for(config, profile, duration_s)
+    backend = CanopenBackend(hw, hw_file, config, slots, step_locked, buses)
+    controller = Controller(
+        control_params(config),
+        initial_controller_state(np.zeros(len(slots))),
+        hardware_limits(config, hw),
+        actuator_params(config),
+    )
+    warm_up(controller, len(names.columns(slots, with_truth=False)), len(slots))
+    try:
+        backend.open()
+        backend.commission()
+        report = commissioning_report(backend)
+        if dry_run:
+            return HardwareOutcome(None, {}, "commissioned", None, 0, report)
+        return _run(
+            config, profile, hw, backend, refs, out_root, command, stop, on_start, report, confirm
+        )
+    finally:
+        backend.close()
+
+
+def _start_check(backend: CanopenBackend, first: References) -> None:
+    """Refuse to start unless every drive answers and the leg stands at the first pose."""
+    q = backend.first_feedback()
+    err = np.abs(q - first.q_ref_rad[0])
+    if err.max() > START_POSE_TOLERANCE_RAD:
+        backend.disable()
+        j = int(err.argmax())
+        raise CommissioningError(
+            f"the leg is not at the profile's first pose: {names.JOINTS[j]} measured "
+            f"{np.degrees(q[j]):.1f}°, first pose {np.degrees(first.q_ref_rad[0, j]):.1f}° "
+            f"(tolerance {np.degrees(START_POSE_TOLERANCE_RAD):.0f}°): move it there first"
+        )
+
+
+def _run(config, profile, hw, backend, refs, out_root, command, stop, on_start, report, confirm):
+    slots = backend.esb_slots
+    groups = names.signal_groups(slots, with_truth=False)
+    columns = names.columns(slots, with_truth=False)
+    index = {c: i for i, c in enumerate(columns)}
+    acc = RunAccumulator(names.motors(slots), refs.period_s, SQUAT_WINDOW_S)
+    run = RunDir.create(out_root, config.name, backend.name, command)
+    config_toml, profile_toml = dump_toml(config), dump_toml(profile)
+    hw_toml = dump_toml(hw)
+    run.write(layout.CONFIG, config_toml)
+    run.write(layout.PROFILE, profile_toml)
+    run.write("hardware.toml", hw_toml)
+    run.metadata["hardware"] = {"name": hw.name, **report}
+    run.save_metadata()
+    texts = {"config.toml": config_toml, "profile.toml": profile_toml, "hardware.toml": hw_toml}
+    timing = TimingStats(index)
+    recorder = Recorder(
+        run.path,
+        columns,
+        groups,
+        run.started,
+        file_metadata={
+            "config": config.name,
+            "profile": profile.name,
+            "backend": backend.name,
+            "format_version": str(layout.FORMAT_VERSION),
+        },
+        log_metadata={
+            "eleg": {"config_name": config.name, "backend": backend.name},
+            "config": texts,
+        },
+        attachments=texts,
+        consumers=(lambda rows: acc.feed_rows(rows, index), timing.feed),
+    )
+    if on_start is not None:
+        on_start(run, refs.n_ticks)  # signals now ask for a controlled stop
+    try:
+        backend.enable(confirm)
+        _start_check(backend, refs.chunk(0, 1))  # the loop starts right after: no SYNC gap
+    except BaseException as e:
+        recorder.close()
+        run.finish("failed", str(e), ticks=0)
+        raise
+    controller = Controller(
+        control_params(config),
+        initial_controller_state(backend.meas.slider_m.copy()),  # p_ref(0) = measured p
+        hardware_limits(config, hw),
+        actuator_params(config),
+    )
+    last_t = -math.inf
+
+    def record(rows: np.ndarray) -> None:
+        nonlocal last_t
+        until = float(rows[-1, 0])
+        recorder.add_events(segment_events(refs, until, last_t))
+        recorder.write(rows)
+        last_t = until
+
+    try:
+        outcome = run_loop(backend, controller, refs, record, len(columns), stop, fused=False)
+        exit_code, status, reason = 0, "completed", None
+        end_t = (outcome.ticks - 1) * refs.period_s if outcome.ticks else 0.0
+        if outcome.code != OK:
+            status, exit_code = "failed", exit_code_of(outcome.code)
+            reason = f"t = {end_t:.3f} s: " + describe_outcome(backend, outcome, controller, slots)
+        elif outcome.stopped:
+            status, exit_code = "aborted", 0
+            reason = f"interrupted by {stop.reason} at t = {end_t:.3f} s"
+        if status != "completed":
+            recorder.add_events([{"t_s": end_t, "kind": "fault", "message": reason}])
+        last = refs.chunk(max(outcome.ticks - 1, 0), max(outcome.ticks, 1))
+        hold = replace(last, q_ref_rad=backend.meas.q_rad.reshape(1, 3).copy())
+        stop_ticks = controlled_stop(
+            backend, controller, hold, hw.safety.stop_ramp_s, record, len(columns)
+        )
+        backend.disable()
+        recorder.add_events(
+            [{"t_s": end_t + stop_ticks * refs.period_s, "kind": "status", "message": status}]
+        )
+        recorder.close()
+    except RecorderError as e:
+        status, reason, exit_code = "failed", str(e), 1
+    except BaseException as e:
+        run.finish("failed", f"{type(e).__name__}: {e}", ticks=recorder.rows_written)
+        raise
+    summary = finite_or_none(
+        {**acc.summary(), "status": status, "failure_reason": reason, "timing": timing.summary()}
+    )
+    run.write_json(layout.SUMMARY, summary)
+    run.metadata["timing"] = summary["timing"]
+    run.finish(status, reason, ticks=recorder.rows_written)
+    return HardwareOutcome(run, summary, status, reason, exit_code, report)
+
+
+class TimingStats:
+    """Per-tick period, lateness and round trip: percentiles and missed deadlines of a run."""
+
+    def __init__(self, column_index: dict[str, int]):
+        self.cols = [column_index[c] for c in names.TIMING]
+        self.chunks: list[np.ndarray] = []  # three float32 per tick: small even for hours
+
+    def feed(self, rows: np.ndarray) -> None:
+        self.chunks.append(rows[:, self.cols].astype(np.float32))
+
+    def summary(self) -> dict:
+        if not self.chunks:
+            return {}
+        t = np.concatenate(self.chunks)
+        period, late, trip = t[1:, 0], t[:, 1], t[:, 2]
+        nominal = float(np.median(period)) if period.size else float("nan")
+        out = {"ticks": int(len(t)), "missed_deadlines": int(np.sum(late > 0.5 * nominal))}
+        out["missed_deadlines_fraction"] = out["missed_deadlines"] / max(len(t), 1)
+        for name, x in (("period_s", period), ("lateness_s", late), ("round_trip_s", trip)):
+            if x.size:
+                out[name] = {
+                    "p50": float(np.percentile(x, 50)),
+                    "p99": float(np.percentile(x, 99)),
+                    "max": float(np.max(x)),
+                }
+        return out

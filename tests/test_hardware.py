@@ -1,0 +1,238 @@
+"""run-hardware against the emulated leg on python-can's virtual bus (in-process, step-locked):
+bus budget, commissioning refusals, a run that matches `simulate`, safety trips with their
+controlled stop and exit codes. The same suite runs on a real interface when
+ELEG_TEST_HARDWARE names a hardware config (python-can's back-to-back pattern)."""
+
+import os
+import re
+import threading
+import uuid
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from click.testing import CliRunner
+from conftest import config_and_profile
+
+from eleg_cli import names
+from eleg_cli.cli.main import cli
+from eleg_cli.config.loader import load_hardware
+from eleg_cli.hardware.budget import BusBudgetError, check_budget
+from eleg_cli.hardware.canopen_backend import CommissioningError
+from eleg_cli.hardware.emulator import Faults
+from eleg_cli.loop import StopRequest
+from eleg_cli.pipelines.emulate import build_emulator
+from eleg_cli.pipelines.run_hardware import (
+    EXIT_COMMUNICATION,
+    EXIT_DRIVE,
+    EXIT_SAFETY,
+    run_hardware,
+)
+from eleg_cli.pipelines.simulate import simulate_one
+from eleg_cli.store.mcap_log import read_messages
+
+REAL = os.environ.get("ELEG_TEST_HARDWARE")  # e.g. configs/hardware/eleg-can.toml
+
+
+def virtual_hardware():
+    """The shipped virtual-bus config on channels of its own (tests do not hear each other)."""
+    hw, path = load_hardware("eleg-virtual")
+    tag = uuid.uuid4().hex[:8]
+    buses = [b.model_copy(update={"channel": f"{b.channel}-{tag}"}) for b in hw.buses]
+    return hw.model_copy(update={"buses": buses}), path
+
+
+@contextmanager
+def emulated_leg(name="mono", faults=None, hw=None):
+    """(config, profile, hardware, file) with an emulator serving in a thread."""
+    config, profile = config_and_profile(name)
+    hw, path = (hw, load_hardware("eleg-virtual")[1]) if hw else virtual_hardware()
+    emulator = build_emulator(config, profile, hw, path, step_locked=True, faults=faults)
+    done = threading.Event()
+    thread = threading.Thread(target=emulator.run, args=(done.is_set,), daemon=True)
+    thread.start()
+    try:
+        yield config, profile, hw, path
+    finally:
+        done.set()
+        thread.join(timeout=5)
+
+
+def run(leg, tmp_path, duration_s, **kw):
+    config, profile, hw, path = leg
+    return run_hardware(
+        config, profile, hw, path, tmp_path, ["test"], duration_s, step_locked=True, **kw
+    )
+
+
+def test_the_shipped_configs_fit_their_buses_and_six_drives_on_one_bus_do_not():
+    for name in ("eleg-can", "eleg-udp", "eleg-virtual"):
+        hw, path = load_hardware(name)
+        assert max(b.load for b in check_budget(hw, str(path))) <= 0.8
+    hw, path = load_hardware("eleg-can")
+    one_bus = hw.model_copy(update={"nodes": [n.model_copy(update={"bus": "a"}) for n in hw.nodes]})
+    with pytest.raises(BusBudgetError, match=r"bus load above 80% at 1000 Hz: a 189% .*split"):
+        check_budget(one_bus, str(path))
+    slower = one_bus.model_copy(
+        update={"timing": one_bus.timing.model_copy(update={"rate_Hz": 400.0})}
+    )
+    assert check_budget(slower, str(path))[0].load < 0.8
+
+
+@pytest.mark.skipif(bool(REAL), reason="the emulator's faults need the emulator")
+@pytest.mark.parametrize(
+    "faults, words",
+    [
+        (Faults(identity={"knee_pb": 0x999}), "knee_pb (node 2 on bus b) is vendor"),
+        (Faults(reject_mapping={"hip_pb"}), "hip_pb (node 3 on bus c) refused 0x1600:1"),
+        (Faults(stuck_in_fault={"ankle_esb"}), "ankle_esb (node 4 on bus a) is in FAULT"),
+    ],
+)
+def test_commissioning_refuses_before_anything_is_enabled(tmp_path, faults, words):
+    with emulated_leg(faults=faults) as leg:
+        with pytest.raises(CommissioningError, match=re.escape(words)):
+            run(leg, tmp_path, 1.0)
+    assert not any(tmp_path.iterdir())  # no run directory
+
+
+@pytest.mark.skipif(bool(REAL), reason="needs the emulator")
+def test_a_missing_node_is_named(tmp_path):
+    hw, path = virtual_hardware()
+    moved = [n.model_copy(update={"node_id": 9}) if n.role == "knee_esb" else n for n in hw.nodes]
+    with emulated_leg(hw=hw) as (config, profile, _, _):
+        host = hw.model_copy(update={"nodes": moved})
+        with pytest.raises(
+            CommissioningError, match=r"knee_esb \(node 9 on bus b\) does not answer"
+        ):
+            run_hardware(config, profile, host, path, tmp_path, ["t"], 1.0, step_locked=True)
+
+
+@pytest.fixture(scope="module")
+def emulated_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("hw")
+    with emulated_leg("mono") as leg:
+        outcome = run(leg, out, 8.0)
+    return leg, outcome
+
+
+def test_an_emulated_run_follows_the_simulation(emulated_run):
+    """Step-locked, the emulated leg is the simulation's plant behind the CAN protocol. What
+    differs is only what the protocol adds: encoder, velocity and current quantisation, the
+    flat-foot assumption (the plant's foot tilts by ~1 mrad), and the measured current of the
+    previous period in the power columns. Over 8 s (stand, then into a half squat): joint
+    angles within 3 mrad, consumed energy within 10 %."""
+    (config, profile, _, _), outcome = emulated_run
+    assert outcome.status == "completed", outcome.failure
+    hw_df = pd.read_parquet(outcome.run.path / "samples.parquet")
+    n = 8000
+    assert len(hw_df) == n + 500  # the profile, then the 0.5 s controlled stop
+    sim_summary, _ = simulate_one(config, profile, 8.0)
+    from conftest import simulate
+
+    sim_df = simulate("mono", 8.0)[2]
+    for j in names.JOINTS:
+        err = np.abs(hw_df[names.q(j)].to_numpy()[:n] - sim_df[names.q(j)].to_numpy())
+        assert err.max() < 3e-3, (j, err.max())
+    from eleg_cli.analysis.energy import energy_row
+
+    hw_energy = energy_row(hw_df.iloc[:n], (80.0, 120.0))["energy_consumed_J"]
+    assert hw_energy == pytest.approx(sim_summary["energy_consumed_J"], rel=0.10)
+    assert set(names.TIMING) <= set(hw_df.columns) and names.BASE[0] not in hw_df.columns
+
+
+def test_an_emulated_run_directory_reads_like_a_simulated_one(emulated_run, tmp_path):
+    _, outcome = emulated_run
+    run_dir = outcome.run.path
+    assert run_dir.name.endswith("_mono_emulated")
+    assert (run_dir / "hardware.toml").is_file()
+    assert outcome.summary["timing"]["ticks"] == 8500
+    topics = {c.topic for _, c, _ in read_messages(run_dir / "log.mcap")}
+    assert {"/eleg/joints", "/eleg/actuators", "/eleg/timing", "/eleg/events"} <= topics
+    res = CliRunner().invoke(cli, ["analyze", str(run_dir), "--json"])
+    assert res.exit_code == 0, res.output
+
+
+@pytest.mark.skipif(bool(REAL), reason="faults are injected by the emulator")
+@pytest.mark.parametrize(
+    "faults, code, words",
+    [
+        (Faults(emcy={"knee_esb": 300}), EXIT_DRIVE, "EMCY 0x1000 from knee_esb"),
+        (Faults(drive_fault={"hip_pb": 300}), EXIT_DRIVE, "EMCY 0x1000 from hip_pb"),
+        (Faults(silent={"ankle_pb": 300}), EXIT_COMMUNICATION, "no fresh feedback from ankle_pb"),
+        (Faults(spike={"knee_pb": (300, 0.3)}), EXIT_SAFETY, "knee SEA deflection 0.3"),
+        (Faults(spike={"knee_esb": (300, 0.1)}), EXIT_SAFETY, "knee ESB pretension"),
+    ],
+)
+def test_every_trip_is_a_controlled_stop_with_its_exit_code(tmp_path, faults, code, words):
+    with emulated_leg("mono", faults) as leg:
+        outcome = run(leg, tmp_path, 2.0)
+    assert outcome.status == "failed" and outcome.exit_code == code
+    assert words in outcome.failure, outcome.failure
+    df = pd.read_parquet(outcome.run.path / "samples.parquet")
+    t = df[names.TIME].to_numpy()
+    assert np.allclose(np.diff(t), 1e-3)  # no sample lost up to the trip and through the stop
+    assert 300 <= len(df) - 500 <= 305
+    events = [
+        m.data
+        for _, c, m in read_messages(outcome.run.path / "log.mcap")
+        if c.topic == "/eleg/events"
+    ]
+    assert any(words.encode() in e for e in events)
+    # the stop ramps the commands to zero
+    last = df.iloc[-1]
+    assert abs(last[names.current("pb", "knee")]) < 0.2
+
+
+@pytest.mark.skipif(bool(REAL), reason="needs the emulator")
+def test_a_stop_request_is_a_controlled_stop_and_the_run_is_aborted(tmp_path):
+    stop = StopRequest()
+
+    def on_start(run, n):
+        threading.Timer(0.5, stop.set, args=("SIGINT",)).start()
+
+    with emulated_leg("mono") as leg:
+        outcome = run(leg, tmp_path, 20.0, stop=stop, on_start=on_start)
+    assert outcome.status == "aborted" and "SIGINT" in outcome.failure
+    df = pd.read_parquet(outcome.run.path / "samples.parquet")
+    # every tick checks the stop request: it comes within a tick, then the 0.5 s stop ramp
+    assert 500 < len(df) < 20_000
+    assert np.allclose(np.diff(df[names.TIME].to_numpy()), 1e-3)
+
+
+@pytest.mark.skipif(bool(REAL), reason="needs the emulator")
+def test_dry_run_commissions_and_enables_nothing(tmp_path):
+    with emulated_leg("mono") as leg:
+        config, profile, hw, path = leg
+        outcome = run(leg, tmp_path, 1.0, dry_run=True)
+        assert outcome.status == "commissioned" and outcome.run is None
+    assert [b["drives"] for b in outcome.report["buses"]] == [2, 2, 1]
+    assert not any(tmp_path.iterdir())
+
+
+def test_a_bus_that_cannot_be_opened_is_a_clear_error(tmp_path):
+    res = CliRunner().invoke(
+        cli,
+        [
+            "run-hardware",
+            "--config",
+            "mono",
+            "--hardware",
+            "eleg-can",
+            "--dry-run",
+            "--out",
+            str(tmp_path),
+        ],
+    )
+    assert res.exit_code == 2
+    assert "bus a (socketcan can0) cannot be opened" in res.output
+    assert not any(tmp_path.iterdir())
+
+
+def test_a_real_interface_asks_before_enabling(tmp_path):
+    res = CliRunner().invoke(
+        cli,
+        ["run-hardware", "--config", "mono", "--hardware", str(Path("configs/hardware/none.toml"))],
+    )
+    assert res.exit_code == 2 and "none.toml" in res.output
