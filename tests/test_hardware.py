@@ -46,8 +46,12 @@ def virtual_hardware():
 
 @contextmanager
 def emulated_leg(name="mono", faults=None, hw=None):
-    """(config, profile, hardware, file) with an emulator serving in a thread."""
+    """(config, profile, hardware, file) with an emulator serving in a thread, or the real
+    interface that ELEG_TEST_HARDWARE names (then no emulator runs)."""
     config, profile = config_and_profile(name)
+    if REAL:
+        yield (config, profile, *load_hardware(REAL))
+        return
     hw, path = (hw, load_hardware("eleg-virtual")[1]) if hw else virtual_hardware()
     emulator = build_emulator(config, profile, hw, path, step_locked=True, faults=faults)
     done = threading.Event()
@@ -117,6 +121,7 @@ def emulated_run(tmp_path_factory):
     return leg, outcome
 
 
+@pytest.mark.skipif(bool(REAL), reason="compares the emulated plant with the simulation")
 def test_an_emulated_run_follows_the_simulation(emulated_run):
     """Step-locked, the emulated leg is the simulation's plant behind the CAN protocol. What
     differs is only what the protocol adds: encoder, velocity and current quantisation, the
