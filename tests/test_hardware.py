@@ -3,6 +3,7 @@ bus budget, commissioning refusals, a run that matches `simulate`, safety trips 
 controlled stop and exit codes. The same suite runs on a real interface when
 ELEG_TEST_HARDWARE names a hardware config (python-can's back-to-back pattern)."""
 
+import json
 import os
 import re
 import threading
@@ -155,8 +156,18 @@ def test_an_emulated_run_directory_reads_like_a_simulated_one(emulated_run, tmp_
     assert outcome.summary["timing"]["ticks"] == 8500
     topics = {c.topic for _, c, _ in read_messages(run_dir / "log.mcap")}
     assert {"/eleg/joints", "/eleg/actuators", "/eleg/timing", "/eleg/events"} <= topics
-    res = CliRunner().invoke(cli, ["analyze", str(run_dir), "--json"])
+    sim = CliRunner().invoke(
+        cli, ["simulate", "--config", "mono", "--duration", "8", "--out", str(tmp_path), "--json"]
+    )
+    sim_dir = json.loads(sim.output)["run_dir"]
+    res = CliRunner().invoke(cli, ["analyze", sim_dir, str(run_dir), "--json"])
     assert res.exit_code == 0, res.output
+    energies = [r["energy"]["energy_consumed_J"] for r in json.loads(res.output)["runs"].values()]
+    assert energies[1] == pytest.approx(energies[0], rel=0.10)  # the stop ramp is not counted
+    out = tmp_path / "report"
+    res = CliRunner().invoke(cli, ["report", sim_dir, str(run_dir), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    assert list((out / "figures").glob("difference_*.png"))
 
 
 @pytest.mark.skipif(bool(REAL), reason="faults are injected by the emulator")

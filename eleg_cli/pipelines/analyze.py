@@ -51,6 +51,11 @@ def pick_baseline(runs: list[Run], labels: list[str], baseline: Path | None) -> 
     return labels[0]
 
 
+def profile_ticks(run: Run) -> int | None:
+    """Ticks of the profile proper: a hardware run's controlled stop after it does not count."""
+    return run.metadata.get("profile_ticks", run.metadata.get("ticks"))
+
+
 def check_same_profile(runs: list[Run]) -> None:
     """Runs compared must have followed the same profile for the same time."""
     first = runs[0]
@@ -60,11 +65,18 @@ def check_same_profile(runs: list[Run]) -> None:
                 f"{r.path} and {first.path} ran different profiles: their energies and "
                 "torques are not comparable (compare runs of one profile)"
             )
-        if r.metadata.get("ticks") != first.metadata.get("ticks"):
+        if profile_ticks(r) != profile_ticks(first):
             raise RunError(
-                f"{r.path} ran {r.metadata.get('ticks')} ticks and {first.path} "
-                f"{first.metadata.get('ticks')}: compare runs of the same duration"
+                f"{r.path} ran {profile_ticks(r)} ticks of the profile and {first.path} "
+                f"{profile_ticks(first)}: compare runs of the same duration"
             )
+
+
+def profile_samples(run: Run):
+    """The run's samples over the profile (a hardware run's stop ramp cut off)."""
+    df = run.samples()
+    n = run.metadata.get("profile_ticks")
+    return df.iloc[:n] if n is not None else df
 
 
 def run_tendons(run: Run) -> dict[str, tuple]:
@@ -85,7 +97,7 @@ def analyze_runs(
     base = pick_baseline(runs, labels, baseline)
     results = []
     for run, label in zip(runs, labels, strict=True):
-        df = run.samples()
+        df = profile_samples(run)
         if len(df) < 2:
             raise RunError(f"{run.path}: {len(df)} samples recorded, too few to analyse")
         motors = motor_constants(actuator_params(run.config), esb_slots(run.config))

@@ -7,7 +7,7 @@ import numpy as np
 import pandas as pd
 
 from eleg_cli.analysis.power_flows import spanned_joints
-from eleg_cli.pipelines.analyze import RunAnalysis, analyze_runs, run_tendons
+from eleg_cli.pipelines.analyze import RunAnalysis, analyze_runs, profile_samples, run_tendons
 from eleg_cli.report import figures as F
 from eleg_cli.report.landscapes import torque_landscapes
 from eleg_cli.report.output import Figure, Section, render_html, save_figure
@@ -73,7 +73,7 @@ def build_report(paths: list[Path], out_dir: Path) -> ReportOutcome:
 
 
 def _run_sections(results: list[RunAnalysis], baseline: str, add) -> list[Section]:
-    frames = {r.label: r.run.samples() for r in results}
+    frames = {r.label: profile_samples(r.run) for r in results}
     configs = [r.run.name for r in results]
     colours = F.colours_for(list(frames), configs)
     first = results[0]

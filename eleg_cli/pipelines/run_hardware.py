@@ -219,7 +219,8 @@ def _run(config, profile, hw, backend, refs, out_root, command, stop, on_start, 
     )
     run.write_json(layout.SUMMARY, summary)
     run.metadata["timing"] = summary["timing"]
-    run.finish(status, reason, ticks=recorder.rows_written)
+    # profile_ticks: the ticks of the profile proper; the controlled stop follows them
+    run.finish(status, reason, ticks=recorder.rows_written, profile_ticks=outcome.ticks)
     return HardwareOutcome(run, summary, status, reason, exit_code, report)
 
 
