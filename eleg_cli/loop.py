@@ -183,6 +183,16 @@ def describe_outcome(backend: Backend, outcome: LoopOutcome, ctl: Controller, sl
     return describe_fault(outcome.code, outcome.index, backend.observe(), ctl.limits, slots)
 
 
+def record_tick(backend, ctl, row, t, hip, sp, meas, out, applied) -> tuple[int, int]:
+    """One row from the generic path: the measured columns, then the backend's own. Returns
+    the safety trip (code, index) of these measurements."""
+    c, code, index = check_and_record(
+        row, t, hip, sp, meas, out, applied, ctl.state.pretension_ref, ctl.actuators, ctl.limits
+    )
+    backend.record_truth(row[c:])
+    return code, index
+
+
 def _generic_chunk(backend, ctl, refs, rows, stop):
     """The ticks of one chunk of references through the Backend interface, one call per step.
     Returns (ticks done, fault code, index)."""
@@ -195,20 +205,9 @@ def _generic_chunk(backend, ctl, refs, rows, stop):
         sp = Setpoint(refs.q_ref_rad[k], refs.qd_ref_radps[k])
         out = control_tick(meas, sp, ctl.params, ctl.state)
         applied = backend.actuate(out)
-        row = rows[k]
-        c, trip, trip_index = check_and_record(
-            row,
-            refs.t_s[k],
-            refs.hip_m[k],
-            sp,
-            meas,
-            out,
-            applied,
-            ctl.state.pretension_ref,
-            ctl.actuators,
-            ctl.limits,
+        trip, trip_index = record_tick(
+            backend, ctl, rows[k], refs.t_s[k], refs.hip_m[k], sp, meas, out, applied
         )
-        backend.record_truth(row[c:])
         if code == OK:
             code, index = trip, trip_index
         if code != OK:
@@ -238,19 +237,8 @@ def controlled_stop(
         scale = 1.0 - (k + 1) / n
         out = out._replace(i_pb_A=out.i_pb_A * scale, i_esb_A=out.i_esb_A * scale)
         applied = backend.actuate(out)
-        c, _, _ = check_and_record(
-            rows[k],
-            hold.t_s[0] + (k + 1) * period,
-            hold.hip_m[0],
-            sp,
-            meas,
-            out,
-            applied,
-            ctl.state.pretension_ref,
-            ctl.actuators,
-            ctl.limits,
-        )
-        backend.record_truth(rows[k, c:])
+        t = hold.t_s[0] + (k + 1) * period
+        record_tick(backend, ctl, rows[k], t, hold.hip_m[0], sp, meas, out, applied)
         backend.advance()
     record(rows)
     return n

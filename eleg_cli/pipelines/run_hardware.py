@@ -1,7 +1,6 @@
 """`eleg run-hardware`: the controllers and profile of `simulate` on a real (or emulated) leg,
 through the CANopen backend, recorded into the same run directory as a simulation."""
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -32,9 +31,10 @@ from eleg_cli.loop import (
     warm_up,
 )
 from eleg_cli.model.params import actuator_params, esb_slots
-from eleg_cli.pipelines.simulate import SQUAT_WINDOW_S, finite_or_none, segment_events
+from eleg_cli.pipelines.recording import chunk_recorder, start_recorder
+from eleg_cli.pipelines.simulate import SQUAT_WINDOW_S, finite_or_none
 from eleg_cli.store import layout
-from eleg_cli.store.recorder import Recorder, RecorderError
+from eleg_cli.store.recorder import RecorderError
 from eleg_cli.store.rundir import RunDir
 
 EXIT_SAFETY, EXIT_COMMUNICATION, EXIT_DRIVE = 3, 4, 5
@@ -145,24 +145,8 @@ def _run(config, profile, hw, backend, refs, out_root, command, stop, on_start, 
     run.save_metadata()
     texts = {"config.toml": config_toml, "profile.toml": profile_toml, "hardware.toml": hw_toml}
     timing = TimingStats(index)
-    recorder = Recorder(
-        run.path,
-        columns,
-        groups,
-        run.started,
-        file_metadata={
-            "config": config.name,
-            "profile": profile.name,
-            "backend": backend.name,
-            "format_version": str(layout.FORMAT_VERSION),
-        },
-        log_metadata={
-            "eleg": {"config_name": config.name, "backend": backend.name},
-            "config": texts,
-        },
-        attachments=texts,
-        consumers=(lambda rows: acc.feed_rows(rows, index), timing.feed),
-    )
+    consumers = (lambda rows: acc.feed_rows(rows, index), timing.feed)
+    recorder = start_recorder(run, config, profile, backend.name, columns, groups, texts, consumers)
     if on_start is not None:
         on_start(run, refs.n_ticks)  # signals now ask for a controlled stop
     try:
@@ -178,14 +162,7 @@ def _run(config, profile, hw, backend, refs, out_root, command, stop, on_start, 
         hardware_limits(config, hw),
         actuator_params(config),
     )
-    last_t = -math.inf
-
-    def record(rows: np.ndarray) -> None:
-        nonlocal last_t
-        until = float(rows[-1, 0])
-        recorder.add_events(segment_events(refs, until, last_t))
-        recorder.write(rows)
-        last_t = until
+    record = chunk_recorder(recorder, refs)
 
     try:
         outcome = run_loop(backend, controller, refs, record, len(columns), stop, fused=False)

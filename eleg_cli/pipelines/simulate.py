@@ -6,18 +6,16 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
 from eleg_cli import names
 from eleg_cli.analysis.accumulate import RunAccumulator
 from eleg_cli.config.loader import dump_toml
 from eleg_cli.config.schema import Config, Profile
-from eleg_cli.control.profile import ReferenceStream
 from eleg_cli.control.safety import OK
 from eleg_cli.loop import LoopOutcome, StopRequest
+from eleg_cli.pipelines.recording import chunk_recorder, start_recorder
 from eleg_cli.sim.simulator import Simulation
 from eleg_cli.store import layout
-from eleg_cli.store.recorder import Recorder, RecorderError
+from eleg_cli.store.recorder import RecorderError
 from eleg_cli.store.rundir import RunDir
 
 SQUAT_WINDOW_S = (80.0, 120.0)
@@ -40,15 +38,6 @@ def finite_or_none(value):
     if isinstance(value, list):
         return [finite_or_none(v) for v in value]
     return value
-
-
-def segment_events(refs: ReferenceStream, until_s: float, after_s: float = -math.inf) -> list[dict]:
-    """Events for the profile segments that start in (after_s, until_s]."""
-    return [
-        {"t_s": float(t), "kind": "segment", "message": label}
-        for t, label in zip(refs.segment_starts_s, refs.segment_labels, strict=True)
-        if after_s < t <= until_s
-    ]
 
 
 def new_accumulator(sim: Simulation) -> RunAccumulator:
@@ -86,36 +75,14 @@ def run_simulation(
     run.write(layout.PROFILE, profile_toml)
     acc = new_accumulator(sim)
     index = {c: i for i, c in enumerate(sim.columns)}
-    identity = {"profile": profile.name, "backend": sim.backend.name}
-    recorder = Recorder(
-        run.path,
-        sim.columns,
-        sim.groups,
-        run.started,
-        file_metadata={
-            "config": config.name,
-            **identity,
-            "format_version": str(layout.FORMAT_VERSION),
-        },
-        log_metadata={
-            "eleg": {"config_name": config.name, **identity},
-            "config": {"config.toml": config_toml, "profile.toml": profile_toml},
-        },
-        attachments={"config.toml": config_toml, "profile.toml": profile_toml},
-        consumers=(lambda rows: acc.feed_rows(rows, index),),
+    texts = {"config.toml": config_toml, "profile.toml": profile_toml}
+    consumers = (lambda rows: acc.feed_rows(rows, index),)
+    recorder = start_recorder(
+        run, config, profile, sim.backend.name, sim.columns, sim.groups, texts, consumers
     )
     if on_start is not None:
         on_start(run, sim.n_ticks)
-    last_t, ticks = -math.inf, 0
-
-    def record(rows: np.ndarray) -> None:
-        nonlocal last_t, ticks
-        until = float(rows[-1, 0])
-        recorder.add_events(segment_events(sim.refs, until, last_t))
-        recorder.write(rows)
-        last_t, ticks = until, ticks + len(rows)
-        if on_progress is not None:
-            on_progress(ticks)
+    record = chunk_recorder(recorder, sim.refs, on_progress)
 
     try:
         result = sim.run(record, stop)

@@ -1,0 +1,69 @@
+"""What `simulate` and `run-hardware` share once their run directory exists: the streaming
+recorder with the run's identity, config texts and consumers, and the per-chunk callback that
+puts each profile segment's start event in the log before the chunk that reaches it."""
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+
+from eleg_cli.config.schema import Config, Profile
+from eleg_cli.control.profile import ReferenceStream
+from eleg_cli.names import Group
+from eleg_cli.store import layout
+from eleg_cli.store.recorder import Recorder
+from eleg_cli.store.rundir import RunDir
+
+
+def segment_events(refs: ReferenceStream, until_s: float, after_s: float = -math.inf) -> list:
+    """Events for the profile segments that start in (after_s, until_s]."""
+    return [
+        {"t_s": float(t), "kind": "segment", "message": label}
+        for t, label in zip(refs.segment_starts_s, refs.segment_labels, strict=True)
+        if after_s < t <= until_s
+    ]
+
+
+def start_recorder(
+    run: RunDir,
+    config: Config,
+    profile: Profile,
+    backend_name: str,
+    columns: list[str],
+    groups: list[Group],
+    texts: dict[str, str],
+    consumers: tuple[Callable[[np.ndarray], None], ...],
+) -> Recorder:
+    """The recorder of a run; `texts` (file name → TOML) go into the log as metadata and
+    attachments, and the run's identity into every Parquet part."""
+    identity = {"config": config.name, "profile": profile.name, "backend": backend_name}
+    return Recorder(
+        run.path,
+        columns,
+        groups,
+        run.started,
+        file_metadata={**identity, "format_version": str(layout.FORMAT_VERSION)},
+        log_metadata={"eleg": {"config_name": config.name, **identity}, "config": texts},
+        attachments=texts,
+        consumers=consumers,
+    )
+
+
+def chunk_recorder(
+    recorder: Recorder,
+    refs: ReferenceStream,
+    on_progress: Callable[[int], None] | None = None,
+) -> Callable[[np.ndarray], None]:
+    """The loop's `record`: segment events up to the chunk's last tick, then the chunk."""
+    last_t, ticks = -math.inf, 0
+
+    def record(rows: np.ndarray) -> None:
+        nonlocal last_t, ticks
+        until = float(rows[-1, 0])
+        recorder.add_events(segment_events(refs, until, last_t))
+        recorder.write(rows)
+        last_t, ticks = until, ticks + len(rows)
+        if on_progress is not None:
+            on_progress(ticks)
+
+    return record
