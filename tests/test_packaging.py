@@ -75,3 +75,25 @@ def test_eleg_simulate_runs_from_a_non_editable_install(installed, tmp_path):
     out = run_installed(installed, code, tmp_path, timeout=600)
     assert out.returncode == 0, out.stderr
     assert '"status": "completed"' in out.stdout
+
+
+def test_eleg_config_path_names_directories_of_named_configs(tmp_path, monkeypatch):
+    from click.testing import CliRunner
+
+    from eleg_cli.cli.main import cli
+
+    lab = tmp_path / "lab"
+    lab.mkdir()
+    shipped = REPO / "configs" / "mono.toml"
+    (lab / "heavy.toml").write_text(
+        f'extends = "{shipped}"\nname = "heavy"\n[leg.trunk]\nmass_kg = 22.0\n'
+    )
+    monkeypatch.setenv("ELEG_CONFIG_PATH", f"{tmp_path / 'nowhere'}:{lab}")
+    res = CliRunner().invoke(
+        cli, ["simulate", "--config", "heavy", "--duration", "0.5", "--out", str(tmp_path / "r")]
+    )
+    assert res.exit_code == 0, res.output
+    run = next((tmp_path / "r").iterdir())
+    assert run.name.endswith("_heavy_sim") and "mass_kg = 22.0" in (run / "config.toml").read_text()
+    res = CliRunner().invoke(cli, ["simulate", "--config", "light", "--out", str(tmp_path / "r")])
+    assert res.exit_code == 2 and "heavy" in res.output  # the known names include the lab's

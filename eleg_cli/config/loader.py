@@ -176,12 +176,19 @@ def resolve_profile_path(
                 if candidate.is_file():
                     return candidate
         raise ConfigError(profile, "no such profile file (or name in configs/profiles)")
-    p = config_path.parent / config.simulation.profile
-    if not p.is_file():
-        raise ConfigError(
-            str(config_path), f"profile file {p} does not exist", "simulation.profile"
-        )
-    return p
+    # beside the config first, then in the search path (a lab's config that extends a shipped
+    # one inherits its `profiles/eleg140.toml`, which lives with the shipped configs)
+    relative = config.simulation.profile
+    candidates = [config_path.parent / relative] + [d / relative for d in config_dirs(search)]
+    for p in candidates:
+        if p.is_file():
+            return p
+    searched = ", ".join(map(str, config_dirs(search)))
+    raise ConfigError(
+        str(config_path),
+        f"profile file {relative} is neither beside it nor in {searched}",
+        "simulation.profile",
+    )
 
 
 def load_profile(path: Path) -> Profile:
