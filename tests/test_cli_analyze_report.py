@@ -68,7 +68,37 @@ def test_report_contains_every_figure(short_runs, tmp_path):
     assert page.count("data:image/png;base64,") == len(stems)
     assert "consumed [J]" in page  # the energy table
     again = invoke("report", *short_runs.values(), "--out", tmp_path / "report")
-    assert again.exit_code == 2 and "never overwritten" in again.output
+    assert again.exit_code == 2 and "never overwrites" in again.output
+
+
+def test_report_never_writes_into_a_directory_that_has_files(short_runs, tmp_path):
+    out = tmp_path / "mine"
+    (out / "figures").mkdir(parents=True)
+    (out / "figures" / "tracking.png").write_bytes(b"my own figure")
+    res = invoke("report", short_runs["sea"], "--out", out)
+    assert res.exit_code == 2 and "not an empty directory" in res.output
+    assert (out / "figures" / "tracking.png").read_bytes() == b"my own figure"
+
+
+def test_run_names_reach_the_report_escaped(tmp_path):
+    name = "bi'><img src=x onerror=alert(1)>"
+    res = invoke(
+        "simulate",
+        "--config",
+        "bi",
+        "--duration",
+        "2",
+        "--set",
+        f'name="{name}"',
+        "--out",
+        tmp_path / "runs",
+        "--json",
+    )
+    assert res.exit_code == 0, res.output
+    res = invoke("report", json.loads(res.output)["run_dir"], "--out", tmp_path / "report")
+    assert res.exit_code == 0, res.output
+    page = (tmp_path / "report" / "report.html").read_text()
+    assert "onerror=alert(1)>" not in page and "<img src=x" not in page
 
 
 def test_report_of_two_runs_of_one_config_shows_their_difference(tmp_path):

@@ -37,9 +37,10 @@ def build_report(paths: list[Path], out_dir: Path) -> ReportOutcome:
     runs = [open_run(p, kind=None) for p in paths]
     sim_paths = [r.path for r in runs if r.backend != "optimize"]
     opt_runs = [r for r in runs if r.backend == "optimize"]
-    if (out_dir / "report.html").exists():
+    if out_dir.exists() and (not out_dir.is_dir() or any(out_dir.iterdir())):
         raise RunError(
-            f"{out_dir / 'report.html'} exists: choose another --out (never overwritten)"
+            f"{out_dir} exists and is not an empty directory: choose a new --out "
+            "(a report never overwrites anything)"
         )
     fig_dir = out_dir / "figures"
     sections: list[Section] = []

@@ -4,6 +4,7 @@ import base64
 import html
 from dataclasses import dataclass
 from pathlib import Path
+from urllib.parse import quote
 
 import matplotlib
 
@@ -56,10 +57,12 @@ def render_html(title: str, sections: list[Section], figure_dir: Path) -> str:
             parts.append(s.table.to_html(float_format=lambda x: f"{x:.2f}", na_rep="n/a"))
         for f in s.figures:
             png = base64.b64encode((figure_dir / f"{f.stem}.png").read_bytes()).decode()
+            stem = html.escape(f.stem)  # stems carry run names: never raw into an attribute
+            href = html.escape(quote(f"figures/{f.stem}.svg"))
             parts.append(
-                f"<figure id='{f.stem}'><img alt='{html.escape(f.caption)}' "
+                f"<figure id='{stem}'><img alt='{html.escape(f.caption)}' "
                 f"src='data:image/png;base64,{png}'><figcaption>{html.escape(f.caption)} "
-                f"(<a href='figures/{f.stem}.svg'>SVG</a>)</figcaption></figure>"
+                f"(<a href='{href}'>SVG</a>)</figcaption></figure>"
             )
     parts.append("</body></html>")
     return "\n".join(parts)
