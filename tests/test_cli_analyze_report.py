@@ -164,6 +164,12 @@ def test_a_run_of_an_unknown_format_is_refused(short_runs, tmp_path, version, wo
     assert res.exit_code == 2 and words in res.output and "metadata.json" in res.output
 
 
+@pytest.mark.parametrize("window", [("120", "80"), ("nan", "120"), ("80", "inf")])
+def test_a_bad_squat_window_is_refused(short_runs, window):
+    res = invoke("analyze", short_runs["sea"], "--squat-window", *window)
+    assert res.exit_code == 2 and "expected finite START < END" in res.output
+
+
 def test_bad_runs_are_refused_with_a_reason(short_runs, tmp_path):
     res = invoke("analyze", tmp_path)
     assert res.exit_code == 2 and "not a run directory" in res.output

@@ -162,6 +162,8 @@ def test_a_run_that_falls_is_failed_with_its_samples_kept(tmp_path):
         (["--config", "missing/file.toml"], ["missing/file.toml", "no such"]),
         (["--profile", "nosuch"], ["nosuch", "no such profile"]),
         (["--duration", "0"], ["--duration"]),
+        (["--duration", "nan"], ["--duration", "finite"]),
+        (["--duration", "inf"], ["--duration", "finite"]),
     ],
 )
 def test_bad_input_is_a_one_line_error_and_no_run(tmp_path, args, words):

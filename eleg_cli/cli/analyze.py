@@ -8,6 +8,7 @@ import click
 
 from eleg_cli import names
 from eleg_cli.cli.errors import CliError
+from eleg_cli.cli.options import window
 from eleg_cli.errors import ElegError
 from eleg_cli.pipelines.analyze import RunAnalysis, analyze_runs
 
@@ -38,6 +39,7 @@ ENERGY_ROWS = [
     default=(80.0, 120.0),
     show_default=True,
     metavar="START END",
+    callback=window,
     help="Window of the mean squatting power (s).",
 )
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of tables.")

@@ -7,7 +7,7 @@ import threading
 import click
 
 from eleg_cli.cli.errors import CliError
-from eleg_cli.cli.options import config_options, output_options
+from eleg_cli.cli.options import config_options, duration_option, output_options
 from eleg_cli.cli.signals import signal_stop
 from eleg_cli.config.loader import load_config, load_hardware, load_profile, resolve_profile_path
 from eleg_cli.errors import ConfigError, ElegError
@@ -46,12 +46,7 @@ def profile_option(f):
 @config_options("control.pretension.gain=1e-6")
 @hardware_option
 @profile_option
-@click.option(
-    "--duration",
-    type=click.FloatRange(min=0, min_open=True),
-    default=None,
-    help="Run only the first DURATION seconds of the profile.",
-)
+@duration_option("Run only the first DURATION seconds of the profile.")
 @click.option(
     "--dry-run",
     is_flag=True,

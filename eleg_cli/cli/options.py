@@ -1,5 +1,6 @@
 """Options several commands share, so they read and behave the same everywhere."""
 
+import math
 from pathlib import Path
 
 import click
@@ -51,3 +52,28 @@ def output_options(json_help: str):
         )(f)
 
     return decorate
+
+
+def finite_duration(ctx, param, value):
+    """--duration: a finite number of seconds > 0 (click's FloatRange lets NaN and inf pass)."""
+    if value is not None and not (math.isfinite(value) and value > 0):
+        raise click.BadParameter(f"expected a finite number of seconds > 0, got {value}")
+    return value
+
+
+def duration_option(help_text: str):
+    return click.option(
+        "--duration",
+        type=float,
+        default=None,
+        callback=finite_duration,
+        help=help_text,
+    )
+
+
+def window(ctx, param, value):
+    """START END: finite, START < END."""
+    start, end = value
+    if not (math.isfinite(start) and math.isfinite(end) and start < end):
+        raise click.BadParameter(f"expected finite START < END, got {start} {end}")
+    return value

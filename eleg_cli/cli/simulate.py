@@ -9,7 +9,7 @@ from tqdm import tqdm
 
 from eleg_cli import names
 from eleg_cli.cli.errors import CliError
-from eleg_cli.cli.options import config_options, output_options
+from eleg_cli.cli.options import config_options, duration_option, output_options
 from eleg_cli.cli.signals import signal_stop
 from eleg_cli.config.loader import load_config, load_profile, resolve_profile_path
 from eleg_cli.errors import ElegError
@@ -31,12 +31,7 @@ from eleg_cli.pipelines.simulate import run_simulation
     type=click.Path(dir_okay=False),
     help="An esb.toml (from `eleg optimize`) whose [esb.*] tables replace the config's.",
 )
-@click.option(
-    "--duration",
-    type=click.FloatRange(min=0, min_open=True),
-    default=None,
-    help="Simulate only the first DURATION seconds of the profile.",
-)
+@duration_option("Simulate only the first DURATION seconds of the profile.")
 @output_options("Print one JSON object instead of text.")
 def simulate(config_name, config_dirs, overrides, profile, esb_file, duration, out_root, as_json):
     """Simulate a configuration and write a run directory (MCAP log, Parquet samples, summary).
