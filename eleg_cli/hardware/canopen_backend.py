@@ -380,16 +380,13 @@ class CanopenBackend:
     def describe_fault(self, code: int, index: int) -> str:
         return self.fault_detail or f"backend fault {code}"
 
-    def actuate(
-        self, out: ControlOutput, controlword: int = cia402.ENABLE_OPERATION, scale: float = 1.0
-    ) -> Applied:
+    def actuate(self, out: ControlOutput, controlword: int = cia402.ENABLE_OPERATION) -> Applied:
         """Clamp the current commands, send them as target torques, and return what the drives
         report they delivered (winding current) with v = R i + kₑ ω from the motor model."""
         cmd = {"pb": out.i_pb_A, "esb": out.i_esb_A}
         for d in self.drives:
-            i = float(
-                np.clip(cmd[d.branch][d.index] * scale, -self.i_max[d.branch], self.i_max[d.branch])
-            )
+            limit = self.i_max[d.branch]
+            i = float(np.clip(cmd[d.branch][d.index], -limit, limit))
             permille = protocol.int16(1000.0 * i / self.rated[d.branch])
             data = protocol.RPDO1_LAYOUT.pack(controlword, permille)
             self._send(self.buses[d.bus], protocol.RPDO1 + d.node_id, data)
