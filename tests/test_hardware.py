@@ -177,6 +177,7 @@ def test_an_emulated_run_directory_reads_like_a_simulated_one(emulated_run, tmp_
         (Faults(emcy={"knee_esb": 300}), EXIT_DRIVE, "EMCY 0x1000 from knee_esb"),
         (Faults(drive_fault={"hip_pb": 300}), EXIT_DRIVE, "EMCY 0x1000 from hip_pb"),
         (Faults(silent={"ankle_pb": 300}), EXIT_COMMUNICATION, "no fresh feedback from ankle_pb"),
+        (Faults(no_heartbeat={"knee_pb": 300}), EXIT_COMMUNICATION, "heartbeat of knee_pb lost"),
         (Faults(spike={"knee_pb": (300, 0.3)}), EXIT_SAFETY, "knee SEA deflection 0.3"),
         (Faults(spike={"knee_esb": (300, 0.1)}), EXIT_SAFETY, "knee ESB pretension"),
     ],
@@ -189,7 +190,9 @@ def test_every_trip_is_a_controlled_stop_with_its_exit_code(tmp_path, faults, co
     df = pd.read_parquet(outcome.run.path / "samples.parquet")
     t = df[names.TIME].to_numpy()
     assert np.allclose(np.diff(t), 1e-3)  # no sample lost up to the trip and through the stop
-    assert 300 <= len(df) - 500 <= 305
+    trip_tick = len(df) - 500
+    # ticks counted by the emulator trip there; a heartbeat is watched on the wall clock
+    assert 300 <= trip_tick <= (2000 if "heartbeat" in words else 305)
     events = [
         m.data
         for _, c, m in read_messages(outcome.run.path / "log.mcap")

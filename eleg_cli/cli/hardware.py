@@ -23,6 +23,7 @@ FAULT_KINDS = (
     "reject-mapping",
     "stuck-fault",
     "identity",
+    "no-heartbeat",
 )
 
 
@@ -184,6 +185,7 @@ def parse_fault(text: str, faults) -> None:
                 "silent": faults.silent,
                 "emcy": faults.emcy,
                 "bus-silent": faults.bus_silent,
+                "no-heartbeat": faults.no_heartbeat,
                 "drive-fault": faults.drive_fault,
                 "spike": faults.spike,
             }[kind]
@@ -209,7 +211,8 @@ def parse_fault(text: str, faults) -> None:
     metavar="KIND:TARGET[@TICK][=VALUE]",
     help="Inject a fault (repeatable): silent:knee_pb@2000, emcy:ankle_esb@500, "
     "drive-fault:hip_pb@100, spike:knee_pb@300=0.5, bus-silent:a@1000, drop-every:10, "
-    "late:0.002, reject-mapping:knee_pb, stuck-fault:hip_pb, identity:knee_pb=0x12.",
+    "late:0.002, reject-mapping:knee_pb, stuck-fault:hip_pb, identity:knee_pb=0x12, "
+    "no-heartbeat:knee_pb@1000.",
 )
 def emulate_command(
     config_name, config_dirs, overrides, hardware_name, profile, step_locked, fault_specs

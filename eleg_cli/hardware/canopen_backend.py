@@ -57,6 +57,7 @@ class Drive:
     status: int = 0
     tp1: tuple | None = None
     tp2: tuple | None = None
+    last_heartbeat: float | None = None  # perf_counter time of its last heartbeat
 
 
 class CanopenBackend:
@@ -166,6 +167,8 @@ class CanopenBackend:
         for d in self.drives:
             self._walk(d, cia402.State.OPERATION_ENABLED)
         self.enabled = True
+        for d in self.drives:  # heartbeats are watched from here on
+            d.last_heartbeat = time.perf_counter()
         for network in self.networks.values():
             network.notifier.stop()  # from here on the loop's thread owns the bus
             network.notifier = None
@@ -283,36 +286,43 @@ class CanopenBackend:
                 self._send(bus, protocol.HEARTBEAT + HOST_NODE_ID, b"\x05")
 
     def _receive(self, name: str, bus: can.BusABC, deadline: float) -> None:
+        """This tick's TPDOs of the bus's drives (until `deadline`), then whatever else is
+        queued (heartbeats, EMCYs), so that nothing waits a tick to be seen."""
         # a drive already given up on is not waited for (a controlled stop must not stall)
         max_stale = self.hw.timing.stale_ticks_max
         waiting = {d.node_id: d for d in self.drives if d.bus == name and d.stale_ticks < max_stale}
+        by_id = {d.node_id: d for d in self.drives if d.bus == name}
         while waiting:
             left = deadline - time.perf_counter()
-            if left <= 0:
-                break
-            msg = bus.recv(timeout=left)
+            msg = bus.recv(timeout=left) if left > 0 else None
             if msg is None:
                 break
-            if msg.is_error_frame:
-                self._trip(BUS_ERROR, -1, f"error frame on bus {name}")
-                continue
-            cob, data = msg.arbitration_id, bytes(msg.data)
-            kind, node_id = cob & 0x780, cob & 0x7F
-            d = waiting.get(node_id) or next(
-                (x for x in self.drives if x.bus == name and x.node_id == node_id), None
-            )
-            if kind == protocol.EMCY and node_id and d is not None and data[:2] != b"\x00\x00":
-                code = int.from_bytes(data[:2], "little")
-                self._trip(EMCY, self.drives.index(d), f"EMCY 0x{code:04X} from {d.role}")
-            elif kind == protocol.TPDO1 and d is not None and len(data) == 8:
-                d.tp1 = protocol.TPDO1_LAYOUT.unpack(data)
-            elif kind == protocol.TPDO2 and d is not None and len(data) == 8:
-                values = protocol.TPDO2_LAYOUT.unpack(data)
-                if values[4] == self.counter and d.tp1 is not None and node_id in waiting:
-                    d.tp2 = values
-                    d.status = values[3]
-                    d.fresh = True
-                    del waiting[node_id]
+            self._handle(name, msg, by_id, waiting)
+        while (msg := bus.recv(timeout=0)) is not None:
+            self._handle(name, msg, by_id, waiting)
+
+    def _handle(self, name: str, msg: can.Message, by_id: dict, waiting: dict) -> None:
+        if msg.is_error_frame:
+            self._trip(BUS_ERROR, -1, f"error frame on bus {name}")
+            return
+        cob, data = msg.arbitration_id, bytes(msg.data)
+        kind, d = cob & 0x780, by_id.get(cob & 0x7F)
+        if d is None:
+            return
+        if kind == protocol.EMCY and data[:2] != b"\x00\x00":
+            code = int.from_bytes(data[:2], "little")
+            self._trip(EMCY, self.drives.index(d), f"EMCY 0x{code:04X} from {d.role}")
+        elif kind == protocol.HEARTBEAT:
+            d.last_heartbeat = time.perf_counter()
+        elif kind == protocol.TPDO1 and len(data) == 8:
+            d.tp1 = protocol.TPDO1_LAYOUT.unpack(data)
+        elif kind == protocol.TPDO2 and len(data) == 8:
+            values = protocol.TPDO2_LAYOUT.unpack(data)
+            if values[4] == self.counter and d.tp1 is not None and d.node_id in waiting:
+                d.tp2 = values
+                d.status = values[3]
+                d.fresh = True
+                del waiting[d.node_id]
 
     def _measurements(self) -> Measurements:
         s = self.hw.scaling
@@ -351,6 +361,12 @@ class CanopenBackend:
     def fault(self) -> tuple[int, int]:
         meas = self.meas
         t = self.hw.safety
+        if self.enabled and self.fault_code == OK:
+            now = time.perf_counter()
+            for k, d in enumerate(self.drives):
+                silent = now - (d.last_heartbeat or now)
+                if silent > self.hw.timing.heartbeat_timeout_s:
+                    self._trip(HEARTBEAT_LOST, k, f"heartbeat of {d.role} lost ({silent:.2f} s)")
         if meas is not None and self.fault_code == OK:
             defl = np.abs(meas.motor_rad - meas.q_rad)
             if defl.max() > t.sea_deflection_max_rad:

@@ -81,6 +81,7 @@ class Faults:
     drive_fault: dict[str, int] = field(default_factory=dict)  # role → tick it enters FAULT
     spike: dict[str, tuple[int, float]] = field(default_factory=dict)  # role → (tick, rad or m)
     bus_silent: dict[str, int] = field(default_factory=dict)  # bus → tick it goes quiet
+    no_heartbeat: dict[str, int] = field(default_factory=dict)  # role → tick its heartbeat stops
     reject_mapping: set[str] = field(default_factory=set)  # roles whose PDO mapping is refused
     stuck_in_fault: set[str] = field(default_factory=set)  # roles that start in FAULT for good
     identity: dict[str, int] = field(default_factory=dict)  # role → wrong product code
@@ -184,7 +185,6 @@ class Emulator:
         self.ticks = 0
         self.last_tick_time: float | None = None
         self.last_host_heartbeat: float | None = None
-        self.last_heartbeat_sent = 0.0
         self.applied: Applied | None = None
         self.running = True
         self._readers = [
@@ -286,6 +286,14 @@ class Emulator:
 
     def _inject_faults(self) -> None:
         f, k = self.faults, self.ticks
+        for role, tick in f.no_heartbeat.items():
+            if tick == k:  # canopen's NMT slave produces the heartbeat (0x1017); stop it
+                self.drives[role].local.nmt.stop_heartbeat()
+        for bus, tick in f.bus_silent.items():
+            if tick == k:
+                for d in self.drives.values():
+                    if d.bus == bus:
+                        d.local.nmt.stop_heartbeat()
         for role, tick in f.emcy.items():
             if tick == k:
                 self.drives[role].local.emcy.send(EMCY_GENERIC, 0x01)
@@ -347,16 +355,6 @@ class Emulator:
     def _housekeeping(self) -> None:
         now = time.monotonic()
         t = self.hw.timing
-        if now - self.last_heartbeat_sent >= t.heartbeat_period_s:
-            self.last_heartbeat_sent = now
-            for d in self.drives.values():
-                state = {"OPERATIONAL": 0x05, "PRE-OPERATIONAL": 0x7F, "STOPPED": 0x04}.get(
-                    d.local.nmt.state, 0x7F
-                )
-                if self.ticks < self.faults.bus_silent.get(d.bus, 1 << 62):
-                    self.networks[d.bus].send_message(
-                        protocol.HEARTBEAT + d.node_id, bytes([state])
-                    )
         if self.step_locked:
             return
         sync_lost = (
