@@ -176,11 +176,16 @@ def run_loop(
     return outcome
 
 
-def describe_outcome(backend: Backend, outcome: LoopOutcome, ctl: Controller, slots) -> str:
-    """The sentence for the fault that ended a loop: the backend's own, or a safety trip."""
+def describe_outcome(
+    backend: Backend, outcome: LoopOutcome, ctl: Controller, slots, meas=None
+) -> str:
+    """The sentence for the fault that ended a loop: the backend's own, or a safety trip on
+    `meas`, the measurements of the faulty tick (by default observed again: only a simulation,
+    whose state has not moved since, may do that)."""
     if outcome.code >= BACKEND_FAULT:
         return backend.describe_fault(outcome.code, outcome.index)
-    return describe_fault(outcome.code, outcome.index, backend.observe(), ctl.limits, slots)
+    meas = backend.observe() if meas is None else meas
+    return describe_fault(outcome.code, outcome.index, meas, ctl.limits, slots)
 
 
 def record_tick(backend, ctl, row, t, hip, sp, meas, out, applied) -> tuple[int, int]:

@@ -170,7 +170,9 @@ def _run(config, profile, hw, backend, refs, out_root, command, stop, on_start, 
         end_t = (outcome.ticks - 1) * refs.period_s if outcome.ticks else 0.0
         if outcome.code != OK:
             status, exit_code = "failed", exit_code_of(outcome.code)
-            reason = f"t = {end_t:.3f} s: " + describe_outcome(backend, outcome, controller, slots)
+            reason = f"t = {end_t:.3f} s: " + describe_outcome(
+                backend, outcome, controller, slots, backend.meas
+            )
         elif outcome.stopped:
             status, exit_code = "aborted", 0
             reason = f"interrupted by {stop.reason} at t = {end_t:.3f} s"
