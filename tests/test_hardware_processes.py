@@ -1,0 +1,69 @@
+"""run-hardware and emulate as two real processes over udp_multicast in a loopback-only network
+namespace (root only; skipped with the reason otherwise): a real SIGINT to run-hardware gives
+the controlled stop, status aborted, exit 130, every sample kept."""
+
+import json
+import shutil
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from eleg_cli import names
+
+ELEG = str(Path(sys.executable).with_name("eleg"))
+
+
+def netns_available() -> str | None:
+    if shutil.which("unshare") is None or shutil.which("ip") is None:
+        return "unshare or ip is not installed"
+    probe = subprocess.run(
+        ["unshare", "-n", "sh", "-c", "ip link set lo up"], capture_output=True, text=True
+    )
+    return None if probe.returncode == 0 else f"cannot create a network namespace: {probe.stderr}"
+
+
+@pytest.mark.skipif(bool(netns_available()), reason=str(netns_available()))
+def test_sigint_to_run_hardware_is_a_controlled_stop(tmp_path):
+    out = tmp_path / "runs"
+    script = textwrap.dedent(
+        f"""
+        ip link set lo up && ip route add 224.0.0.0/4 dev lo
+        {ELEG} emulate --config mono --hardware eleg-udp --step-locked 2> {tmp_path}/emu.err &
+        EMU=$!
+        for i in $(seq 1 1200); do  # until it serves (a cold kernel cache compiles first)
+            grep -q emulating {tmp_path}/emu.err 2> /dev/null && break
+            sleep 0.1
+        done
+        {ELEG} run-hardware --config mono --hardware eleg-udp --yes --step-locked \\
+            --duration 30 --out {out} --json > {tmp_path}/host.json 2> {tmp_path}/host.err &
+        HOST=$!
+        for i in $(seq 1 600); do
+            ls {out}/*/samples.parquet/part-000001.parquet > /dev/null 2>&1 && break
+            sleep 0.1
+        done
+        kill -INT $HOST
+        wait $HOST
+        echo $? > {tmp_path}/host.code
+        kill -INT $EMU
+        wait $EMU
+        """
+    )
+    subprocess.run(["unshare", "-n", "bash", "-c", script], timeout=300, check=False)
+    code = int((tmp_path / "host.code").read_text())
+    err = (tmp_path / "host.err").read_text()
+    assert code == 130, err + (tmp_path / "emu.err").read_text()
+    assert "Traceback" not in err
+    summary = json.loads((tmp_path / "host.json").read_text())
+    assert summary["status"] == "aborted"
+    run = Path(summary["run_dir"])
+    meta = json.loads((run / "metadata.json").read_text())
+    assert meta["status"] == "aborted" and "SIGINT" in meta["failure_reason"]
+    df = pd.read_parquet(run / "samples.parquet")
+    assert len(df) == meta["ticks"] == meta["profile_ticks"] + 500  # then the 0.5 s stop
+    assert meta["profile_ticks"] >= 2000
+    assert abs(df[names.current("pb", "knee")].iloc[-1]) < 0.2  # ramped down
+    assert not list(run.rglob("*.partial"))
