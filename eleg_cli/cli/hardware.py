@@ -144,7 +144,8 @@ def run_hardware_command(
         else:
             t = outcome.summary.get("timing", {})
             click.echo(f"run       {outcome.run.path}  ({outcome.status})")
-            click.echo(f"energy    {outcome.summary.get('energy_consumed_J') or 0:.1f} J consumed")
+            energy = outcome.summary.get("energy_consumed_J")
+            click.echo(f"energy    {'n/a' if energy is None else f'{energy:.1f}'} J consumed")
             if t:
                 click.echo(
                     f"timing    {t['missed_deadlines']} missed deadlines of {t['ticks']} "

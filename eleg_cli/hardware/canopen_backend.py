@@ -8,6 +8,7 @@ Then canopen's notifier is stopped and each tick is: SYNC → TPDOs (stale ones 
 SYNC counter echo) → control → RPDOs, with period, lateness and round trip recorded.
 """
 
+import contextlib
 import struct
 import time
 from collections.abc import Callable
@@ -54,7 +55,6 @@ class Drive:
     remote: canopen.RemoteNode | None = None
     fresh: bool = False
     stale_ticks: int = 0
-    status: int = 0
     tp1: tuple | None = None
     tp2: tuple | None = None
     last_heartbeat: float | None = None  # perf_counter time of its last heartbeat
@@ -320,7 +320,6 @@ class CanopenBackend:
             values = protocol.TPDO2_LAYOUT.unpack(data)
             if values[4] == self.counter and d.tp1 is not None and d.node_id in waiting:
                 d.tp2 = values
-                d.status = values[3]
                 d.fresh = True
                 del waiting[d.node_id]
 
@@ -437,7 +436,7 @@ class CanopenBackend:
         if sleep > 0:
             time.sleep(sleep)
         while time.perf_counter() < self.deadline:
-            pass
+            continue  # spin: sleep() wakes up too late for the last few hundred µs
 
     def disable(self) -> None:
         """Quick stop, then disable voltage, over the cyclic RPDOs (the drives hold nothing)."""
@@ -450,10 +449,8 @@ class CanopenBackend:
 
     def close(self) -> None:
         for network in self.networks.values():
-            try:
+            with contextlib.suppress(can.CanError):  # a dead bus: nothing left to tell it
                 network.nmt.send_command(0x80)  # back to pre-operational
-            except can.CanError:
-                pass
             if network.notifier is not None:
                 network.notifier.stop()
         if self.own_buses:

@@ -8,7 +8,6 @@ from pathlib import Path
 import numpy as np
 
 from eleg_cli import names
-from eleg_cli.analysis.accumulate import RunAccumulator
 from eleg_cli.config.hardware import Hardware
 from eleg_cli.config.loader import dump_toml
 from eleg_cli.config.schema import Config, Profile
@@ -32,7 +31,7 @@ from eleg_cli.loop import (
 )
 from eleg_cli.model.params import actuator_params, esb_slots
 from eleg_cli.pipelines.recording import chunk_recorder, start_recorder
-from eleg_cli.pipelines.simulate import SQUAT_WINDOW_S, finite_or_none
+from eleg_cli.pipelines.simulate import finite_or_none, new_accumulator
 from eleg_cli.store import layout
 from eleg_cli.store.recorder import RecorderError
 from eleg_cli.store.rundir import RunDir
@@ -134,7 +133,7 @@ def _run(config, profile, hw, backend, refs, out_root, command, stop, on_start, 
     groups = names.signal_groups(slots, with_truth=False)
     columns = names.columns(slots, with_truth=False)
     index = {c: i for i, c in enumerate(columns)}
-    acc = RunAccumulator(names.motors(slots), refs.period_s, SQUAT_WINDOW_S)
+    acc = new_accumulator(slots, refs.period_s)
     run = RunDir.create(out_root, config.name, backend.name, command)
     config_toml, profile_toml = dump_toml(config), dump_toml(profile)
     hw_toml = dump_toml(hw)

@@ -40,10 +40,9 @@ def finite_or_none(value):
     return value
 
 
-def new_accumulator(sim: Simulation) -> RunAccumulator:
-    return RunAccumulator(
-        names.motors(sim.esb_slots), sim.config.simulation.control_period_s, SQUAT_WINDOW_S
-    )
+def new_accumulator(esb_slots: tuple[str, ...], period_s: float) -> RunAccumulator:
+    """The summary accumulator of a run with these ESBs at this control period."""
+    return RunAccumulator(names.motors(esb_slots), period_s, SQUAT_WINDOW_S)
 
 
 def end_of_run(sim: Simulation, outcome: LoopOutcome, failure: str | None, stop: StopRequest):
@@ -73,7 +72,7 @@ def run_simulation(
     config_toml, profile_toml = dump_toml(config), dump_toml(profile)
     run.write(layout.CONFIG, config_toml)
     run.write(layout.PROFILE, profile_toml)
-    acc = new_accumulator(sim)
+    acc = new_accumulator(sim.esb_slots, sim.config.simulation.control_period_s)
     index = {c: i for i, c in enumerate(sim.columns)}
     texts = {"config.toml": config_toml, "profile.toml": profile_toml}
     consumers = (lambda rows: acc.feed_rows(rows, index),)
@@ -112,7 +111,7 @@ def simulate_one(
     """The summary.json numbers of one simulation and its failure reason, without writing
     anything: what a sweep point computes."""
     sim = Simulation(config, profile, duration_s)
-    acc = new_accumulator(sim)
+    acc = new_accumulator(sim.esb_slots, sim.config.simulation.control_period_s)
     index = {c: i for i, c in enumerate(sim.columns)}
     result = sim.run(lambda rows: acc.feed_rows(rows, index))
     status, reason = end_of_run(sim, result.outcome, result.failure, StopRequest())
