@@ -255,3 +255,18 @@ def test_a_real_interface_asks_before_enabling(tmp_path):
         ["run-hardware", "--config", "mono", "--hardware", str(Path("configs/hardware/none.toml"))],
     )
     assert res.exit_code == 2 and "none.toml" in res.output
+
+
+@pytest.mark.parametrize(
+    "spec, words",
+    [
+        ("bogus:x", "expected one of silent"),
+        ("emcy:nosuch@5", "'nosuch' is not a drive"),
+        ("silent:knee_pb@abc", "cannot read the number"),
+    ],
+)
+def test_a_bad_fault_spec_is_a_one_line_error(spec, words):
+    res = CliRunner().invoke(
+        cli, ["emulate", "--config", "mono", "--hardware", "eleg-virtual", "--fault", spec]
+    )
+    assert res.exit_code == 2 and words in res.output

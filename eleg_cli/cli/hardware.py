@@ -9,6 +9,7 @@ import click
 from eleg_cli.cli.errors import CliError
 from eleg_cli.cli.options import config_options, duration_option, output_options
 from eleg_cli.cli.signals import signal_stop
+from eleg_cli.config.hardware import ROLES
 from eleg_cli.config.loader import load_config, load_hardware, load_profile, resolve_profile_path
 from eleg_cli.errors import ConfigError, ElegError
 
@@ -166,6 +167,11 @@ def parse_fault(text: str, faults) -> None:
         raise ConfigError(
             "--fault",
             f"expected one of {', '.join(FAULT_KINDS)} as kind:target[@tick][=value], got {text!r}",
+        )
+    target = rest.partition("@")[0].partition("=")[0]
+    if kind not in ("drop-every", "late", "bus-silent") and target not in ROLES:
+        raise ConfigError(
+            "--fault", f"{target!r} is not a drive; expected one of {', '.join(ROLES)}"
         )
     try:
         if kind == "drop-every":
