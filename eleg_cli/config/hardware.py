@@ -62,6 +62,9 @@ class Timing(Strict):
     heartbeat_timeout_s: Positive  # drive heartbeat, consumed by the host
     sync_watchdog_s: Positive  # a drive faults when SYNC stops this long
     commissioning_timeout_s: Positive  # SDO and state-machine answers
+    # real time: the cyclic exchange runs this long, drives Switched On (no torque), before
+    # operation is enabled; short, since an unpowered leg sags under gravity meanwhile
+    preroll_s: Annotated[float, Field(ge=0, le=0.1)] = 0.02
 
 
 class Safety(Strict):

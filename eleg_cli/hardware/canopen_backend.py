@@ -34,6 +34,7 @@ from eleg_cli.names import JOINTS
 STALE, EMCY, DRIVE_FAULT, HEARTBEAT_LOST, BUS_ERROR, DEADLINES, CURRENT, DEFLECTION = range(
     BACKEND_FAULT, BACKEND_FAULT + 8
 )
+ENABLE_TICKS_MAX = 3  # ticks a drive may take to show Operation Enabled once commanded
 COMMUNICATION_FAULTS = (STALE, HEARTBEAT_LOST, BUS_ERROR, DEADLINES)
 DRIVE_FAULTS = (EMCY, DRIVE_FAULT)
 
@@ -104,6 +105,7 @@ class CanopenBackend:
         self.timing = np.zeros(3)  # period, lateness, round trip (s) of the last tick
         self.heartbeat_due = 0.0
         self.enabled = False
+        self.enabling_ticks = 0  # ticks since operation was commanded
         self._measured_current = {"pb": np.zeros(3), "esb": np.zeros(len(esb_slots))}
         pb, em = config.power_branch, config.esb_motor
         self.i_max = {"pb": pb.current_max_A, "esb": em.current_max_A}
@@ -112,7 +114,8 @@ class CanopenBackend:
             "pb": pb.torque_constant_Nm_per_A * pb.gear_ratio,
             "esb": em.torque_constant_Nm_per_A * em.ratio_rad_per_m,
         }
-        self.rated = {"pb": hw.scaling.pb_rated_current_A, "esb": hw.scaling.esb_rated_current_A}
+        rated = {"pb": hw.scaling.pb_rated_current_A, "esb": hw.scaling.esb_rated_current_A}
+        self.permille_per_A = {branch: 1000.0 / amps for branch, amps in rated.items()}
 
     def _drive(self, role, branch, slot, index) -> Drive:
         node = self.hw.node(role)
@@ -160,18 +163,26 @@ class CanopenBackend:
             network.nmt.send_command(0x01)  # start every node: PDOs flow
 
     def enable(self, confirm: Callable[[], bool] = lambda: True) -> None:
-        """Ask, then walk every drive to Operation Enabled. From here on SYNC must not stop for
-        longer than the drives' watchdog: the cyclic loop should start at once."""
+        """Ask; then hand the buses to this thread and run the cyclic exchange with the drives
+        still Switched On (`preroll_s`: warms every path of the exchange, so that the profile's
+        first ticks are not its slowest). The first command of the loop enables operation
+        (controlword 0x0F in RPDO1, taken at the next SYNC), and from then on SYNC must not stop
+        for longer than the drives' watchdog."""
         if not confirm():
             raise CommissioningError("not confirmed: the drives were not enabled")
-        for d in self.drives:
-            self._walk(d, cia402.State.OPERATION_ENABLED)
-        self.enabled = True
-        for d in self.drives:  # heartbeats are watched from here on
-            d.last_heartbeat = time.perf_counter()
         for network in self.networks.values():
             network.notifier.stop()  # from here on the loop's thread owns the bus
             network.notifier = None
+        for d in self.drives:  # heartbeats are watched from here on
+            d.last_heartbeat = time.perf_counter()
+        zero = ControlOutput(np.zeros(3), np.zeros(len(self.esb_slots)), np.zeros(3), np.zeros(3))
+        preroll = 0 if self.step_locked else round(self.hw.timing.preroll_s / self.period_s)
+        for _ in range(preroll):
+            self.observe()
+            self.actuate(zero, controlword=cia402.SWITCH_ON)
+            self.advance()
+        self.enabled = True
+        self.enabling_ticks = 0
 
     def _u32(self, d: Drive, index: int, sub: int) -> int:
         return int.from_bytes(d.remote.sdo.upload(index, sub), "little")
@@ -234,6 +245,8 @@ class CanopenBackend:
         commissioning timeout); CommissioningError naming the drives that never did."""
         give_up = time.perf_counter() + self.hw.timing.commissioning_timeout_s
         while True:
+            for d in self.drives:
+                d.stale_ticks = 0  # wait for every drive each time, however long it was silent
             meas = self.observe(self.hw.timing.commissioning_timeout_s)
             silent = [d.role for d in self.drives if not d.fresh]
             if not silent:
@@ -243,7 +256,7 @@ class CanopenBackend:
         for d in self.drives:
             d.stale_ticks = 0
         self.fault_code, self.fault_index, self.fault_detail = OK, -1, ""
-        self.last_tick_start = None
+        self.last_tick_start = self.deadline = None  # the loop's schedule starts afresh
         return meas.q_rad.copy()
 
     # --- the cyclic exchange ----------------------------------------------------------------
@@ -262,10 +275,10 @@ class CanopenBackend:
         for d in self.drives:
             d.fresh = False
             d.tp1 = None
-        timeout = (
+        timeout = timeout_s or (
             self.hw.timing.commissioning_timeout_s
             if self.step_locked
-            else (self.hw.timing.feedback_timeout_s)
+            else self.hw.timing.feedback_timeout_s
         )
         for name, bus in self.buses.items():
             self._receive(name, bus, start + timeout)
@@ -294,9 +307,15 @@ class CanopenBackend:
         by_id = {d.node_id: d for d in self.drives if d.bus == name}
         while waiting:
             left = deadline - time.perf_counter()
-            msg = bus.recv(timeout=left) if left > 0 else None
-            if msg is None:
+            if left <= 0:
                 break
+            # in real time poll: the answers are due within microseconds, and waking up
+            # from a blocking wait can cost more than the whole exchange
+            msg = bus.recv(timeout=left if self.step_locked else 0.0)
+            if msg is None:
+                if self.step_locked:
+                    break
+                continue
             self._handle(name, msg, by_id, waiting)
         while (msg := bus.recv(timeout=0)) is not None:
             self._handle(name, msg, by_id, waiting)
@@ -352,8 +371,21 @@ class CanopenBackend:
                 pd[i] = rate / s.slider_velocity_counts_per_mps
                 amps = rate2  # ESB TPDO2: rate, current, reserved
             current[d.branch][i] = amps / s.current_counts_per_A
-            if self.enabled and cia402.state_of(status) == State.FAULT:
+            state = cia402.state_of(status)
+            if self.enabled and state == State.FAULT:
                 self._trip(DRIVE_FAULT, k, f"{d.role} reports FAULT")
+            elif (
+                self.enabled
+                and state != State.OPERATION_ENABLED
+                and self.enabling_ticks > ENABLE_TICKS_MAX
+            ):
+                self._trip(
+                    DRIVE_FAULT,
+                    k,
+                    f"{d.role} is {state.name if state else hex(status)}, not OPERATION_ENABLED",
+                )
+        if self.enabled:
+            self.enabling_ticks += 1
         self._measured_current = current
         return Measurements(q, qd, m, md, p, pd, force, 0.0)
 
@@ -398,19 +430,19 @@ class CanopenBackend:
     def actuate(self, out: ControlOutput, controlword: int = cia402.ENABLE_OPERATION) -> Applied:
         """Clamp the current commands, send them as target torques, and return what the drives
         report they delivered (winding current) with v = R i + kₑ ω from the motor model."""
-        cmd = {"pb": out.i_pb_A, "esb": out.i_esb_A}
+        cmd = {"pb": out.i_pb_A.tolist(), "esb": out.i_esb_A.tolist()}
+        pack = protocol.RPDO1_LAYOUT.pack
         for d in self.drives:
-            limit = self.i_max[d.branch]
-            i = float(np.clip(cmd[d.branch][d.index], -limit, limit))
-            permille = protocol.int16(1000.0 * i / self.rated[d.branch])
-            data = protocol.RPDO1_LAYOUT.pack(controlword, permille)
+            i, limit = cmd[d.branch][d.index], self.i_max[d.branch]
+            i = 0.0 if i != i else max(-limit, min(limit, i))  # a NaN command is no torque
+            data = pack(controlword, protocol.int16(i * self.permille_per_A[d.branch]))
             self._send(self.buses[d.bus], protocol.RPDO1 + d.node_id, data)
+        sent = time.perf_counter()
         meas = self.meas
         i_pb, i_esb = self._measured_current["pb"], self._measured_current["esb"]
         v_pb = self.resistance["pb"] * i_pb + self.bemf["pb"] * meas.motor_radps
         v_esb = self.resistance["esb"] * i_esb + self.bemf["esb"] * meas.slider_mps
         self.applied = Applied(i_pb, v_pb, i_esb, v_esb)
-        sent = time.perf_counter()
         if self.deadline is not None:
             self.timing[1] = max(0.0, sent - self.deadline)
             late = self.timing[1] > 0.5 * self.period_s

@@ -11,7 +11,9 @@ before its SYNC k), then every drive answers with its TPDOs.
   last tick, and the drives fault on their own when SYNC or the host heartbeat stops.
 """
 
+import contextlib
 import queue
+import select
 import threading
 import time
 from collections.abc import Callable
@@ -29,6 +31,7 @@ from eleg_cli.control.records import Applied, ControlOutput, Measurements
 from eleg_cli.errors import ElegError
 from eleg_cli.hardware import cia402, protocol
 from eleg_cli.hardware.cia402 import State
+from eleg_cli.hardware.realtime import without_gc_pauses
 from eleg_cli.names import JOINTS
 
 EMCY_GENERIC = 0x1000
@@ -186,6 +189,9 @@ class Emulator:
         self.last_tick_time: float | None = None
         self.last_host_heartbeat: float | None = None
         self.applied: Applied | None = None
+        self.prepared: dict | None = None  # the next SYNC's readings, once computed
+        self.expected: set[str] = set()  # drives commanded in the last tick
+        self.commanded: set[str] = set()  # drives commanded so far in this tick
         self.running = True
         self._readers = [
             threading.Thread(target=self._read, args=(name, bus), daemon=True)
@@ -203,20 +209,54 @@ class Emulator:
                 self.inbox.put((name, msg))
 
     def run(self, stop: Callable[[], bool] = lambda: False) -> None:
-        """Serve until `stop()`; then close the buses this emulator opened."""
-        for r in self._readers:
-            r.start()
+        """Serve until `stop()`; then close the buses this emulator opened.
+
+        Buses with a file descriptor (udp_multicast, socketcan, slcan) are read on this thread
+        with select(): no hand-over between threads, whose GIL switches would cost the host a
+        deadline. Others (python-can `virtual`) are read by one thread each, through the inbox.
+        """
+        fds = self._filenos()
+        if fds is None:
+            for r in self._readers:
+                r.start()
         try:
-            while self.running and not stop():
-                try:
-                    bus, msg = self.inbox.get(timeout=0.01)
-                except queue.Empty:
-                    self._housekeeping()
-                    continue
-                self._dispatch(bus, msg)
-                self._housekeeping()
+            with without_gc_pauses() if not self.step_locked else contextlib.nullcontext():
+                self._serve(fds, stop)
         finally:
             self.close()
+
+    def _serve(self, fds, stop: Callable[[], bool]) -> None:
+        while self.running and not stop():
+            if fds is None:
+                self._serve_inbox()
+            else:
+                self._serve_select(fds)
+            self._housekeeping()
+
+    def _filenos(self) -> dict[int, tuple[str, can.BusABC]] | None:
+        fds = {}
+        for name, bus in self.buses.items():
+            try:
+                fds[bus.fileno()] = (name, bus)
+            except NotImplementedError:
+                return None
+        return fds
+
+    def _serve_select(self, fds: dict[int, tuple[str, can.BusABC]]) -> None:
+        ready, _, _ = select.select(list(fds), [], [], 0.01)
+        for fd in ready:
+            name, bus = fds[fd]
+            with contextlib.suppress(can.CanError):
+                while (msg := bus.recv(timeout=0)) is not None:
+                    if not msg.is_error_frame:
+                        self._dispatch(name, msg)
+
+    def _serve_inbox(self) -> None:
+        try:
+            bus, msg = self.inbox.get(timeout=0.01)
+        except queue.Empty:
+            return
+        self._dispatch(bus, msg)
 
     def close(self) -> None:
         self.running = False
@@ -244,7 +284,7 @@ class Emulator:
         elif protocol.RPDO1 < cob <= protocol.RPDO1 + 0x7F:
             d = self.by_id.get((bus, cob - protocol.RPDO1))
             if d is not None and len(data) == protocol.RPDO1_LAYOUT.size:
-                d.latched = protocol.RPDO1_LAYOUT.unpack(data)
+                self._latch(d, data)
         elif protocol.SDO_RX < cob <= protocol.SDO_RX + 0x7F:
             d = self.by_id.get((bus, cob - protocol.SDO_RX))
             if d is not None:
@@ -254,26 +294,47 @@ class Emulator:
 
     # --- the tick ---------------------------------------------------------------------------
     def _tick(self, counter: int) -> None:
+        """SYNC on every bus: answer with the state of this instant (prepared ahead when the
+        tick's commands came in early), then count the tick."""
         now = time.monotonic()
+        if self.prepared is None:
+            self._prepare()
+        if not self.step_locked and self.last_tick_time is not None and self.ticks > 0:
+            # the host was late: the leg moved on under the held commands in the meantime
+            behind = round((now - self.last_tick_time) / self.period_s) - 1
+            for _ in range(max(0, behind)):
+                self.plant.advance()
+            if behind > 0:
+                self.prepared = self._readings(self.plant.observe())
+        self.last_tick_time = now
+        readings, self.prepared = self.prepared, None
+        if self.faults.late_s:
+            time.sleep(self.faults.late_s)
+        for d in self.drives.values():
+            self._answer(d, readings, counter)
+        self.ticks += 1
+        self.expected = self.commanded
+        self.commanded = set()
+
+    def _prepare(self) -> None:
+        """Apply the latched commands and move the plant one period: the state the drives
+        sample at the next SYNC. Done once every drive commanded last tick has its command, so
+        that a SYNC costs only the frames (or at the SYNC, if a command is missing)."""
         for d in self.drives.values():
             d.apply_latched()
         self._inject_faults()
         if self.ticks > 0:
-            periods = 1
-            if not self.step_locked and self.last_tick_time is not None:
-                periods = max(1, round((now - self.last_tick_time) / self.period_s))
             self.applied = self.plant.actuate(self._commands())
-            for _ in range(periods):
-                self.plant.advance()
+            self.plant.advance()
         elif self.applied is None:
             self.applied = self.plant.actuate(self._commands())  # zero: nothing enabled yet
-        self.last_tick_time = now
-        meas = self.plant.observe()
-        if self.faults.late_s:
-            time.sleep(self.faults.late_s)
-        for d in self.drives.values():
-            self._answer(d, meas, counter)
-        self.ticks += 1
+        self.prepared = self._readings(self.plant.observe())
+
+    def _latch(self, d: "EmulatedDrive", data: bytes) -> None:
+        d.latched = protocol.RPDO1_LAYOUT.unpack(data)
+        self.commanded.add(d.role)
+        if self.prepared is None and self.expected and self.expected <= self.commanded:
+            self._prepare()
 
     def _commands(self) -> ControlOutput:
         s = self.hw.scaling
@@ -301,45 +362,50 @@ class Emulator:
             if tick == k:
                 self.drives[role].fault()
 
-    def _answer(self, d: EmulatedDrive, meas: Measurements, counter: int) -> None:
+    def _readings(self, meas: Measurements) -> dict[str, tuple[bytes, tuple[int, int, int]]]:
+        """Each answering drive's TPDO1 and the first three TPDO2 fields, in counts (the
+        statusword and the SYNC echo are added at the SYNC)."""
+        s, f, k = self.hw.scaling, self.faults, self.ticks
+        out = {}
+        for d in self.drives.values():
+            slot, branch = d.role.split("_")
+            spike_tick, spike = f.spike.get(d.role, (-1, 0.0))
+            offset = spike if spike_tick == k else 0.0
+            if branch == "pb":
+                j = JOINTS.index(slot)
+                tp1 = protocol.TPDO1_LAYOUT.pack(
+                    protocol.int32((meas.q_rad[j] + offset) * s.joint_counts_per_rad),
+                    protocol.int32(meas.motor_rad[j] * s.motor_counts_per_rad),
+                )
+                tp2 = (
+                    protocol.int16(meas.qd_radps[j] * s.velocity_counts_per_radps),
+                    protocol.int16(meas.motor_radps[j] * s.velocity_counts_per_radps),
+                    protocol.int16(self.applied.i_pb_A[j] * s.current_counts_per_A),
+                )
+            elif slot in self.esb_slots:  # else no tendon here: the drive stays unused
+                e = self.esb_slots.index(slot)
+                tp1 = protocol.TPDO1_LAYOUT.pack(
+                    protocol.int32((meas.slider_m[e] + offset) * s.slider_counts_per_m),
+                    protocol.int32(meas.tendon_force_N[e] * s.force_counts_per_N),
+                )
+                tp2 = (
+                    protocol.int16(meas.slider_mps[e] * s.slider_velocity_counts_per_mps),
+                    protocol.int16(self.applied.i_esb_A[e] * s.current_counts_per_A),
+                    0,
+                )
+            else:
+                continue
+            out[d.role] = (tp1, tp2)
+        return out
+
+    def _answer(self, d: EmulatedDrive, readings: dict, counter: int) -> None:
         f, k = self.faults, self.ticks
         if k >= f.silent.get(d.role, 1 << 62) or k >= f.bus_silent.get(d.bus, 1 << 62):
             return
-        if d.local.nmt.state != "OPERATIONAL":
+        if d.local.nmt.state != "OPERATIONAL" or d.role not in readings:
             return
-        s = self.hw.scaling
-        slot, branch = d.role.split("_")
-        spike_tick, spike = f.spike.get(d.role, (-1, 0.0))
-        offset = spike if spike_tick == k else 0.0
-        status = int(d.state) & 0xFF
-        if branch == "pb":
-            j = JOINTS.index(slot)
-            tp1 = protocol.TPDO1_LAYOUT.pack(
-                protocol.int32((meas.q_rad[j] + offset) * s.joint_counts_per_rad),
-                protocol.int32(meas.motor_rad[j] * s.motor_counts_per_rad),
-            )
-            tp2 = protocol.TPDO2_LAYOUT.pack(
-                protocol.int16(meas.qd_radps[j] * s.velocity_counts_per_radps),
-                protocol.int16(meas.motor_radps[j] * s.velocity_counts_per_radps),
-                protocol.int16(self.applied.i_pb_A[j] * s.current_counts_per_A),
-                status,
-                counter,
-            )
-        else:
-            if slot not in self.esb_slots:
-                return  # no tendon in this configuration: the drive stays unused
-            e = self.esb_slots.index(slot)
-            tp1 = protocol.TPDO1_LAYOUT.pack(
-                protocol.int32((meas.slider_m[e] + offset) * s.slider_counts_per_m),
-                protocol.int32(meas.tendon_force_N[e] * s.force_counts_per_N),
-            )
-            tp2 = protocol.TPDO2_LAYOUT.pack(
-                protocol.int16(meas.slider_mps[e] * s.slider_velocity_counts_per_mps),
-                protocol.int16(self.applied.i_esb_A[e] * s.current_counts_per_A),
-                0,
-                status,
-                counter,
-            )
+        tp1, (a, b, c) = readings[d.role]
+        tp2 = protocol.TPDO2_LAYOUT.pack(a, b, c, int(d.state) & 0xFF, counter)
         bus = self.buses[d.bus]
         bus.send(
             can.Message(arbitration_id=protocol.TPDO1 + d.node_id, data=tp1, is_extended_id=False)
@@ -374,3 +440,4 @@ class Emulator:
                 self.applied = self.plant.actuate(self._commands())
                 self.plant.advance()
                 self.last_tick_time = now
+                self.prepared = None

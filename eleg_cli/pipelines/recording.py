@@ -12,6 +12,7 @@ from eleg_cli.control.profile import ReferenceStream
 from eleg_cli.names import Group
 from eleg_cli.store import layout
 from eleg_cli.store.recorder import Recorder
+from eleg_cli.store.recorder_process import RecorderProcess
 from eleg_cli.store.rundir import RunDir
 
 
@@ -24,6 +25,29 @@ def segment_events(refs: ReferenceStream, until_s: float, after_s: float = -math
     ]
 
 
+def recorder_kwargs(
+    run: RunDir,
+    config: Config,
+    profile: Profile,
+    backend_name: str,
+    columns: list[str],
+    groups: list[Group],
+    texts: dict[str, str],
+) -> dict:
+    """The arguments of a run's `Recorder` but its consumers; `texts` (file name → TOML) go
+    into the log as metadata and attachments, and the run's identity into every Parquet part."""
+    identity = {"config": config.name, "profile": profile.name, "backend": backend_name}
+    return dict(
+        run_path=run.path,
+        columns=columns,
+        groups=groups,
+        started=run.started,
+        file_metadata={**identity, "format_version": str(layout.FORMAT_VERSION)},
+        log_metadata={"eleg": {"config_name": config.name, **identity}, "config": texts},
+        attachments=texts,
+    )
+
+
 def start_recorder(
     run: RunDir,
     config: Config,
@@ -34,23 +58,13 @@ def start_recorder(
     texts: dict[str, str],
     consumers: tuple[Callable[[np.ndarray], None], ...],
 ) -> Recorder:
-    """The recorder of a run; `texts` (file name → TOML) go into the log as metadata and
-    attachments, and the run's identity into every Parquet part."""
-    identity = {"config": config.name, "profile": profile.name, "backend": backend_name}
-    return Recorder(
-        run.path,
-        columns,
-        groups,
-        run.started,
-        file_metadata={**identity, "format_version": str(layout.FORMAT_VERSION)},
-        log_metadata={"eleg": {"config_name": config.name, **identity}, "config": texts},
-        attachments=texts,
-        consumers=consumers,
-    )
+    """The recorder of a run, on a thread of this process."""
+    kwargs = recorder_kwargs(run, config, profile, backend_name, columns, groups, texts)
+    return Recorder(**kwargs, consumers=consumers)
 
 
 def chunk_recorder(
-    recorder: Recorder,
+    recorder: Recorder | RecorderProcess,
     refs: ReferenceStream,
     on_progress: Callable[[int], None] | None = None,
 ) -> Callable[[np.ndarray], None]:

@@ -1,8 +1,10 @@
 """`eleg run-hardware`: the controllers and profile of `simulate` on a real (or emulated) leg,
 through the CANopen backend, recorded into the same run directory as a simulation."""
 
+import contextlib
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -21,7 +23,9 @@ from eleg_cli.hardware.canopen_backend import (
     CanopenBackend,
     CommissioningError,
 )
+from eleg_cli.hardware.realtime import without_gc_pauses
 from eleg_cli.loop import (
+    CHUNK_TICKS,
     Controller,
     StopRequest,
     controlled_stop,
@@ -30,10 +34,11 @@ from eleg_cli.loop import (
     warm_up,
 )
 from eleg_cli.model.params import actuator_params, esb_slots
-from eleg_cli.pipelines.recording import chunk_recorder, start_recorder
+from eleg_cli.pipelines.recording import chunk_recorder, recorder_kwargs
 from eleg_cli.pipelines.simulate import finite_or_none, new_accumulator
 from eleg_cli.store import layout
 from eleg_cli.store.recorder import RecorderError
+from eleg_cli.store.recorder_process import RecorderProcess
 from eleg_cli.store.rundir import RunDir
 
 EXIT_SAFETY, EXIT_COMMUNICATION, EXIT_DRIVE = 3, 4, 5
@@ -107,9 +112,20 @@ def run_hardware(
         report = commissioning_report(backend)
         if dry_run:
             return HardwareOutcome(None, {}, "commissioned", None, 0, report)
-        return _run(
-            config, profile, hw, backend, refs, out_root, command, stop, on_start, report, confirm
-        )
+        with without_gc_pauses():  # from before enabling: a collection takes ~ the watchdog
+            return _run(
+                config,
+                profile,
+                hw,
+                backend,
+                refs,
+                out_root,
+                command,
+                stop,
+                on_start,
+                report,
+                confirm,
+            )
     finally:
         backend.close()
 
@@ -133,7 +149,6 @@ def _run(config, profile, hw, backend, refs, out_root, command, stop, on_start, 
     groups = names.signal_groups(slots, with_truth=False)
     columns = names.columns(slots, with_truth=False)
     index = {c: i for i, c in enumerate(columns)}
-    acc = new_accumulator(slots, refs.period_s)
     run = RunDir.create(out_root, config.name, backend.name, command)
     config_toml, profile_toml = dump_toml(config), dump_toml(profile)
     hw_toml = dump_toml(hw)
@@ -143,9 +158,13 @@ def _run(config, profile, hw, backend, refs, out_root, command, stop, on_start, 
     run.metadata["hardware"] = {"name": hw.name, **report}
     run.save_metadata()
     texts = {"config.toml": config_toml, "profile.toml": profile_toml, "hardware.toml": hw_toml}
-    timing = TimingStats(index)
-    consumers = (lambda rows: acc.feed_rows(rows, index), timing.feed)
-    recorder = start_recorder(run, config, profile, backend.name, columns, groups, texts, consumers)
+    # the writer runs in a process of its own: its GIL is not the loop's (recorder_process.py)
+    recorder = RecorderProcess(
+        CHUNK_TICKS,
+        len(columns),
+        recorder_kwargs(run, config, profile, backend.name, columns, groups, texts),
+        partial(hardware_consumers, slots, refs.period_s, index),
+    )
     if on_start is not None:
         on_start(run, refs.n_ticks)  # signals now ask for a controlled stop
     try:
@@ -189,17 +208,36 @@ def _run(config, profile, hw, backend, refs, out_root, command, stop, on_start, 
         recorder.close()
     except RecorderError as e:
         status, reason, exit_code = "failed", str(e), 1
+        with contextlib.suppress(RecorderError):
+            recorder.close()
     except BaseException as e:
+        with contextlib.suppress(RecorderError):
+            recorder.close()  # what was sent is still written
         run.finish("failed", f"{type(e).__name__}: {e}", ticks=recorder.rows_written)
         raise
+    results = recorder.results or {"summary": {}, "timing": {}}
     summary = finite_or_none(
-        {**acc.summary(), "status": status, "failure_reason": reason, "timing": timing.summary()}
+        {
+            **results["summary"],
+            "status": status,
+            "failure_reason": reason,
+            "timing": results["timing"],
+        }
     )
     run.write_json(layout.SUMMARY, summary)
     run.metadata["timing"] = summary["timing"]
     # profile_ticks: the ticks of the profile proper; the controlled stop follows them
     run.finish(status, reason, ticks=recorder.rows_written, profile_ticks=outcome.ticks)
     return HardwareOutcome(run, summary, status, reason, exit_code, report)
+
+
+def hardware_consumers(slots, period_s: float, index: dict[str, int]):
+    """What the recorder's process computes from every chunk: the energy summary and the
+    timing statistics (returned by the finisher when the recorder closes)."""
+    acc = new_accumulator(slots, period_s)
+    timing = TimingStats(index)
+    consumers = (lambda rows: acc.feed_rows(rows, index), timing.feed)
+    return consumers, lambda: {"summary": acc.summary(), "timing": timing.summary()}
 
 
 class TimingStats:
