@@ -28,6 +28,7 @@ from eleg_cli.control.safety import (
 )
 from eleg_cli.model.actuators import ActuatorParams, tendon_elongation
 from eleg_cli.model.leg import N_JOINTS
+from eleg_cli.stop import StopRequest  # noqa: F401 - the loop's stop request, re-exported
 
 CHUNK_TICKS = 2000  # rows handed to the recorder at once: ≤ 2 s at 1 kHz
 
@@ -109,21 +110,6 @@ def check_and_record(row, t, hip, sp, meas, out, applied, p_ref, ap, limits):
     c = record_measured(row, t, hip, sp, meas, out, p_ref, applied, ap)
     code, index = measurement_fault(meas, limits)
     return c, code, index
-
-
-class StopRequest:
-    """Set by whoever wants the run to end early (the CLI's signal handlers); the loop asks it
-    between chunks. Calling it says whether a stop was requested."""
-
-    def __init__(self) -> None:
-        self.reason: str | None = None
-
-    def set(self, reason: str) -> None:
-        if self.reason is None:
-            self.reason = reason
-
-    def __call__(self) -> bool:
-        return self.reason is not None
 
 
 @dataclass

@@ -3,6 +3,7 @@
 import json
 import math
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
@@ -10,7 +11,9 @@ from eleg_cli import names
 from eleg_cli.cli.errors import CliError
 from eleg_cli.cli.options import window
 from eleg_cli.errors import ElegError
-from eleg_cli.pipelines.analyze import RunAnalysis, analyze_runs
+
+if TYPE_CHECKING:  # the command imports its pipeline when it runs: `eleg --help` stays quick
+    from eleg_cli.pipelines.analyze import RunAnalysis
 
 ENERGY_ROWS = [
     ("energy_consumed_J", "consumed energy [J]"),
@@ -53,6 +56,8 @@ def analyze(runs, baseline, squat_window, as_json):
       eleg analyze runs/<run> --json
     """
     try:
+        from eleg_cli.pipelines.analyze import analyze_runs
+
         results, base = analyze_runs(list(runs), baseline, tuple(squat_window))
     except ElegError as e:
         raise CliError(e) from None
@@ -62,7 +67,7 @@ def analyze(runs, baseline, squat_window, as_json):
         click.echo(format_tables(results, base))
 
 
-def as_dict(results: list[RunAnalysis], baseline: str) -> dict:
+def as_dict(results: "list[RunAnalysis]", baseline: str) -> dict:
     return {
         "baseline": baseline,
         "runs": {
@@ -91,7 +96,7 @@ def _cell(value, reduction=None) -> str:
     return text
 
 
-def format_tables(results: list[RunAnalysis], baseline: str) -> str:
+def format_tables(results: "list[RunAnalysis]", baseline: str) -> str:
     width = max(18, *(len(r.label) + 2 for r in results))
     head = f"{'':<32}" + "".join(f"{r.label:>{width}}" for r in results)
     lines = [

@@ -2,6 +2,7 @@
 
 import json
 import sys
+from typing import TYPE_CHECKING
 
 import click
 
@@ -10,7 +11,9 @@ from eleg_cli.cli.errors import CliError
 from eleg_cli.cli.options import config_options, output_options
 from eleg_cli.config.loader import load_config
 from eleg_cli.errors import ElegError
-from eleg_cli.pipelines.optimize import OptimizeOutcome, run_optimize
+
+if TYPE_CHECKING:  # the command imports its pipeline when it runs: `eleg --help` stays quick
+    from eleg_cli.pipelines.optimize import OptimizeOutcome
 
 
 @click.command()
@@ -30,6 +33,8 @@ def optimize(config_name, config_dirs, overrides, out_root, as_json):
     """
     try:
         config, _ = load_config(config_name, overrides, search=config_dirs)
+        from eleg_cli.pipelines.optimize import run_optimize
+
         outcome = run_optimize(config, out_root, sys.argv)
     except ElegError as e:
         raise CliError(e) from None
@@ -39,7 +44,7 @@ def optimize(config_name, config_dirs, overrides, out_root, as_json):
         click.echo(format_table(outcome))
 
 
-def format_table(outcome: OptimizeOutcome) -> str:
+def format_table(outcome: "OptimizeOutcome") -> str:
     """The paper's Table 2: optimised parameters beside the config's (published) ones."""
     s = outcome.summary
     opt, pub = s["optimised"]["parameters"], s["published"]["parameters"]

@@ -6,7 +6,6 @@ import click
 
 from eleg_cli.cli.errors import CliError
 from eleg_cli.errors import ElegError
-from eleg_cli.pipelines.report import build_report
 
 
 @click.command()
@@ -28,6 +27,8 @@ def report(runs, out_dir):
       eleg report runs/<bi sim run> runs/<bi hardware run> --out reports/sim-vs-hw
     """
     try:
+        from eleg_cli.pipelines.report import build_report  # imported when it runs
+
         outcome = build_report(list(runs), out_dir)
     except ElegError as e:
         raise CliError(e) from None

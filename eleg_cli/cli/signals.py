@@ -9,7 +9,7 @@ import signal
 import sys
 from contextlib import contextmanager
 
-from eleg_cli.loop import StopRequest
+from eleg_cli.stop import StopRequest
 
 HANDLED = (signal.SIGINT, signal.SIGTERM)
 

@@ -13,7 +13,6 @@ from eleg_cli.cli.options import config_options, duration_option, output_options
 from eleg_cli.cli.signals import signal_stop
 from eleg_cli.config.loader import load_config, load_profile, resolve_profile_path
 from eleg_cli.errors import ElegError
-from eleg_cli.pipelines.simulate import run_simulation
 
 
 @click.command()
@@ -69,6 +68,8 @@ def simulate(config_name, config_dirs, overrides, profile, esb_file, duration, o
             profile_def = load_profile(
                 resolve_profile_path(config, config_path, profile, config_dirs)
             )
+            from eleg_cli.pipelines.simulate import run_simulation  # imported when it runs
+
             outcome = run_simulation(
                 config, profile_def, out_root, sys.argv, duration, stop, on_start, on_progress
             )

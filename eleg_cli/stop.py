@@ -1,0 +1,16 @@
+"""A request to end a run early, set by whoever wants it (the CLI's signal handlers) and asked
+by the loop. Its own module, so that the CLI can hold one without importing the loop's kernels."""
+
+
+class StopRequest:
+    """Calling it says whether a stop was requested; `reason` says by whom."""
+
+    def __init__(self) -> None:
+        self.reason: str | None = None
+
+    def set(self, reason: str) -> None:
+        if self.reason is None:
+            self.reason = reason
+
+    def __call__(self) -> bool:
+        return self.reason is not None
