@@ -249,6 +249,29 @@ def test_a_bus_that_cannot_be_opened_is_a_clear_error(tmp_path):
     assert not any(tmp_path.iterdir())
 
 
+@pytest.mark.parametrize(
+    "command, key", [("run-hardware", "loop_cpu"), ("emulate", "emulator_cpu")]
+)
+def test_a_cpu_the_process_may_not_use_is_a_clear_error(tmp_path, command, key):
+    text = Path("configs/hardware/eleg-udp.toml").read_text()
+    text = re.sub(rf"^{key} = \d+", f"{key} = 4096", text, flags=re.M)
+    hw_file = tmp_path / "hardware" / "pinned.toml"
+    hw_file.parent.mkdir()
+    hw_file.write_text(text)
+    (hw_file.parent / "eleg-drive.eds").write_text(
+        Path("configs/hardware/eleg-drive.eds").read_text()
+    )
+    args = [command, "--config", "mono", "--hardware", str(hw_file)]
+    res = CliRunner().invoke(
+        cli,
+        args
+        + (["--dry-run", "--out", str(tmp_path / "runs")] if command == "run-hardware" else []),
+    )
+    assert res.exit_code == 2, res.output
+    assert f"timing.{key} = 4096" in res.output and "may run on CPUs" in res.output
+    assert not (tmp_path / "runs").exists()
+
+
 def test_a_real_interface_asks_before_enabling(tmp_path):
     res = CliRunner().invoke(
         cli,

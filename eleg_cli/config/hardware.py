@@ -65,6 +65,10 @@ class Timing(Strict):
     # real time: the cyclic exchange runs this long, drives Switched On (no torque), before
     # operation is enabled; short, since an unpowered leg sags under gravity meanwhile
     preroll_s: Annotated[float, Field(ge=0, le=0.1)] = 0.02
+    # pin the host's loop thread (and keep the recorder process off it), and the emulator's
+    # serving thread, to these CPUs: two processes on one CPU preempt each other at every frame
+    loop_cpu: Annotated[int, Field(ge=0)] | None = None
+    emulator_cpu: Annotated[int, Field(ge=0)] | None = None
 
 
 class Safety(Strict):

@@ -29,6 +29,7 @@ from eleg_cli.hardware import cia402, protocol
 from eleg_cli.hardware.budget import check_budget
 from eleg_cli.hardware.cia402 import State
 from eleg_cli.hardware.emulator import HOST_NODE_ID, open_buses
+from eleg_cli.hardware.realtime import check_cpu, pin_thread, tight_timer_slack
 from eleg_cli.names import JOINTS
 
 STALE, EMCY, DRIVE_FAULT, HEARTBEAT_LOST, BUS_ERROR, DEADLINES, CURRENT, DEFLECTION = range(
@@ -80,6 +81,7 @@ class CanopenBackend:
         self.step_locked = step_locked
         self.esb_slots = esb_slots
         self.loads = check_budget(hw, str(hw_file))
+        check_cpu(hw.timing.loop_cpu, f"{hw_file}: timing.loop_cpu")
         self.period_s = 1.0 / hw.timing.rate_Hz
         if abs(self.period_s - config.simulation.control_period_s) > 1e-12:
             raise CommissioningError(
@@ -170,6 +172,8 @@ class CanopenBackend:
         for longer than the drives' watchdog."""
         if not confirm():
             raise CommissioningError("not confirmed: the drives were not enabled")
+        tight_timer_slack()
+        pin_thread(self.hw.timing.loop_cpu)
         for network in self.networks.values():
             network.notifier.stop()  # from here on the loop's thread owns the bus
             network.notifier = None
@@ -257,6 +261,7 @@ class CanopenBackend:
             d.stale_ticks = 0
         self.fault_code, self.fault_index, self.fault_detail = OK, -1, ""
         self.last_tick_start = self.deadline = None  # the loop's schedule starts afresh
+        self.late_ticks = 0
         return meas.q_rad.copy()
 
     # --- the cyclic exchange ----------------------------------------------------------------
@@ -309,13 +314,9 @@ class CanopenBackend:
             left = deadline - time.perf_counter()
             if left <= 0:
                 break
-            # in real time poll: the answers are due within microseconds, and waking up
-            # from a blocking wait can cost more than the whole exchange
-            msg = bus.recv(timeout=left if self.step_locked else 0.0)
+            msg = bus.recv(timeout=left)  # blocking: polling measured worse in real time
             if msg is None:
-                if self.step_locked:
-                    break
-                continue
+                break
             self._handle(name, msg, by_id, waiting)
         while (msg := bus.recv(timeout=0)) is not None:
             self._handle(name, msg, by_id, waiting)

@@ -31,7 +31,7 @@ from eleg_cli.control.records import Applied, ControlOutput, Measurements
 from eleg_cli.errors import ElegError
 from eleg_cli.hardware import cia402, protocol
 from eleg_cli.hardware.cia402 import State
-from eleg_cli.hardware.realtime import without_gc_pauses
+from eleg_cli.hardware.realtime import check_cpu, pin_thread, without_gc_pauses
 from eleg_cli.names import JOINTS
 
 EMCY_GENERIC = 0x1000
@@ -172,6 +172,7 @@ class Emulator:
         self.step_locked = step_locked
         self.faults = faults or Faults()
         self.period_s = 1.0 / hw.timing.rate_Hz
+        check_cpu(hw.timing.emulator_cpu, f"{hw_file}: timing.emulator_cpu")
         self.own_buses = buses is None
         self.buses = buses or open_buses(hw, hw_file)
         self.networks = {}
@@ -215,6 +216,7 @@ class Emulator:
         with select(): no hand-over between threads, whose GIL switches would cost the host a
         deadline. Others (python-can `virtual`) are read by one thread each, through the inbox.
         """
+        pin_thread(self.hw.timing.emulator_cpu)
         fds = self._filenos()
         if fds is None:
             for r in self._readers:

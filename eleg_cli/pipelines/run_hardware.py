@@ -23,7 +23,7 @@ from eleg_cli.hardware.canopen_backend import (
     CanopenBackend,
     CommissioningError,
 )
-from eleg_cli.hardware.realtime import without_gc_pauses
+from eleg_cli.hardware.realtime import cpus_except, without_gc_pauses
 from eleg_cli.loop import (
     CHUNK_TICKS,
     Controller,
@@ -164,6 +164,7 @@ def _run(config, profile, hw, backend, refs, out_root, command, stop, on_start, 
         len(columns),
         recorder_kwargs(run, config, profile, backend.name, columns, groups, texts),
         partial(hardware_consumers, slots, refs.period_s, index),
+        cpus=cpus_except(hw.timing.loop_cpu),
     )
     if on_start is not None:
         on_start(run, refs.n_ticks)  # signals now ask for a controlled stop

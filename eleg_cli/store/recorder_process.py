@@ -8,10 +8,12 @@ an ordinary `Recorder` (with its consumers, built in the child by a picklable fa
 
 If the loop's process dies, the child sees the pipe close and finishes the files with every
 chunk it received. The child ignores SIGINT and SIGTERM: a Ctrl-C reaches the whole process
-group, and the loop's controlled stop still has to be recorded.
+group, and the loop's controlled stop still has to be recorded. It can be kept off the loop's
+CPU (`cpus`).
 """
 
 import multiprocessing
+import os
 import signal
 from collections.abc import Callable
 from multiprocessing.connection import Connection
@@ -41,6 +43,7 @@ class RecorderProcess:
         n_columns: int,
         recorder_kwargs: dict,
         consumers: ConsumerFactory = _no_consumers,
+        cpus: set[int] | None = None,
     ):
         ctx = multiprocessing.get_context("spawn")  # no fork of a process with threads
         self.slot_rows = slot_rows
@@ -50,7 +53,7 @@ class RecorderProcess:
         shape = self.ring.shape
         self.process = ctx.Process(
             target=_serve,
-            args=(child_end, self.shm.name, shape, recorder_kwargs, consumers),
+            args=(child_end, self.shm.name, shape, recorder_kwargs, consumers, cpus),
             name="eleg-recorder",
             daemon=True,
         )
@@ -142,10 +145,15 @@ class RecorderProcess:
         self.shm.unlink()
 
 
-def _serve(conn: Connection, shm_name: str, shape: tuple, recorder_kwargs: dict, factory) -> None:
-    """The child: receive chunks and events until "close" (or the pipe closes)."""
+def _serve(
+    conn: Connection, shm_name: str, shape: tuple, recorder_kwargs: dict, factory, cpus
+) -> None:
+    """The child: receive chunks and events until "close" (or the pipe closes), on `cpus`
+    (None: any)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    if cpus:
+        os.sched_setaffinity(0, cpus)
     shm = SharedMemory(shm_name)
     ring = np.ndarray(shape, np.float64, shm.buf)
     try:
