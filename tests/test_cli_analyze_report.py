@@ -186,3 +186,76 @@ def test_bad_runs_are_refused_with_a_reason(short_runs, tmp_path):
     assert res.exit_code == 2 and "same duration" in res.output
     res = invoke("report", tmp_path / "nothing-here", "--out", tmp_path / "r")
     assert res.exit_code == 2 and "not a run directory" in res.output
+
+
+def rewrite_part(run, change):
+    """Rewrite the first samples part of `run` with `change(table) -> table` (as a careless
+    tool or a bad disk would), keeping everything else."""
+    import pyarrow.parquet as pq
+
+    part = sorted((run / "samples.parquet").glob("part-*.parquet"))[0]
+    pq.write_table(change(pq.read_table(part)), part)
+
+
+def test_a_run_missing_a_power_column_is_refused_not_underestimated(short_runs, tmp_path):
+    run = tmp_path / "run"
+    shutil.copytree(short_runs["mono"], run)
+    rewrite_part(run, lambda t: t.drop(["power_pb_knee_W"]))
+    for command in ("analyze", "report"):
+        extra = ["--out", tmp_path / "r"] if command == "report" else []
+        res = invoke(command, run, *extra)
+        assert res.exit_code == 2, res.output
+        assert "power_pb_knee_W missing" in res.output and "samples.parquet" in res.output
+
+
+def test_a_completed_run_with_non_finite_samples_is_refused(short_runs, tmp_path):
+    import numpy as np
+    import pyarrow as pa
+
+    run = tmp_path / "run"
+    shutil.copytree(short_runs["mono"], run)
+
+    def poison(table):
+        column = table.column("power_esb_knee_W").to_numpy().copy()
+        column[1234] = np.nan
+        i = table.schema.get_field_index("power_esb_knee_W")
+        return table.set_column(i, "power_esb_knee_W", pa.array(column))
+
+    rewrite_part(run, poison)
+    res = invoke("analyze", run)
+    assert res.exit_code == 2 and "non-finite values in power_esb_knee_W" in res.output
+    assert "t = 1.234 s" in res.output
+
+
+def test_a_byte_flipped_samples_page_is_found(short_runs, tmp_path):
+    run = tmp_path / "run"
+    shutil.copytree(short_runs["mono"], run)
+    part = sorted((run / "samples.parquet").glob("part-*.parquet"))[0]
+    data = bytearray(part.read_bytes())
+    data[len(data) // 3] ^= 0x5A  # inside a data page, far from the footer
+    part.write_bytes(bytes(data))
+    res = invoke("analyze", run)
+    assert res.exit_code == 2, res.output
+    assert part.name in res.output and "unreadable samples" in res.output
+    assert "Traceback" not in res.output
+
+
+def test_a_log_chunk_that_fails_its_crc_is_an_error_not_a_shorter_log(short_runs, tmp_path):
+    import io
+
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader
+
+    from eleg_cli.store.mcap_log import LogCorrupted, read_messages
+
+    log = tmp_path / "log.mcap"
+    data = bytearray((short_runs["mono"] / "log.mcap").read_bytes())
+    chunk = next(
+        r
+        for r in StreamReader(io.BytesIO(bytes(data)), emit_chunks=True).records
+        if isinstance(r, Chunk)
+    )
+    data[bytes(data).find(chunk.data[:64]) + 1000] ^= 0x01  # inside its compressed records
+    log.write_bytes(bytes(data))
+    with pytest.raises(LogCorrupted, match="log.mcap"):
+        sum(1 for _ in read_messages(log))

@@ -16,13 +16,15 @@ from datetime import datetime
 from pathlib import Path
 
 import numpy as np
-from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader
+from mcap.stream_reader import CRCValidationError
 from mcap.writer import CompressionType, Writer
 
 from eleg_cli import __version__, names
+from eleg_cli.errors import ElegError
 from eleg_cli.names import Group
 
+MAGIC = b"\x89MCAP0\r\n"  # opens and closes every MCAP file
 CDR_LE_HEADER = b"\x00\x01\x00\x00"
 SCHEMA_PACKAGE = "eleg_msgs"
 EVENTS_TOPIC = "/eleg/events"
@@ -153,11 +155,29 @@ class McapLog:
         self.file.close()
 
 
+class LogCorrupted(ElegError):
+    """A log whose chunk fails its CRC: its bytes changed after they were written."""
+
+    exit_code = 2
+
+
 def read_messages(path: Path, topics: list[str] | None = None) -> Iterator[tuple]:
     """(schema, channel, message) of every whole chunk of a log, also of one a crash cut short
-    (no summary section, a torn last record): what was flushed is read, the torn end ignored."""
-    with Path(path).open("rb") as f:
+    (no summary section, a torn last record): what was flushed is read, the torn end ignored.
+    Every chunk's CRC is checked: a mismatch, or any unreadable record in a log that was
+    finished (it ends with the closing magic), is LogCorrupted, never a silently shorter log."""
+    path = Path(path)
+    with path.open("rb") as f:
+        f.seek(max(0, path.stat().st_size - len(MAGIC)))
+        finished = f.read() == MAGIC
+        f.seek(0)
+        reader = NonSeekingReader(f, validate_crcs=True)
         try:
-            yield from NonSeekingReader(f).iter_messages(topics=topics, log_time_order=False)
-        except (McapError, EOFError, ValueError):
-            return
+            yield from reader.iter_messages(topics=topics, log_time_order=False)
+        except CRCValidationError as e:
+            raise LogCorrupted(f"{path}: {e}: the log is corrupted") from None
+        except Exception as e:  # the mcap reader and its decompressors raise many kinds
+            if finished:
+                raise LogCorrupted(
+                    f"{path}: unreadable record ({e}): the log is corrupted"
+                ) from None

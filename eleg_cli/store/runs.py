@@ -10,13 +10,16 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
+from eleg_cli import names
 from eleg_cli.config.loader import validate
 from eleg_cli.config.schema import Config
 from eleg_cli.errors import ElegError
+from eleg_cli.model.params import esb_slots
 from eleg_cli.store import layout
-from eleg_cli.store.tables import read_samples
+from eleg_cli.store.tables import missing_columns, read_samples
 
 
 class RunError(ElegError):
@@ -54,8 +57,33 @@ class Run:
             reason = "it never finished: killed, or still running"
         return f"{self.path} is {self.status} ({reason or 'no reason recorded'})"
 
+    def expected_columns(self) -> list[str]:
+        """The columns a run of this config and backend records (truth only in simulations)."""
+        cols = names.columns(esb_slots(self.config), with_truth=self.backend == "sim")
+        if self.metadata.get("format_version") == 1:  # before the foot pitch was measured
+            cols.remove(names.FOOT_PITCH)
+        return cols
+
     def samples(self, columns: list[str] | None = None) -> pd.DataFrame:
-        return read_samples(self.path / layout.SAMPLES, columns)
+        """The samples, refused (RunError naming them) when a column the run should have is
+        missing, or when a completed run holds non-finite values: an analysis of either would
+        be a wrong number, not an error. A run that failed may end non-finite (its cause)."""
+        where = self.path / layout.SAMPLES
+        df = read_samples(where, expected=self.expected_columns())
+        missing = [c for c in self.expected_columns() if c not in df.columns]
+        if missing:  # a format-1 file, or a directory without parts
+            raise RunError(f"{where}: {missing_columns(missing)}")
+        if self.status == "completed" and len(df):
+            values = df.to_numpy(dtype=float, copy=False)
+            bad = ~np.isfinite(values).all(axis=0)
+            if bad.any():
+                cols = [c for c, b in zip(df.columns, bad, strict=True) if b]
+                first = int(np.argmax((~np.isfinite(values[:, bad])).any(axis=1)))
+                raise RunError(
+                    f"{where}: non-finite values in {', '.join(cols[:5])} (first at t = "
+                    f"{df[names.TIME].iloc[first]:.3f} s) in a run marked completed"
+                )
+        return df[columns] if columns else df
 
 
 def open_run(path: Path, kind: str | None = "sim") -> Run:

@@ -8,6 +8,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from eleg_cli import names
+from eleg_cli.errors import ElegError
 from eleg_cli.store.layout import PART_GLOB, part_name, write_atomic
 
 # format 1 → 2: the ESB torque columns were renamed so that each name says what it is
@@ -30,13 +31,20 @@ def write_part(directory: Path, index: int, rows: np.ndarray, schema: pa.Schema)
     sink = pa.BufferOutputStream()
     # dictionary encoding only costs time on continuous signals; byte-stream-split helps zstd
     pq.write_table(
-        table, sink, compression="zstd", use_dictionary=False, use_byte_stream_split=True
+        table,
+        sink,
+        compression="zstd",
+        use_dictionary=False,
+        use_byte_stream_split=True,
+        write_page_checksum=True,  # a flipped byte is found when it is read, not analysed
     )
     write_atomic(path, sink.getvalue().to_pybytes())
     return path
 
 
-def read_samples(path: Path, columns: list[str] | None = None) -> pd.DataFrame:
+def read_samples(
+    path: Path, columns: list[str] | None = None, expected: list[str] | None = None
+) -> pd.DataFrame:
     """The samples of a run: the parts of a format-2 directory in time order, or a format-1
     file with its columns renamed to today's names."""
     path = Path(path)
@@ -44,7 +52,32 @@ def read_samples(path: Path, columns: list[str] | None = None) -> pd.DataFrame:
         parts = sorted(path.glob(PART_GLOB))
         if not parts:
             return pd.DataFrame(columns=columns or [names.TIME], dtype=float)
-        table = pa.concat_tables(pq.read_table(p, columns=columns) for p in parts)
-        return table.to_pandas()
-    df = pq.read_table(path).to_pandas().rename(columns=FORMAT_1_RENAMES)
+        tables = [_read_table(p, columns) for p in parts]
+        want = expected or tables[0].schema.names
+        for part, table in zip(parts, tables, strict=True):
+            missing = [c for c in want if c not in table.schema.names]
+            if missing:
+                raise SamplesCorrupted(f"{part}: {missing_columns(missing)}")
+        return pa.concat_tables(tables, promote_options="permissive").to_pandas()
+    df = _read_table(path, None).to_pandas().rename(columns=FORMAT_1_RENAMES)
     return df[columns] if columns else df
+
+
+def missing_columns(missing: list[str]) -> str:
+    """ "column X missing" / "columns X, Y, … and n more missing"."""
+    shown = ", ".join(missing[:5]) + (f" and {len(missing) - 5} more" if len(missing) > 5 else "")
+    return f"column{'s' * (len(missing) > 1)} {shown} missing"
+
+
+class SamplesCorrupted(ElegError):
+    """A samples file that cannot be read whole: truncated, or changed after it was written."""
+
+    exit_code = 2
+
+
+def _read_table(path: Path, columns: list[str] | None) -> pa.Table:
+    """One Parquet file, its page checksums verified (files written without them still read)."""
+    try:
+        return pq.read_table(path, columns=columns, page_checksum_verification=True)
+    except (pa.ArrowException, OSError) as e:
+        raise SamplesCorrupted(f"{path}: unreadable samples ({e})") from None
