@@ -37,7 +37,7 @@ from eleg_cli.model.params import actuator_params, esb_slots
 from eleg_cli.pipelines.recording import chunk_recorder, recorder_kwargs
 from eleg_cli.pipelines.simulate import finite_or_none, new_accumulator
 from eleg_cli.store import layout
-from eleg_cli.store.recorder import RecorderError
+from eleg_cli.store.recorder import RecorderError, describe_os_error
 from eleg_cli.store.recorder_process import RecorderProcess
 from eleg_cli.store.rundir import RunDir
 
@@ -225,7 +225,11 @@ def _run(config, profile, hw, backend, refs, out_root, command, stop, on_start, 
             "timing": results["timing"],
         }
     )
-    run.write_json(layout.SUMMARY, summary)
+    run.release_reserve()  # the summary and the final metadata fit even on a full disk
+    try:
+        run.write_json(layout.SUMMARY, summary)
+    except OSError as e:
+        status, reason = "failed", f"writing {layout.SUMMARY} failed: {describe_os_error(e)}"
     run.metadata["timing"] = summary["timing"]
     # profile_ticks: the ticks of the profile proper; the controlled stop follows them
     run.finish(status, reason, ticks=recorder.rows_written, profile_ticks=outcome.ticks)

@@ -15,7 +15,7 @@ from eleg_cli.loop import LoopOutcome, StopRequest
 from eleg_cli.pipelines.recording import chunk_recorder, start_recorder
 from eleg_cli.sim.simulator import Simulation
 from eleg_cli.store import layout
-from eleg_cli.store.recorder import RecorderError
+from eleg_cli.store.recorder import RecorderError, describe_os_error
 from eleg_cli.store.rundir import RunDir
 
 SQUAT_WINDOW_S = (80.0, 120.0)
@@ -97,10 +97,11 @@ def run_simulation(
         run.finish("failed", f"{type(e).__name__}: {e}", ticks=recorder.rows_written)
         raise
     summary = finite_or_none({**acc.summary(), "status": status, "failure_reason": reason})
+    run.release_reserve()  # the summary and the final metadata fit even on a full disk
     try:
         run.write_json(layout.SUMMARY, summary)
     except OSError as e:
-        status, reason = "failed", f"writing {layout.SUMMARY} failed: {e}"
+        status, reason = "failed", f"writing {layout.SUMMARY} failed: {describe_os_error(e)}"
     run.finish(status, reason, ticks=recorder.rows_written)
     return SimulationOutcome(run, summary, status, reason)
 

@@ -97,13 +97,13 @@ class Recorder:
             if self.error is not None and kind != "close":
                 continue  # keep draining, so that the loop never blocks on a dead writer
             try:
-                if kind == "rows":
+                if kind == "rows":  # the samples first: rows_written counts what they hold
                     write_part(self.samples_dir, self.parts, item, self.schema)
                     self.parts += 1
-                    self.log.write_chunk(item)
                     self.rows_written += len(item)
                     for consume in self.consumers:
                         consume(item)
+                    self.log.write_chunk(item)
                 elif kind == "events":
                     self.log.add_events(item)
                 else:

@@ -2,7 +2,9 @@
 
 metadata.json says `running` from the moment the directory exists and `completed`, `failed` or
 `aborted` at the end, so a half-written run never looks complete. Files are written under a
-temporary name and renamed, so a file that exists is whole.
+temporary name and renamed, so a file that exists is whole. A hidden reserve file holds the
+space that the final metadata and summary need, so that a run that fills the disk can still
+say so: it is given back when the run finishes.
 """
 
 import json
@@ -16,6 +18,8 @@ from eleg_cli import __version__
 from eleg_cli.store.layout import FORMAT_VERSION, METADATA, write_atomic
 
 STATUSES = ("running", "completed", "failed", "aborted")
+RESERVE = ".reserve"  # hidden: Parquet readers and `ls` skip it
+RESERVE_BYTES = 256 * 1024  # the final metadata.json and summary.json are a few KiB
 
 
 def git_revision() -> str:
@@ -81,6 +85,7 @@ class RunDir:
             },
         )
         run.save_metadata()
+        (path / RESERVE).write_bytes(bytes(RESERVE_BYTES))  # real blocks, not a sparse file
         return run
 
     @property
@@ -98,10 +103,15 @@ class RunDir:
     def write_json(self, name: str, obj: Any) -> Path:
         return self.write(name, json.dumps(obj, indent=2, allow_nan=False) + "\n")
 
+    def release_reserve(self) -> None:
+        """Give back the reserved space, for the run's last files (idempotent)."""
+        (self.path / RESERVE).unlink(missing_ok=True)
+
     def finish(self, status: str, reason: str | None = None, **extra: Any) -> None:
         """Record how the run ended; the last write of a run."""
         if status not in STATUSES[1:]:
             raise ValueError(f"status must be one of {STATUSES[1:]}, got {status!r}")
+        self.release_reserve()
         self.metadata.update(extra)
         self.metadata.update(status=status, failure_reason=reason, ended_utc=utc_now().isoformat())
         self.save_metadata()

@@ -1,0 +1,73 @@
+"""A run that fills its disk (a real 3 MiB tmpfs when a mount namespace can be made, and a
+file-size limit, which needs nothing): status `failed` with the cause named, a summary of what
+was written, nothing that looks complete, nothing `.partial` or reserved left behind."""
+
+import json
+import resource
+import shutil
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+ELEG = str(Path(sys.executable).with_name("eleg"))
+
+
+def mount_namespace_available() -> str | None:
+    if shutil.which("unshare") is None:
+        return "unshare is not installed"
+    probe = subprocess.run(
+        ["unshare", "-m", "sh", "-c", "mount -t tmpfs -o size=1m tmpfs /mnt"],
+        capture_output=True,
+        text=True,
+    )
+    return None if probe.returncode == 0 else f"cannot mount a tmpfs: {probe.stderr.strip()}"
+
+
+def check_failed_run(run: Path, words: str) -> None:
+    meta = json.loads((run / "metadata.json").read_text())
+    assert meta["status"] == "failed" and words in meta["failure_reason"], meta
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["status"] == "failed" and words in summary["failure_reason"]
+    assert not [p.name for p in run.rglob(".*")]  # no .partial, no .reserve
+    df = pd.read_parquet(run / "samples.parquet")
+    assert len(df) == meta["ticks"] > 0  # every part that was written is whole
+
+
+@pytest.mark.skipif(bool(mount_namespace_available()), reason=str(mount_namespace_available()))
+def test_a_full_disk_fails_the_run_and_says_so(tmp_path):
+    kept = tmp_path / "kept"
+    script = (
+        "mount -t tmpfs -o size=3m tmpfs /mnt && "
+        f"{ELEG} simulate --config mono --duration 30 --out /mnt/runs --json > {tmp_path}/out.json"
+        f" 2> {tmp_path}/err; echo $? > {tmp_path}/code; cp -a /mnt/runs {kept}"
+    )
+    subprocess.run(["unshare", "-m", "sh", "-c", script], timeout=300, check=True)
+    assert (tmp_path / "code").read_text().strip() == "1"
+    err = (tmp_path / "err").read_text()
+    assert "disk full" in err and "Traceback" not in err
+    out = json.loads((tmp_path / "out.json").read_text())
+    assert out["status"] == "failed" and "disk full" in out["failure_reason"]
+    (run,) = kept.iterdir()
+    check_failed_run(run, "disk full")
+
+
+def test_a_file_size_limit_fails_the_run_and_says_so(tmp_path):
+    def limit():
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # EFBIG instead of a killed process
+        resource.setrlimit(resource.RLIMIT_FSIZE, (1_000_000, 1_000_000))
+
+    done = subprocess.run(
+        [ELEG, "simulate", "--config", "mono", "--duration", "30", "--out", tmp_path, "--json"],
+        preexec_fn=limit,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert done.returncode == 1 and "Traceback" not in done.stderr, done.stderr
+    assert "file too large" in done.stderr
+    (run,) = tmp_path.iterdir()
+    check_failed_run(run, "file too large")
