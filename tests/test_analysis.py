@@ -74,6 +74,12 @@ def test_five_second_averages_of_positive_power():
     assert avg["power_positive_W"].tolist() == pytest.approx([15, 15, 5, 5])
 
 
+def test_the_last_partial_averaging_window_ends_with_the_run():
+    avg = five_second_averages(synthetic(duration_s=8.0))
+    assert avg["t_start_s"].tolist() == [0.0, 5.0]
+    assert avg["t_end_s"].tolist() == pytest.approx([5.0, 8.0])
+
+
 def test_a_tendon_that_only_transfers_power_does_no_net_work():
     df = synthetic(8 * np.pi)
     t = df["t_s"].to_numpy()

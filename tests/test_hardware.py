@@ -168,6 +168,10 @@ def test_an_emulated_run_directory_reads_like_a_simulated_one(emulated_run, tmp_
     res = CliRunner().invoke(cli, ["report", sim_dir, str(run_dir), "--out", str(out)])
     assert res.exit_code == 0, res.output
     assert list((out / "figures").glob("difference_*.png"))
+    fig17 = list((out / "figures").glob("sim_vs_experiment_*.png"))
+    assert len(fig17) == 1 and fig17[0].stat().st_size > 50_000  # drawn, not an empty canvas
+    html = (out / "report.html").read_text()
+    assert "Simulation vs experiment: mono" in html and "(Fig. 17)" in html
 
 
 @pytest.mark.skipif(bool(REAL), reason="faults are injected by the emulator")

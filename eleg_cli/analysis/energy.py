@@ -77,7 +77,8 @@ def five_second_averages(df: pd.DataFrame, window_s: float = AVERAGE_WINDOW_S) -
     table["power_positive_W"] = table["power_pb_W"] + table["power_esb_W"]
     means = table.groupby("window").mean().reset_index()
     means.insert(0, "t_start_s", t[0] + means.pop("window") * window_s)
-    means.insert(1, "t_end_s", means["t_start_s"] + window_s)
+    end = t[-1] + sample_period_s(df)  # a last, partial window ends with the run
+    means.insert(1, "t_end_s", np.minimum(means["t_start_s"] + window_s, end))
     return means
 
 

@@ -149,6 +149,22 @@ def _run_sections(results: list[RunAnalysis], baseline: str, add) -> list[Sectio
     for r in results:
         by_config.setdefault(r.run.name, []).append(r)
     for config, group in by_config.items():
+        simulated = [r for r in group if r.run.backend == "sim"]
+        measured = [r for r in group if r.run.backend != "sim"]
+        for a, b in ((a, b) for a in simulated[:1] for b in measured):
+            fig = add(
+                F.sim_vs_experiment_figure(
+                    frames[a.label],
+                    frames[b.label],
+                    (a.averages, b.averages),
+                    ("simulation", b.run.backend),
+                    f"{config}: {a.label} against {b.label}",
+                ),
+                f"sim_vs_experiment_{a.label}_{b.label}",
+                f"{config}: simulation (solid) against the {b.run.backend} run (dashed): "
+                "tracking, torques, PB and total power with 5 s averages, pretension (Fig. 17)",
+            )
+            sections.append(Section(f"Simulation vs experiment: {config}", figures=(fig,)))
         for a, b in zip(group, group[1:], strict=False):
             stem = f"difference_{a.label}_{b.label}"
             fig = add(

@@ -107,6 +107,13 @@ def torque_figure(runs: dict[str, pd.DataFrame], colours: dict[str, str]):
     return _joint_grid(runs, 8, draw, "{joint} torque [N m]")
 
 
+def _windows(avg: pd.DataFrame, column: str) -> tuple[np.ndarray, np.ndarray]:
+    """A step line over whole averaging windows: the last one drawn to its end too."""
+    x = np.append(avg["t_start_s"].to_numpy(), avg["t_end_s"].to_numpy()[-1:])
+    y = avg[column].to_numpy()
+    return x, np.append(y, y[-1:])
+
+
 def power_figure(
     runs: dict[str, pd.DataFrame], averages: dict[str, pd.DataFrame], colours: dict[str, str]
 ):
@@ -133,8 +140,7 @@ def power_figure(
                     label=f"{branch.upper()} power (Σ motors)",
                 )
                 ax.step(
-                    avg["t_start_s"],
-                    avg[f"power_{branch}_W"],
+                    *_windows(avg, f"power_{branch}_W"),
                     where="post",
                     color="k",
                     lw=2.2,
@@ -224,5 +230,115 @@ def difference_figure(a: pd.DataFrame, b: pd.DataFrame, label_a: str, label_b: s
     for ax in axes:
         ax.legend(loc="upper right", fontsize=8)
         ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def sim_vs_experiment_figure(
+    sim: pd.DataFrame,
+    exp: pd.DataFrame,
+    averages: tuple[pd.DataFrame, pd.DataFrame],
+    labels: tuple[str, str],
+    title: str,
+):
+    """The paper's Fig. 17: one config simulated (solid) and run on the leg (dashed) — knee and
+    ankle tracking, SEA and ESB torques, PB and total electrical power with their 5 s averages,
+    and the ESB pretension (slider position and its reference)."""
+    n = min(len(sim), len(exp))
+    runs = (_thin(sim.iloc[:n]), _thin(exp.iloc[:n]))
+    styles = ({"ls": "-", "lw": 0.8}, {"ls": "--", "lw": 0.8})
+    slots = [e for e in names.ESB_SLOTS if names.pretension(e) in sim.columns]
+    rows = 5 if slots else 4
+    fig, axes = plt.subplots(rows, 2, figsize=(12, 2.6 * rows), sharex=True, squeeze=False)
+    for col, j in enumerate(("knee", "ankle")):
+        for d, style, label in zip(runs, styles, labels, strict=True):
+            t = d[names.TIME]
+            axes[0, col].plot(
+                t, np.degrees(d[names.q(j)]), color="tab:blue", **style, label=f"{label}: measured"
+            )
+            axes[1, col].plot(
+                t, d[names.tau_pb(j)], color="tab:red", **style, label=f"{label}: SEA"
+            )
+            if names.tau_esb_total(j) in d.columns:
+                axes[1, col].plot(
+                    t, d[names.tau_esb_total(j)], color="tab:green", **style, label=f"{label}: ESB"
+                )
+        axes[0, col].plot(
+            runs[0][names.TIME],
+            np.degrees(runs[0][names.q_ref(j)]),
+            color="k",
+            lw=0.6,
+            alpha=0.6,
+            label="reference",
+        )
+        axes[0, col].set_title(j)
+        axes[0, col].set_ylabel(f"{j} angle [°]")
+        axes[1, col].set_ylabel(f"{j} torque [N m]")
+    for d, style, label, avg in zip(runs, styles, labels, averages, strict=True):
+        t = d[names.TIME]
+        pb = [names.power("pb", j) for j in JOINTS]
+        axes[2, 0].plot(t, d[pb].sum(axis=1), color="tab:purple", **style, label=label)
+        axes[2, 1].plot(t, d[names.POWER_POSITIVE], color="tab:purple", **style, label=label)
+        for ax, column in ((axes[2, 0], "power_pb_W"), (axes[2, 1], "power_positive_W")):
+            ax.step(
+                *_windows(avg, column),
+                where="post",
+                color="k",
+                lw=2.0,
+                ls=style["ls"],
+                label=f"{label}: 5 s average",
+            )
+    axes[2, 0].set_ylabel("PB power [W]")
+    axes[2, 1].set_ylabel("total positive power [W]")
+    step = max(1, n // MAX_POINTS)
+    for full, style, label, avg in zip((sim, exp), styles, labels, averages, strict=True):
+        t = full[names.TIME].to_numpy()[:n:step]
+        energy = cumulative_consumed_energy_J(full.iloc[:n])
+        axes[3, 0].plot(t, energy[::step], color="k", **style, label=f"{label}: {energy[-1]:.0f} J")
+        esb = [names.power("esb", e) for e in names.ESB_SLOTS if names.power("esb", e) in full]
+        if esb:
+            axes[3, 1].plot(
+                t,
+                full[esb].sum(axis=1).to_numpy()[:n:step],
+                color="tab:olive",
+                **style,
+                label=label,
+            )
+            axes[3, 1].step(
+                *_windows(avg, "power_esb_W"),
+                where="post",
+                color="k",
+                lw=2.0,
+                ls=style["ls"],
+                label=f"{label}: 5 s average",
+            )
+    axes[3, 0].set_ylabel("consumed energy [J]")
+    axes[3, 1].set_ylabel("ESB power [W]")
+    if slots:
+        for col, e in enumerate(slots[:2]):
+            for d, style, label in zip(runs, styles, labels, strict=True):
+                axes[4, col].plot(
+                    d[names.TIME],
+                    1e3 * d[names.pretension(e)],
+                    color="tab:brown",
+                    **style,
+                    label=f"{label}: slider",
+                )
+                axes[4, col].plot(
+                    d[names.TIME],
+                    1e3 * d[names.pretension_ref(e)],
+                    color="0.4",
+                    lw=0.6,
+                    ls=style["ls"],
+                    label=f"{label}: reference",
+                )
+            axes[4, col].set_ylabel(f"{e} ESB pretension [mm]")
+    for ax in axes.flat:
+        if ax.has_data():
+            ax.grid(alpha=0.3)
+            ax.legend(loc="upper right", fontsize=7)
+    for ax in axes[-1]:
+        ax.set_xlabel("time [s]")
+    fig.suptitle(f"{title} (Fig. 17)")
     fig.tight_layout()
     return fig
