@@ -24,6 +24,7 @@ from eleg_cli.hardware.budget import BusBudgetError, check_budget
 from eleg_cli.hardware.canopen_backend import CommissioningError
 from eleg_cli.hardware.emulator import Faults
 from eleg_cli.loop import StopRequest
+from eleg_cli.pipelines.analyze import profile_samples
 from eleg_cli.pipelines.emulate import build_emulator
 from eleg_cli.pipelines.run_hardware import (
     EXIT_COMMUNICATION,
@@ -33,6 +34,7 @@ from eleg_cli.pipelines.run_hardware import (
 )
 from eleg_cli.pipelines.simulate import simulate_one
 from eleg_cli.store.mcap_log import read_messages
+from eleg_cli.store.runs import open_run
 
 REAL = os.environ.get("ELEG_TEST_HARDWARE")  # e.g. configs/hardware/eleg-can.toml
 
@@ -46,7 +48,7 @@ def virtual_hardware():
 
 
 @contextmanager
-def emulated_leg(name="mono", faults=None, hw=None):
+def emulated_leg(name="mono", faults=None, hw=None, start_offset_rad=(0.0, 0.0, 0.0)):
     """(config, profile, hardware, file) with an emulator serving in a thread, or the real
     interface that ELEG_TEST_HARDWARE names (then no emulator runs)."""
     config, profile = config_and_profile(name)
@@ -54,7 +56,15 @@ def emulated_leg(name="mono", faults=None, hw=None):
         yield (config, profile, *load_hardware(REAL))
         return
     hw, path = (hw, load_hardware("eleg-virtual")[1]) if hw else virtual_hardware()
-    emulator = build_emulator(config, profile, hw, path, step_locked=True, faults=faults)
+    emulator = build_emulator(
+        config,
+        profile,
+        hw,
+        path,
+        step_locked=True,
+        faults=faults,
+        start_offset_rad=start_offset_rad,
+    )
     done = threading.Event()
     thread = threading.Thread(target=emulator.run, args=(done.is_set,), daemon=True)
     thread.start()
@@ -297,3 +307,41 @@ def test_a_bad_fault_spec_is_a_one_line_error(spec, words):
         cli, ["emulate", "--config", "mono", "--hardware", "eleg-virtual", "--fault", spec]
     )
     assert res.exit_code == 2 and words in res.output
+
+
+@pytest.mark.skipif(bool(REAL), reason="the emulator starts the leg off its first pose")
+def test_a_leg_off_its_first_pose_is_ramped_there_then_runs_the_profile(tmp_path):
+    offset = np.radians([0.0, 10.0, -5.0])
+    with emulated_leg("mono", start_offset_rad=tuple(offset)) as leg:
+        outcome = run(leg, tmp_path, 2.0)
+    assert outcome.status == "completed", outcome.failure
+    meta = json.loads((outcome.run.path / "metadata.json").read_text())
+    ramp = meta["start_ramp_ticks"]  # the knee's 10° at a peak of 0.2 rad/s sets its length
+    assert ramp == int(np.ceil(1.875 * np.radians(10.0) / 0.2 / 1e-3))
+    assert meta["profile_ticks"] == 2000 and meta["ticks"] == ramp + 2000 + 500
+    df = pd.read_parquet(outcome.run.path / "samples.parquet")
+    t = df[names.TIME]
+    assert t.iloc[0] == pytest.approx(-ramp * 1e-3) and (t < 0).sum() == ramp
+    start, at_zero = df.iloc[0], df[t >= 0].iloc[0]
+    knee_error = start[names.q("knee")] - at_zero[names.q_ref("knee")]
+    assert knee_error == pytest.approx(offset[1], abs=np.radians(0.5))  # it started where it was
+    for j in names.JOINTS:  # and arrived: what the impedance leaves of 10° is below 1°
+        assert abs(at_zero[names.q(j)] - at_zero[names.q_ref(j)]) < np.radians(1.0), j
+    events = [
+        json.loads(m.data)
+        for _, c, m in read_messages(outcome.run.path / "log.mcap")
+        if c.topic == "/eleg/events"
+    ]
+    assert any(e["message"] == "ramp from the measured pose" for e in events)
+    assert len(profile_samples(open_run(outcome.run.path))) == 2000  # the ramp is not analysed
+
+
+@pytest.mark.skipif(bool(REAL), reason="the emulator starts the leg off its first pose")
+def test_a_leg_too_far_from_its_first_pose_is_refused(tmp_path):
+    hw, _ = virtual_hardware()
+    hw = hw.model_copy(update={"safety": hw.safety.model_copy(update={"start_ramp_max_deg": 5.0})})
+    with emulated_leg("mono", hw=hw, start_offset_rad=(0.0, np.radians(10.0), 0.0)) as leg:
+        with pytest.raises(CommissioningError, match="start_ramp_max_deg = 5"):
+            run(leg, tmp_path, 1.0)
+    (run_dir,) = tmp_path.iterdir()
+    assert json.loads((run_dir / "metadata.json").read_text())["status"] == "failed"

@@ -1,6 +1,7 @@
 """`eleg run-hardware` and `eleg emulate`: the controllers on a real or an emulated leg."""
 
 import json
+import math
 import sys
 import threading
 
@@ -221,12 +222,26 @@ def parse_fault(text: str, faults) -> None:
     "late:0.002, reject-mapping:knee_pb, stuck-fault:hip_pb, identity:knee_pb=0x12, "
     "no-heartbeat:knee_pb@1000.",
 )
+@click.option(
+    "--start-offset-deg",
+    type=(float, float, float),
+    default=(0.0, 0.0, 0.0),
+    metavar="ANKLE KNEE HIP",
+    help="Start the leg this far from the profile's first pose (run-hardware ramps it there).",
+)
 def emulate_command(
-    config_name, config_dirs, overrides, hardware_name, profile, step_locked, fault_specs
+    config_name,
+    config_dirs,
+    overrides,
+    hardware_name,
+    profile,
+    step_locked,
+    fault_specs,
+    start_offset_deg,
 ):
     """An emulated eLeg on the buses of a hardware config: one CANopen node per drive (the
     shipped EDS), CiA 402, TPDOs on SYNC, the simulation as its plant, at rest at the
-    profile's first pose. Serves until Ctrl-C or SIGTERM.
+    profile's first pose (or `--start-offset-deg` from it). Serves until Ctrl-C or SIGTERM.
 
     \b
     Examples:
@@ -246,7 +261,17 @@ def emulate_command(
             faults = Faults()
             for spec in fault_specs:
                 parse_fault(spec, faults)
-            emulator = build_emulator(config, profile_def, hw, hw_path, step_locked, faults)
+            if not all(math.isfinite(x) and abs(x) <= 90 for x in start_offset_deg):
+                raise ConfigError("--start-offset-deg", "three finite angles within ±90°")
+            emulator = build_emulator(
+                config,
+                profile_def,
+                hw,
+                hw_path,
+                step_locked,
+                faults,
+                start_offset_rad=tuple(math.radians(x) for x in start_offset_deg),
+            )
         except ElegError as e:
             raise CliError(e) from None
         stop.arm()

@@ -77,6 +77,10 @@ class Safety(Strict):
     stop_ramp_s: Positive  # torque ramp to zero of the controlled stop
     bus_load_max: Annotated[float, Field(gt=0, le=1)]  # refuse a bus above this load
     current_margin: Annotated[float, Field(ge=1)]  # measured |i| > margin · i_max trips
+    # a leg more than 3° from the profile's first pose is ramped there (joint space, at rest
+    # at both ends) when no joint is farther off than this; else the start is refused
+    start_ramp_max_deg: Annotated[float, Field(ge=3, le=90)] = 30.0
+    start_ramp_speed_radps: Annotated[float, Field(gt=0, le=2)] = 0.2  # fastest joint's peak
 
 
 class FootPitch(Strict):

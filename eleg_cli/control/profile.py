@@ -231,3 +231,51 @@ def check_inside_limits(chunk: References, limits: SafetyLimits) -> None:
                 f"{np.degrees(chunk.q_ref_rad[k, j]):.1f}° is outside its limits "
                 f"[{np.degrees(lo):.1f}°, {np.degrees(hi):.1f}°]",
             )
+
+
+def forward_kinematics(q_rad: np.ndarray, shank_m: float, thigh_m: float) -> np.ndarray:
+    """Hip position relative to the ankle (m) of joint angles (n, 3): h = l2 u(q1) + l3 u(q1+q2),
+    u(φ) = (−sin φ, cos φ), the inverse of `inverse_kinematics` for an upright trunk."""
+    q1, q12 = q_rad[:, 0], q_rad[:, 0] + q_rad[:, 1]
+    return np.column_stack(
+        [
+            -shank_m * np.sin(q1) - thigh_m * np.sin(q12),
+            shank_m * np.cos(q1) + thigh_m * np.cos(q12),
+        ]
+    )
+
+
+class StartRamp:
+    """References that bring the leg from a measured pose, at rest, into the profile's first
+    state: a quintic per joint in joint space (rest to the first pose's rate and acceleration
+    zero), whose fastest joint peaks at `speed_radps` (and that lasts at least `min_s`). Its
+    ticks run at t = −T … −Ts, so that the profile still starts at t = 0."""
+
+    def __init__(
+        self,
+        q_from_rad: np.ndarray,
+        first: References,
+        period_s: float,
+        shank_m: float,
+        thigh_m: float,
+        speed_radps: float,
+        min_s: float = 1.0,
+    ):
+        q_to, qd_to = first.q_ref_rad[0], first.qd_ref_radps[0]
+        peak = 1.875 * float(np.max(np.abs(q_to - q_from_rad)))  # a quintic's peak rate × T
+        self.n_ticks = int(np.ceil(max(min_s, peak / speed_radps) / period_s))
+        self.period_s = period_s
+        self.duration_s = self.n_ticks * period_s
+        self.shank_m, self.thigh_m = shank_m, thigh_m
+        zero = np.zeros(3)
+        self._c = _quintic(q_from_rad, zero, zero, q_to, qd_to, zero, self.duration_s)
+        self.segment_starts_s = np.array([-self.duration_s])
+        self.segment_labels = ("ramp from the measured pose",)
+
+    def chunk(self, k0: int, k1: int) -> References:
+        k1 = min(k1, self.n_ticks)
+        tau = np.arange(k0, k1) * self.period_s
+        q, qd, _ = _poly_eval(self._c, tau)
+        hip = forward_kinematics(q, self.shank_m, self.thigh_m)
+        t = tau - self.duration_s
+        return References(t, hip, q, qd, self.segment_starts_s, self.segment_labels)

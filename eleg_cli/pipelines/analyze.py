@@ -73,10 +73,12 @@ def check_same_profile(runs: list[Run]) -> None:
 
 
 def profile_samples(run: Run):
-    """The run's samples over the profile (a hardware run's stop ramp cut off)."""
+    """The run's samples over the profile: a hardware run's ramp into the first pose (t < 0)
+    and its controlled stop are cut off."""
     df = run.samples()
+    start = run.metadata.get("start_ramp_ticks") or 0
     n = run.metadata.get("profile_ticks")
-    return df.iloc[:n] if n is not None else df
+    return df.iloc[start : start + n if n is not None else None]
 
 
 def run_tendons(run: Run) -> dict[str, tuple]:

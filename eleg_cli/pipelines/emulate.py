@@ -4,6 +4,8 @@ profile's first pose, serving the buses of a hardware config until it is stopped
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
+
 from eleg_cli.config.hardware import Hardware
 from eleg_cli.config.schema import Config, Profile
 from eleg_cli.control.profile import references_for
@@ -20,10 +22,12 @@ def build_emulator(
     step_locked: bool = True,
     faults: Faults | None = None,
     buses: dict | None = None,
+    start_offset_rad: tuple[float, float, float] = (0.0, 0.0, 0.0),
 ) -> Emulator:
-    """The emulator with its plant injected (the hardware package imports no physics)."""
+    """The emulator with its plant injected (the hardware package imports no physics), at
+    rest at the profile's first pose plus `start_offset_rad`."""
     first = references_for(config, profile, None).chunk(0, 1)
-    plant = SimBackend(config, first.q_ref_rad[0])
+    plant = SimBackend(config, first.q_ref_rad[0] + np.asarray(start_offset_rad))
     plant.warm_up()
     return Emulator(hw, hw_file, plant, esb_slots(config), step_locked, faults, buses)
 

@@ -15,7 +15,7 @@ from eleg_cli.config.loader import dump_toml
 from eleg_cli.config.schema import Config, Profile
 from eleg_cli.control.controller import initial_controller_state
 from eleg_cli.control.params import control_params
-from eleg_cli.control.profile import References, references_for
+from eleg_cli.control.profile import References, StartRamp, references_for
 from eleg_cli.control.safety import OK, SafetyLimits, safety_limits
 from eleg_cli.hardware.canopen_backend import (
     COMMUNICATION_FAULTS,
@@ -130,18 +130,25 @@ def run_hardware(
         backend.close()
 
 
-def _start_check(backend: CanopenBackend, first: References) -> None:
-    """Refuse to start unless every drive answers and the leg stands at the first pose."""
+def _start_check(
+    backend: CanopenBackend, first: References, hw: Hardware, leg: tuple[float, float]
+) -> StartRamp | None:
+    """Every drive must answer. A leg within 3° of the profile's first pose starts at once; one
+    farther off but within `safety.start_ramp_max_deg` is first ramped there from where it is
+    (the ramp to run); farther than that is refused."""
     q = backend.first_feedback()
     err = np.abs(q - first.q_ref_rad[0])
-    if err.max() > START_POSE_TOLERANCE_RAD:
-        backend.disable()
-        j = int(err.argmax())
-        raise CommissioningError(
-            f"the leg is not at the profile's first pose: {names.JOINTS[j]} measured "
-            f"{np.degrees(q[j]):.1f}°, first pose {np.degrees(first.q_ref_rad[0, j]):.1f}° "
-            f"(tolerance {np.degrees(START_POSE_TOLERANCE_RAD):.0f}°): move it there first"
-        )
+    if err.max() <= START_POSE_TOLERANCE_RAD:
+        return None
+    if err.max() <= np.radians(hw.safety.start_ramp_max_deg):
+        return StartRamp(q, first, backend.period_s, *leg, hw.safety.start_ramp_speed_radps)
+    backend.disable()
+    j = int(err.argmax())
+    raise CommissioningError(
+        f"the leg is too far from the profile's first pose to ramp there: {names.JOINTS[j]} "
+        f"measured {np.degrees(q[j]):.1f}°, first pose {np.degrees(first.q_ref_rad[0, j]):.1f}° "
+        f"(safety.start_ramp_max_deg = {hw.safety.start_ramp_max_deg:g}): move it closer first"
+    )
 
 
 def _run(config, profile, hw, backend, refs, out_root, command, stop, on_start, report, confirm):
@@ -170,7 +177,8 @@ def _run(config, profile, hw, backend, refs, out_root, command, stop, on_start, 
         on_start(run, refs.n_ticks)  # signals now ask for a controlled stop
     try:
         backend.enable(confirm)
-        _start_check(backend, refs.chunk(0, 1))  # the loop starts right after: no SYNC gap
+        leg = (refs.shank_m, refs.thigh_m)
+        ramp = _start_check(backend, refs.chunk(0, 1), hw, leg)  # the loop follows: no SYNC gap
     except BaseException as e:
         recorder.close()
         run.finish("failed", str(e), ticks=0)
@@ -184,9 +192,25 @@ def _run(config, profile, hw, backend, refs, out_root, command, stop, on_start, 
     record = chunk_recorder(recorder, refs)
 
     try:
-        outcome = run_loop(backend, controller, refs, record, len(columns), stop, fused=False)
+        outcome, ramp_ticks, ran = None, 0, refs
+        if ramp is not None:  # t < 0: into the first pose, recorded, then the profile
+            outcome = run_loop(
+                backend,
+                controller,
+                ramp,
+                chunk_recorder(recorder, ramp),
+                len(columns),
+                stop,
+                fused=False,
+            )
+            ramp_ticks, ran = outcome.ticks, ramp
+            if outcome.code == OK and not outcome.stopped:
+                outcome, ran = None, refs
+        if outcome is None:
+            outcome = run_loop(backend, controller, refs, record, len(columns), stop, fused=False)
         exit_code, status, reason = 0, "completed", None
-        end_t = (outcome.ticks - 1) * refs.period_s if outcome.ticks else 0.0
+        last_t = ran.chunk(max(outcome.ticks - 1, 0), max(outcome.ticks, 1)).t_s
+        end_t = float(last_t[0]) if outcome.ticks else 0.0
         if outcome.code != OK:
             status, exit_code = "failed", exit_code_of(outcome.code)
             reason = f"t = {end_t:.3f} s: " + describe_outcome(
@@ -197,7 +221,7 @@ def _run(config, profile, hw, backend, refs, out_root, command, stop, on_start, 
             reason = f"interrupted by {stop.reason} at t = {end_t:.3f} s"
         if status != "completed":
             recorder.add_events([{"t_s": end_t, "kind": "fault", "message": reason}])
-        last = refs.chunk(max(outcome.ticks - 1, 0), max(outcome.ticks, 1))
+        last = ran.chunk(max(outcome.ticks - 1, 0), max(outcome.ticks, 1))
         hold = replace(last, q_ref_rad=backend.meas.q_rad.reshape(1, 3).copy())
         stop_ticks = controlled_stop(
             backend, controller, hold, hw.safety.stop_ramp_s, record, len(columns)
@@ -232,7 +256,13 @@ def _run(config, profile, hw, backend, refs, out_root, command, stop, on_start, 
         status, reason = "failed", f"writing {layout.SUMMARY} failed: {describe_os_error(e)}"
     run.metadata["timing"] = summary["timing"]
     # profile_ticks: the ticks of the profile proper; the controlled stop follows them
-    run.finish(status, reason, ticks=recorder.rows_written, profile_ticks=outcome.ticks)
+    run.finish(
+        status,
+        reason,
+        ticks=recorder.rows_written,
+        start_ramp_ticks=ramp_ticks,
+        profile_ticks=outcome.ticks if ran is refs else 0,
+    )
     return HardwareOutcome(run, summary, status, reason, exit_code, report)
 
 
