@@ -7,6 +7,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from eleg_cli import __version__
 from eleg_cli.config.schema import Config, Profile
 from eleg_cli.control.profile import ReferenceStream
 from eleg_cli.names import Group
@@ -43,7 +44,10 @@ def recorder_kwargs(
         groups=groups,
         started=run.started,
         file_metadata={**identity, "format_version": str(layout.FORMAT_VERSION)},
-        log_metadata={"eleg": {"config_name": config.name, **identity}, "config": texts},
+        log_metadata={
+            "eleg": {"config_name": config.name, "eleg_version": __version__, **identity},
+            "config": texts,
+        },
         attachments=texts,
     )
 

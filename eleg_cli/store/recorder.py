@@ -110,7 +110,7 @@ class Recorder:
                     if self.error is None:
                         self.log.close()
                     else:
-                        self.log.file.close()
+                        self.log.abandon()
                     return
             except BaseException as e:  # noqa: BLE001 - handed to the loop thread
                 self.error = e
