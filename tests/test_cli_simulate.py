@@ -69,6 +69,8 @@ def test_simulate_writes_a_complete_run_directory(tmp_path, name, motors):
     assert len(df) == 3000
     for col in ("t_s", "q_knee_rad", "base_x_m", "tau_net_knee_Nm", "i_pb_knee_A", "v_pb_hip_V"):
         assert col in df.columns
+    assert df["t_s"].dtype == np.float64  # time keeps float64; every signal is float32
+    assert set(df.drop(columns="t_s").dtypes) == {np.dtype(np.float32)}
     if name != "sea":
         assert {"v_esb_ankle_V", "force_knee_N", "p_ref_ankle_m"} <= set(df.columns)
     # consumed energy is the integral of the positive power of the logged columns

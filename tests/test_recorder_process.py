@@ -35,6 +35,13 @@ def rows(n, start=0):
     return out
 
 
+def stored(values):
+    """What the samples keep of rows: the time in float64, the signals in float32."""
+    out = values.copy()
+    out[:, 1:] = out[:, 1:].astype(np.float32)
+    return out
+
+
 def counting_consumers():  # a consumer factory: module-level, so that the child imports it
     seen = []
     return (lambda r: seen.append(len(r)),), lambda: {"rows": sum(seen), "chunks": len(seen)}
@@ -52,7 +59,7 @@ def test_chunks_larger_than_a_slot_are_split_and_the_consumers_results_come_back
     assert recorder.rows_written == 280
     assert recorder.results == {"rows": 280, "chunks": 4}  # 100 + 100 + 50 + 30
     df = pd.read_parquet(run / "samples.parquet")
-    np.testing.assert_array_equal(df.to_numpy(), np.concatenate(sent))
+    np.testing.assert_array_equal(df.to_numpy(dtype=float), stored(np.concatenate(sent)))
     assert "/eleg/events" in {c.topic for _, c, _ in read_messages(run / "log.mcap")}
 
 
@@ -88,7 +95,8 @@ def test_a_dead_loop_process_leaves_every_received_chunk_written(tmp_path):
         subprocess.run(["sleep", "0.1"])
     df = pd.read_parquet(run / "samples.parquet")
     assert len(df) == 2500
-    np.testing.assert_array_equal(df.to_numpy(), np.concatenate([rows(2000, 0), rows(500, 2000)]))
+    expected = stored(np.concatenate([rows(2000, 0), rows(500, 2000)]))
+    np.testing.assert_array_equal(df.to_numpy(dtype=float), expected)
     with (run / "log.mcap").open("rb") as f:
         assert f.read()[-8:] == b"\x89MCAP0\r\n"  # finished: the closing magic is there
     assert {c.topic for _, c, _ in read_messages(run / "log.mcap")}

@@ -2,11 +2,11 @@
 events as JSON, one zstd chunk per chunk of samples (≤ 2 s), flushed to the OS at once so a
 killed run loses at most the chunk being filled.
 
-Each signal group is one topic `/eleg/<group>` whose `.msg` schema is a flat list of float64
-fields named like the Parquet columns but lowercased, as ROS 2 requires (`tau_net_knee_Nm` →
-`tau_net_knee_nm`), t_s first, CDR-encoded (little endian). All-float64 layouts need no
-padding, so a message is the 4-byte CDR header followed by the row's bytes: whole columns are
-encoded with NumPy instead of one field at a time.
+Each signal group is one topic `/eleg/<group>` whose `.msg` schema is a flat list of fields
+named like the Parquet columns but lowercased, as ROS 2 requires (`tau_net_knee_Nm` →
+`tau_net_knee_nm`): `float64 t_s` first, then float32 signals (as in the Parquet), CDR-encoded
+(little endian). That layout needs no padding, so a message is the 4-byte CDR header followed
+by the row's bytes: whole columns are encoded with NumPy instead of one field at a time.
 """
 
 import bisect
@@ -64,16 +64,19 @@ def ros2_field_names(columns: list[str]) -> list[str]:
 
 
 def ros2_schema(fields: list[str]) -> bytes:
-    return "\n".join(f"float64 {f}" for f in ros2_field_names(fields)).encode()
+    """`float64 t_s`, then a float32 per signal (the precision the Parquet columns keep)."""
+    time, *signals = ros2_field_names(fields)
+    return "\n".join([f"float64 {time}"] + [f"float32 {f}" for f in signals]).encode()
 
 
 def cdr_messages(values: np.ndarray) -> list[bytes]:
-    """CDR payloads of an all-float64 message per row of `values` (ticks, fields)."""
-    rows = np.ascontiguousarray(values, dtype="<f8")
-    width = 4 + 8 * rows.shape[1]
-    buf = np.empty((rows.shape[0], width), dtype=np.uint8)
+    """CDR payloads per row of `values` (ticks, fields): the time as float64 at offset 0, then
+    float32 signals at 8, 12, …; every field is at its natural alignment, so no padding."""
+    n, width = values.shape[0], 4 + 8 + 4 * (values.shape[1] - 1)
+    buf = np.empty((n, width), dtype=np.uint8)
     buf[:, :4] = np.frombuffer(CDR_LE_HEADER, dtype=np.uint8)
-    buf[:, 4:] = rows.view(np.uint8).reshape(rows.shape[0], -1)
+    buf[:, 4:12] = np.ascontiguousarray(values[:, :1], dtype="<f8").view(np.uint8)
+    buf[:, 12:] = np.ascontiguousarray(values[:, 1:], dtype="<f4").view(np.uint8)
     blob = buf.tobytes()
     return [blob[i : i + width] for i in range(0, len(blob), width)]
 

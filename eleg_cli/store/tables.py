@@ -1,4 +1,10 @@
-"""Samples as Parquet: one part file per chunk of rows, flat float64 columns named with units."""
+"""Samples as Parquet: one part file per chunk of rows, flat columns named with units.
+
+Time (`t_s`) is float64; every signal is float32. float32 keeps 24 bits of mantissa, a relative
+6e-8: 6e-8 rad on a joint angle against the output encoder's 6e-6 rad (2^20 counts per turn),
+about 1 µA on a current against the drives' 1 mA, 1e-5 W on a power of 100 W. What a run
+computes from its rows (summary.json, the controller) uses them in float64 before they are
+stored; an analysis of the stored rows agrees with it to well under 1e-6 (tested)."""
 
 from pathlib import Path
 
@@ -18,15 +24,23 @@ FORMAT_1_RENAMES = {f"tau_esb_{j}_Nm": names.tau_esb_total(j) for j in names.JOI
 
 
 def samples_schema(columns: list[str], metadata: dict[str, str]) -> pa.Schema:
-    """float64 columns (with their unit as field metadata) and the run's key-value metadata."""
-    fields = [pa.field(c, pa.float64(), metadata={"unit": names.unit_of(c)}) for c in columns]
+    """Columns with their unit as field metadata (float64 time, float32 signals) and the run's
+    key-value metadata."""
+    fields = [
+        pa.field(c, pa.float64() if c == names.TIME else pa.float32(), {"unit": names.unit_of(c)})
+        for c in columns
+    ]
     return pa.schema(fields, metadata={f"eleg.{k}": v for k, v in metadata.items()})
 
 
 def write_part(directory: Path, index: int, rows: np.ndarray, schema: pa.Schema) -> Path:
     """One chunk of rows as part `index` of the samples dataset, renamed into place whole."""
     by_column = np.ascontiguousarray(rows.T)
-    table = pa.Table.from_arrays([pa.array(c) for c in by_column], schema=schema)
+    arrays = [
+        pa.array(c.astype(field.type.to_pandas_dtype(), copy=False))
+        for c, field in zip(by_column, schema, strict=True)
+    ]
+    table = pa.Table.from_arrays(arrays, schema=schema)
     path = directory / part_name(index)
     sink = pa.BufferOutputStream()
     # dictionary encoding only costs time on continuous signals; byte-stream-split helps zstd
