@@ -1,10 +1,13 @@
 """Configs: the shipped parameter sets carry MODEL.md's values; extends and --set behave."""
 
 import math
+import os
 
 import pytest
+from click.testing import CliRunner
 from conftest import CONFIGS
 
+from eleg_cli.cli.main import cli
 from eleg_cli.config.loader import apply_overrides, deep_merge, load_config, parse_override
 from eleg_cli.errors import ConfigError
 
@@ -54,3 +57,72 @@ def test_extends_cycle_is_refused(tmp_path):
     (tmp_path / "b.toml").write_text('extends = "a.toml"\n')
     with pytest.raises(ConfigError, match="cycle"):
         load_config(str(tmp_path / "a.toml"))
+
+
+def _abuse(tmp_path, kind):
+    """Arguments of an `eleg` command for one kind of abusive input, made in tmp_path."""
+    if kind == "fifo":
+        fifo = tmp_path / "esb.toml"
+        os.mkfifo(fifo)
+        return ["simulate", "--config", "mono", "--esb", str(fifo)]
+    if kind == "huge hold":
+        profile = tmp_path / "forever.toml"
+        profile.write_text(
+            'name = "forever"\nstart = "stand"\n[poses]\nstand = [0.010, 0.650]\n'
+            '[[segments]]\nkind = "hold"\nduration_s = 1e12\n'
+        )
+        return ["simulate", "--config", "mono", "--profile", str(profile)]
+    if kind == "not utf-8":
+        bad = tmp_path / "bad.toml"
+        bad.write_bytes(b"\xff\xfe name = 1")
+        return ["simulate", "--config", str(bad)]
+    return {
+        "tiny period": [
+            "simulate",
+            "--config",
+            "mono",
+            "--set",
+            "simulation.control_period_s=1e-9",
+        ],
+        "denormal period": [
+            "simulate",
+            "--config",
+            "mono",
+            "--set",
+            "simulation.control_period_s=1e-320",
+        ],
+        "infinite damping": [
+            "simulate",
+            "--config",
+            "mono",
+            "--set",
+            "leg.joint_damping_Nms_per_rad=inf",
+        ],
+        "nan weight": ["optimize", "--config", "mono", "--set", "optimize.grid_step_rad=nan"],
+        "dev zero": ["simulate", "--config", "mono", "--esb", "/dev/zero"],
+        "fine grid": ["optimize", "--config", "mono", "--set", "optimize.grid_step_rad=0.0005"],
+    }[kind]
+
+
+@pytest.mark.parametrize(
+    "kind, words",
+    [
+        ("tiny period", "simulation.control_period_s: Input should be greater than or equal"),
+        ("denormal period", "simulation.control_period_s"),
+        ("infinite damping", "leg.joint_damping_Nms_per_rad: Input should be a finite number"),
+        ("nan weight", "optimize.grid_step_rad"),
+        ("dev zero", "/dev/zero: is not a regular file"),
+        ("fifo", "esb.toml: is not a regular file"),
+        ("huge hold", "exceed simulation.max_ticks = 1e+08"),
+        ("fine grid", "optimize.max_poses: a step of 0.0005 rad makes a"),
+        ("not utf-8", "bad.toml: is not UTF-8 text"),
+    ],
+)
+def test_abusive_input_is_refused_in_one_line_before_anything_is_allocated(tmp_path, kind, words):
+    """Each of these once hung, exhausted memory or raised a traceback (issue 9)."""
+    args = _abuse(tmp_path, kind) + ["--out", str(tmp_path / "runs")]
+    res = CliRunner().invoke(cli, args)
+    assert res.exit_code == 2, res.output
+    assert words in res.output and "Traceback" not in res.output
+    assert len(res.output.strip().splitlines()) == 1
+    assert not (tmp_path / "runs").exists()

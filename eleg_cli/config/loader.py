@@ -56,13 +56,28 @@ def find_config(name_or_path: str, search: Sequence[Path] = ()) -> Path:
     )
 
 
+MAX_TOML_BYTES = 1 << 20  # the largest shipped config is a few KiB
+
+
 def read_toml(path: Path) -> dict[str, Any]:
-    """Parse one TOML file, with the file and line in the error."""
+    """Parse one TOML file, with the file and line in the error. Only a regular file of at
+    most MAX_TOML_BYTES is read: a FIFO would hang, /dev/zero would fill the memory."""
     try:
+        if path.exists() and not path.is_file():
+            kind = "a directory" if path.is_dir() else "not a regular file"
+            raise ConfigError(str(path), f"is {kind}: expected a TOML file")
         with path.open("rb") as f:
-            return tomllib.load(f)
+            data = f.read(MAX_TOML_BYTES + 1)
     except FileNotFoundError:
         raise ConfigError(str(path), "no such file") from None
+    except OSError as e:
+        raise ConfigError(str(path), f"cannot be read ({e.strerror})") from None
+    if len(data) > MAX_TOML_BYTES:
+        raise ConfigError(str(path), f"is larger than {MAX_TOML_BYTES >> 20} MiB: not a config")
+    try:
+        return tomllib.loads(data.decode("utf-8"))
+    except UnicodeDecodeError as e:
+        raise ConfigError(str(path), f"is not UTF-8 text ({e.reason} at byte {e.start})") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(str(path), f"malformed TOML: {e}") from None
 

@@ -16,7 +16,8 @@ Vec3 = tuple[float, float, float]
 
 
 class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # no NaN or infinity anywhere: each reached the model as a crash or a wrong number
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 def _ordered(pair: Pair) -> Pair:
@@ -29,10 +30,13 @@ Interval = Annotated[Pair, AfterValidator(_ordered)]  # [low, high], low < high
 
 
 class Simulation(Strict):
-    control_period_s: Positive
+    control_period_s: Annotated[float, Field(ge=1e-5, le=0.1)]  # 10 kHz … 10 Hz
     integrator: Literal["semi-implicit-euler", "rk4"]
     substeps: Annotated[int, Field(ge=1, le=1000)]
     profile: str  # path of the motion profile, relative to the configs directory
+    # a budget, not physics: a run of more ticks is refused before it starts (1e8 ticks is
+    # 28 h at 1 kHz and ~45 GB of run directory); raise it with --set to mean it
+    max_ticks: Annotated[int, Field(ge=1)] = 100_000_000
 
 
 class Foot(Strict):
@@ -186,6 +190,8 @@ class Optimize(Strict):
 
     grid_step_rad: Annotated[float, Field(gt=0, le=0.5)]
     cop_margin_m: NonNegative
+    # a budget, not physics: the 0.05 rad grid has ~1 300 poses, 0.005 rad ~130 000
+    max_poses: Annotated[int, Field(ge=1)] = 200_000
     # the chosen first radius of the ankle / knee ESB; omitted: the config's topology
     ankle_radius_m: Positive | None = None
     knee_radius_m: Positive | None = None

@@ -209,6 +209,15 @@ def references_for(config: Config, profile: Profile, duration_s: float | None) -
         )
         if refs.n_ticks == 0:
             raise ConfigError("--duration", f"{duration_s} s is shorter than one control period")
+        budget = config.simulation.max_ticks
+        if refs.n_ticks > budget:
+            raise ConfigError(
+                config.name,
+                f"{refs.n_ticks:.3g} ticks ({refs.n_ticks * refs.period_s:.4g} s at "
+                f"{refs.period_s:g} s per tick) exceed simulation.max_ticks = {budget:.3g}: "
+                "shorten the profile or --duration, or raise the budget with --set",
+                key="simulation.max_ticks",
+            )
         limits = safety_limits(config)
         for k0 in range(0, refs.n_ticks, CHECK_TICKS):
             chunk = refs.chunk(k0, k0 + CHECK_TICKS)

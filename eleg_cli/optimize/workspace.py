@@ -27,8 +27,21 @@ class EmptyWorkspace(ValueError):
     """No pose of the grid satisfies the limits and the CoP condition."""
 
 
-def build_workspace(lp, step_rad: float, cop_margin_m: float) -> Workspace:
-    """Every grid pose inside the joint limits whose static CoP lies over the shrunk foot."""
+class WorkspaceTooLarge(ValueError):
+    """The grid has more poses than the budget allows (refused before it is built)."""
+
+
+def build_workspace(
+    lp, step_rad: float, cop_margin_m: float, max_poses: int | None = None
+) -> Workspace:
+    """Every grid pose inside the joint limits whose static CoP lies over the shrunk foot;
+    WorkspaceTooLarge, before anything is allocated, if the grid has more than `max_poses`."""
+    sizes = [int((lp.q_max[i] - lp.q_min[i] + 1e-9) // step_rad) + 1 for i in (0, 1)]
+    if max_poses is not None and sizes[0] * sizes[1] > max_poses:
+        raise WorkspaceTooLarge(
+            f"a step of {step_rad} rad makes a {sizes[0]}×{sizes[1]} grid, "
+            f"{sizes[0] * sizes[1]:.3g} poses, more than the budget of {max_poses:.3g}"
+        )
     q1 = np.arange(lp.q_min[0], lp.q_max[0] + 1e-9, step_rad)
     q2 = np.arange(lp.q_min[1], lp.q_max[1] + 1e-9, step_rad)
     Q1, Q2 = np.meshgrid(q1, q2, indexing="ij")

@@ -20,7 +20,12 @@ from eleg_cli.optimize.design import (
     TendonSpec,
     residual_statistics,
 )
-from eleg_cli.optimize.workspace import EmptyWorkspace, Workspace, build_workspace
+from eleg_cli.optimize.workspace import (
+    EmptyWorkspace,
+    Workspace,
+    WorkspaceTooLarge,
+    build_workspace,
+)
 from eleg_cli.report.landscapes import torque_landscapes, workspace_figure
 from eleg_cli.report.output import save_figure
 from eleg_cli.store.layout import write_atomic
@@ -76,7 +81,13 @@ def run_optimize(config: Config, out_root: Path, command: list[str]) -> Optimize
     tendons = tendon_specs(config)
     lp = leg_params(config)
     try:
-        ws = build_workspace(lp, o.grid_step_rad, o.cop_margin_m)
+        ws = build_workspace(lp, o.grid_step_rad, o.cop_margin_m, o.max_poses)
+    except WorkspaceTooLarge as e:
+        raise ConfigError(
+            config.name,
+            f"{e}: raise optimize.grid_step_rad (or optimize.max_poses)",
+            "optimize.max_poses",
+        ) from None
     except EmptyWorkspace as e:
         raise ConfigError(config.name, str(e), "optimize.cop_margin_m") from None
     problem, published_problem = problems(config, ws, tendons)
