@@ -82,20 +82,15 @@ def test_report_never_writes_into_a_directory_that_has_files(short_runs, tmp_pat
 
 def test_run_names_reach_the_report_escaped(tmp_path):
     name = "bi'><img src=x onerror=alert(1)>"
+    res = invoke("simulate", "--config", "bi", "--set", f'name="{name}"', "--out", tmp_path)
+    assert res.exit_code == 2 and "expected a plain name" in res.output  # refused at the door
     res = invoke(
-        "simulate",
-        "--config",
-        "bi",
-        "--duration",
-        "2",
-        "--set",
-        f'name="{name}"',
-        "--out",
-        tmp_path / "runs",
-        "--json",
+        "simulate", "--config", "bi", "--duration", "2", "--out", tmp_path / "runs", "--json"
     )
-    assert res.exit_code == 0, res.output
-    res = invoke("report", json.loads(res.output)["run_dir"], "--out", tmp_path / "report")
+    run = Path(json.loads(res.output)["run_dir"])
+    meta = json.loads((run / "metadata.json").read_text())  # a run directory edited by hand
+    (run / "metadata.json").write_text(json.dumps({**meta, "name": name}))
+    res = invoke("report", run, "--out", tmp_path / "report")
     assert res.exit_code == 0, res.output
     page = (tmp_path / "report" / "report.html").read_text()
     assert "onerror=alert(1)>" not in page and "<img src=x" not in page
@@ -186,6 +181,8 @@ def test_bad_runs_are_refused_with_a_reason(short_runs, tmp_path):
     assert res.exit_code == 2 and "same duration" in res.output
     res = invoke("report", tmp_path / "nothing-here", "--out", tmp_path / "r")
     assert res.exit_code == 2 and "not a run directory" in res.output
+    res = invoke("analyze", short_runs["sea"], f"{short_runs['sea']}/.")
+    assert res.exit_code == 2 and "is given twice" in res.output
 
 
 def rewrite_part(run, change):

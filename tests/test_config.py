@@ -100,6 +100,19 @@ def _abuse(tmp_path, kind):
         ],
         "nan weight": ["optimize", "--config", "mono", "--set", "optimize.grid_step_rad=nan"],
         "dev zero": ["simulate", "--config", "mono", "--esb", "/dev/zero"],
+        "string number": [
+            "simulate",
+            "--config",
+            "mono",
+            "--set",
+            'leg.joint_damping_Nms_per_rad="1.7"',
+        ],
+        "bool number": ["simulate", "--config", "mono", "--set", "simulation.substeps=true"],
+        "slash name": ["simulate", "--config", "mono", "--set", 'name="a/b"'],
+        "dotdot name": ["simulate", "--config", "mono", "--set", 'name="../x"'],
+        "newline name": ["simulate", "--config", "mono", "--set", 'name="a\\nb"'],
+        "long name": ["simulate", "--config", "mono", "--set", f'name="{"n" * 300}"'],
+        "tex name": ["simulate", "--config", "mono", "--set", 'name="a$b^{c}"'],
         "fine grid": ["optimize", "--config", "mono", "--set", "optimize.grid_step_rad=0.0005"],
     }[kind]
 
@@ -116,6 +129,13 @@ def _abuse(tmp_path, kind):
         ("huge hold", "exceed simulation.max_ticks = 1e+08"),
         ("fine grid", "optimize.max_poses: a step of 0.0005 rad makes a"),
         ("not utf-8", "bad.toml: is not UTF-8 text"),
+        ("string number", "joint_damping_Nms_per_rad: Input should be a valid number"),
+        ("bool number", "simulation.substeps: Input should be a valid integer"),
+        ("slash name", "name: Value error, expected a plain name"),
+        ("dotdot name", "expected a plain name"),
+        ("newline name", "expected a plain name"),
+        ("long name", "expected a plain name"),
+        ("tex name", "expected a plain name"),
     ],
 )
 def test_abusive_input_is_refused_in_one_line_before_anything_is_allocated(tmp_path, kind, words):
@@ -126,3 +146,12 @@ def test_abusive_input_is_refused_in_one_line_before_anything_is_allocated(tmp_p
     assert words in res.output and "Traceback" not in res.output
     assert len(res.output.strip().splitlines()) == 1
     assert not (tmp_path / "runs").exists()
+
+
+@pytest.mark.parametrize("out", ["/dev/null", "a-file/runs"])
+def test_an_out_that_cannot_hold_runs_is_one_line(tmp_path, monkeypatch, out):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "a-file").write_text("")
+    res = CliRunner().invoke(cli, ["simulate", "--config", "mono", "--duration", "1", "--out", out])
+    assert res.exit_code == 2 and f"--out {out}: cannot hold run directories" in res.output
+    assert "Traceback" not in res.output and len(res.output.strip().splitlines()) == 1

@@ -6,10 +6,10 @@ from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
 
-from eleg_cli.config.schema import Positive, Strict
+from eleg_cli.config.schema import Name, Number, Positive, Strict
 
 ROLES = ("ankle_pb", "knee_pb", "hip_pb", "ankle_esb", "knee_esb")
-NodeId = Annotated[int, Field(ge=1, le=127)]
+NodeId = Annotated[int, Field(strict=True, ge=1, le=127)]
 
 
 class Bus(Strict):
@@ -18,9 +18,9 @@ class Bus(Strict):
     name: str
     interface: str  # socketcan, pcan, kvaser, udp_multicast, virtual, slcan, ...
     channel: str
-    bitrate_bps: Annotated[int, Field(ge=10_000, le=8_000_000)]
+    bitrate_bps: Annotated[int, Field(strict=True, ge=10_000, le=8_000_000)]
     fd: bool = False
-    data_bitrate_bps: Annotated[int, Field(ge=10_000, le=8_000_000)] | None = None
+    data_bitrate_bps: Annotated[int, Field(strict=True, ge=10_000, le=8_000_000)] | None = None
     # further keyword arguments of can.Bus for this interface (e.g. udp_multicast's port)
     options: dict[str, int | float | str | bool] = Field(default_factory=dict)
 
@@ -32,8 +32,8 @@ class Node(Strict):
     bus: str
     node_id: NodeId
     eds: str  # relative to the hardware config
-    vendor_id: Annotated[int, Field(ge=0)]
-    product_code: Annotated[int, Field(ge=0)]
+    vendor_id: Annotated[int, Field(strict=True, ge=0)]
+    product_code: Annotated[int, Field(strict=True, ge=0)]
 
 
 class Scaling(Strict):
@@ -55,32 +55,32 @@ class Scaling(Strict):
 class Timing(Strict):
     rate_Hz: Positive  # cyclic rate; must match the controller's control period
     feedback_timeout_s: Positive  # how long a tick waits for its TPDOs
-    stale_ticks_max: Annotated[int, Field(ge=1)]  # consecutive ticks without fresh feedback
-    missed_deadlines_max: Annotated[int, Field(ge=1)]  # consecutive late ticks
-    spin_s: Annotated[float, Field(ge=0, le=0.01)]  # busy-wait this long before each deadline
+    stale_ticks_max: Annotated[int, Field(strict=True, ge=1)]  # ticks without fresh feedback
+    missed_deadlines_max: Annotated[int, Field(strict=True, ge=1)]  # consecutive late ticks
+    spin_s: Annotated[Number, Field(ge=0, le=0.01)]  # busy-wait this long before each deadline
     heartbeat_period_s: Positive  # host heartbeat, consumed by the drives (0x1016)
     heartbeat_timeout_s: Positive  # drive heartbeat, consumed by the host
     sync_watchdog_s: Positive  # a drive faults when SYNC stops this long
     commissioning_timeout_s: Positive  # SDO and state-machine answers
     # real time: the cyclic exchange runs this long, drives Switched On (no torque), before
     # operation is enabled; short, since an unpowered leg sags under gravity meanwhile
-    preroll_s: Annotated[float, Field(ge=0, le=0.1)] = 0.02
+    preroll_s: Annotated[Number, Field(ge=0, le=0.1)] = 0.02
     # pin the host's loop thread (and keep the recorder process off it), and the emulator's
     # serving thread, to these CPUs: two processes on one CPU preempt each other at every frame
-    loop_cpu: Annotated[int, Field(ge=0)] | None = None
-    emulator_cpu: Annotated[int, Field(ge=0)] | None = None
+    loop_cpu: Annotated[int, Field(strict=True, ge=0)] | None = None
+    emulator_cpu: Annotated[int, Field(strict=True, ge=0)] | None = None
 
 
 class Safety(Strict):
-    joint_limit_margin_deg: Annotated[float, Field(ge=0)]
+    joint_limit_margin_deg: Annotated[Number, Field(ge=0)]
     sea_deflection_max_rad: Positive
     stop_ramp_s: Positive  # torque ramp to zero of the controlled stop
-    bus_load_max: Annotated[float, Field(gt=0, le=1)]  # refuse a bus above this load
-    current_margin: Annotated[float, Field(ge=1)]  # measured |i| > margin · i_max trips
+    bus_load_max: Annotated[Number, Field(gt=0, le=1)]  # refuse a bus above this load
+    current_margin: Annotated[Number, Field(ge=1)]  # measured |i| > margin · i_max trips
     # a leg more than 3° from the profile's first pose is ramped there (joint space, at rest
     # at both ends) when no joint is farther off than this; else the start is refused
-    start_ramp_max_deg: Annotated[float, Field(ge=3, le=90)] = 30.0
-    start_ramp_speed_radps: Annotated[float, Field(gt=0, le=2)] = 0.2  # fastest joint's peak
+    start_ramp_max_deg: Annotated[Number, Field(ge=3, le=90)] = 30.0
+    start_ramp_speed_radps: Annotated[Number, Field(gt=0, le=2)] = 0.2  # fastest joint's peak
 
 
 class FootPitch(Strict):
@@ -89,7 +89,7 @@ class FootPitch(Strict):
 
 
 class Hardware(Strict):
-    name: str
+    name: Name
     description: str = ""
     buses: Annotated[list[Bus], Field(min_length=1)]
     nodes: Annotated[list[Node], Field(min_length=3)]

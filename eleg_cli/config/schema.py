@@ -5,14 +5,30 @@ parameter sets in `configs/` hold the numbers (with their sources), the code hol
 """
 
 import math
+import re
 from typing import Annotated, Literal
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validator, model_validator
 
-Positive = Annotated[float, Field(gt=0)]
-NonNegative = Annotated[float, Field(ge=0)]
-Pair = tuple[float, float]
-Vec3 = tuple[float, float, float]
+# a number is a TOML integer or float: "1.7" and true are refused, not converted
+Number = Annotated[float, Field(strict=True)]
+Positive = Annotated[Number, Field(gt=0)]
+NonNegative = Annotated[Number, Field(ge=0)]
+# a name goes into run directory names, HTML and figure labels: a plain word, ≤ 64 characters
+NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+-]{0,63}")
+
+
+def _plain_name(name: str) -> str:
+    if not NAME_PATTERN.fullmatch(name):
+        raise ValueError(
+            "expected a plain name: letters, digits and . _ + - (not first), at most 64"
+        )
+    return name
+
+
+Name = Annotated[str, AfterValidator(_plain_name)]
+Pair = tuple[Number, Number]
+Vec3 = tuple[Number, Number, Number]
 
 
 class Strict(BaseModel):
@@ -30,13 +46,13 @@ Interval = Annotated[Pair, AfterValidator(_ordered)]  # [low, high], low < high
 
 
 class Simulation(Strict):
-    control_period_s: Annotated[float, Field(ge=1e-5, le=0.1)]  # 10 kHz … 10 Hz
+    control_period_s: Annotated[Number, Field(ge=1e-5, le=0.1)]  # 10 kHz … 10 Hz
     integrator: Literal["semi-implicit-euler", "rk4"]
-    substeps: Annotated[int, Field(ge=1, le=1000)]
+    substeps: Annotated[int, Field(strict=True, ge=1, le=1000)]
     profile: str  # path of the motion profile, relative to the configs directory
     # a budget, not physics: a run of more ticks is refused before it starts (1e8 ticks is
     # 28 h at 1 kHz and ~45 GB of run directory); raise it with --set to mean it
-    max_ticks: Annotated[int, Field(ge=1)] = 100_000_000
+    max_ticks: Annotated[int, Field(strict=True, ge=1)] = 100_000_000
 
 
 class Foot(Strict):
@@ -128,7 +144,7 @@ class Esb(Strict):
     pretension_range_m: Interval
     # what `eleg optimize` found (m, at q = 0); informational: a simulation starts from the
     # pretension that carries gravity at its first pose and the controller adapts it
-    design_pretension_m: float | None = None
+    design_pretension_m: Number | None = None
 
     @field_validator("topology_m_per_rad")
     @classmethod
@@ -188,26 +204,26 @@ class OptimizeBounds(Strict):
 class Optimize(Strict):
     """ESB design optimisation (MODEL.md 8)."""
 
-    grid_step_rad: Annotated[float, Field(gt=0, le=0.5)]
+    grid_step_rad: Annotated[Number, Field(gt=0, le=0.5)]
     cop_margin_m: NonNegative
     # a budget, not physics: the 0.05 rad grid has ~1 300 poses, 0.005 rad ~130 000
-    max_poses: Annotated[int, Field(ge=1)] = 200_000
+    max_poses: Annotated[int, Field(strict=True, ge=1)] = 200_000
     # the chosen first radius of the ankle / knee ESB; omitted: the config's topology
     ankle_radius_m: Positive | None = None
     knee_radius_m: Positive | None = None
     joint_weights: Pair  # ankle, knee
     area_element: Positive  # the 0.05 of E_j = Σ 0.05 e_j²
-    starts: Annotated[int, Field(ge=1, le=1000)]
-    seed: int
+    starts: Annotated[int, Field(strict=True, ge=1, le=1000)]
+    seed: Annotated[int, Field(strict=True)]
     tolerance: Positive
-    max_iterations: Annotated[int, Field(ge=1)]
+    max_iterations: Annotated[int, Field(strict=True, ge=1)]
     bounds: OptimizeBounds
 
 
 class Config(Strict):
     """A complete, runnable eLeg configuration."""
 
-    name: str
+    name: Name
     description: str = ""
     simulation: Simulation
     leg: Leg
@@ -262,7 +278,7 @@ Segment = Annotated[HoldSegment | MoveSegment | EllipseSegment, Field(discrimina
 class Profile(Strict):
     """A motion of the hip relative to the ankle (m), trunk upright."""
 
-    name: str
+    name: Name
     description: str = ""
     start: str
     poses: dict[str, Pair]

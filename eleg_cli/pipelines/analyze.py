@@ -93,6 +93,11 @@ def analyze_runs(
     paths: list[Path], baseline: Path | None, squat_window_s: tuple[float, float]
 ) -> tuple[list[RunAnalysis], str]:
     """Analyse each run, write its analysis/*.parquet, and compute reductions vs the baseline."""
+    seen: dict[Path, Path] = {}
+    for p in paths:
+        if Path(p).resolve() in seen:
+            raise RunError(f"{p} is given twice (also as {seen[Path(p).resolve()]})")
+        seen[Path(p).resolve()] = p
     runs = [open_run(p) for p in paths]
     check_same_profile(runs)
     labels = labels_for(runs)

@@ -7,6 +7,7 @@ space that the final metadata and summary need, so that a run that fills the dis
 say so: it is given back when the run finishes.
 """
 
+import errno
 import json
 import subprocess
 from dataclasses import dataclass
@@ -15,9 +16,18 @@ from pathlib import Path
 from typing import Any
 
 from eleg_cli import __version__
+from eleg_cli.errors import ElegError
 from eleg_cli.store.layout import FORMAT_VERSION, METADATA, write_atomic
 
 STATUSES = ("running", "completed", "failed", "aborted")
+
+
+class OutputError(ElegError):
+    """The output directory cannot be used; nothing was written."""
+
+    exit_code = 2
+
+
 RESERVE = ".reserve"  # hidden: Parquet readers and `ls` skip it
 RESERVE_BYTES = 256 * 1024  # the final metadata.json and summary.json are a few KiB
 
@@ -58,7 +68,12 @@ class RunDir:
         """A new run directory with status `running`; never reuses an existing one."""
         started = utc_now()
         stamp = f"{started:%Y%m%dT%H%M%S}.{started.microsecond // 1000:03d}Z"
-        root.mkdir(parents=True, exist_ok=True)
+        try:
+            root.mkdir(parents=True, exist_ok=True)
+            if not root.is_dir():
+                raise NotADirectoryError(errno.ENOTDIR, "not a directory", str(root))
+        except OSError as e:
+            raise OutputError(f"--out {root}: cannot hold run directories ({e.strerror})") from None
         for attempt in range(1000):
             suffix = f"-{attempt}" if attempt else ""
             path = root / f"{stamp}_{name}_{backend}{suffix}"
