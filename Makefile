@@ -1,4 +1,4 @@
-# eleg: `make demo` installs and runs the three 140 s simulations; `make test` runs the tests.
+# eleg: `make demo` installs and runs the main job (optimize, simulate, analyze, report); `make test` runs the tests.
 VENV ?= .venv
 PY := $(VENV)/bin/python
 ELEG := $(VENV)/bin/eleg
@@ -14,10 +14,19 @@ $(VENV)/.installed: pyproject.toml
 	$(PY) -m pip install -q -e '.[dev]'
 	touch $@
 
+# the main job: design the tendons, simulate the three configurations, compare them
+DEMO := runs/demo-$(shell date -u +%Y%m%dT%H%M%S)
+RUN_DIR = | $(PY) -c "import json, sys; print(json.load(sys.stdin)['run_dir'])"
 demo: install
-	$(ELEG) simulate --config sea
-	$(ELEG) simulate --config mono
-	$(ELEG) simulate --config bi
+	$(ELEG) optimize --config mono --out $(DEMO)
+	$(ELEG) optimize --config bi --out $(DEMO)
+	$(ELEG) simulate --config sea --out $(DEMO) --json $(RUN_DIR) > $(DEMO).runs
+	$(ELEG) simulate --config mono --out $(DEMO) --json $(RUN_DIR) >> $(DEMO).runs
+	$(ELEG) simulate --config bi --out $(DEMO) --json $(RUN_DIR) >> $(DEMO).runs
+	$(ELEG) analyze $$(cat $(DEMO).runs)
+	$(ELEG) report $$(cat $(DEMO).runs) $(DEMO)/*_optimize --out $(DEMO)/report
+	@rm -f $(DEMO).runs
+	@echo "report: $(DEMO)/report/report.html"
 
 test: install
 	$(PY) -m pytest
