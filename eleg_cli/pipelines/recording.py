@@ -52,21 +52,6 @@ def recorder_kwargs(
     )
 
 
-def start_recorder(
-    run: RunDir,
-    config: Config,
-    profile: Profile,
-    backend_name: str,
-    columns: list[str],
-    groups: list[Group],
-    texts: dict[str, str],
-    consumers: tuple[Callable[[np.ndarray], None], ...],
-) -> Recorder:
-    """The recorder of a run, on a thread of this process."""
-    kwargs = recorder_kwargs(run, config, profile, backend_name, columns, groups, texts)
-    return Recorder(**kwargs, consumers=consumers)
-
-
 def chunk_recorder(
     recorder: Recorder | RecorderProcess,
     refs: ReferenceStream,

@@ -12,10 +12,10 @@ from eleg_cli.config.loader import dump_toml
 from eleg_cli.config.schema import Config, Profile
 from eleg_cli.control.safety import OK
 from eleg_cli.loop import LoopOutcome, StopRequest
-from eleg_cli.pipelines.recording import chunk_recorder, start_recorder
+from eleg_cli.pipelines.recording import chunk_recorder, recorder_kwargs
 from eleg_cli.sim.simulator import Simulation
 from eleg_cli.store import layout
-from eleg_cli.store.recorder import RecorderError, describe_os_error
+from eleg_cli.store.recorder import Recorder, RecorderError, describe_os_error
 from eleg_cli.store.rundir import RunDir
 
 SQUAT_WINDOW_S = (80.0, 120.0)
@@ -76,9 +76,8 @@ def run_simulation(
     index = {c: i for i, c in enumerate(sim.columns)}
     texts = {"config.toml": config_toml, "profile.toml": profile_toml}
     consumers = (lambda rows: acc.feed_rows(rows, index),)
-    recorder = start_recorder(
-        run, config, profile, sim.backend.name, sim.columns, sim.groups, texts, consumers
-    )
+    kwargs = recorder_kwargs(run, config, profile, sim.backend.name, sim.columns, sim.groups, texts)
+    recorder = Recorder(**kwargs, consumers=consumers)
     if on_start is not None:
         on_start(run, sim.n_ticks)
     record = chunk_recorder(recorder, sim.refs, on_progress)

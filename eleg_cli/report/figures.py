@@ -234,6 +234,18 @@ def difference_figure(a: pd.DataFrame, b: pd.DataFrame, label_a: str, label_b: s
     return fig
 
 
+def _average_line(ax, avg: pd.DataFrame, column: str, ls: str, label: str) -> None:
+    """A 5 s average as the paper draws it: thick black steps over whole windows."""
+    ax.step(
+        *_windows(avg, column),
+        where="post",
+        color="k",
+        lw=2.0,
+        ls=ls,
+        label=f"{label}: 5 s average",
+    )
+
+
 def sim_vs_experiment_figure(
     sim: pd.DataFrame,
     exp: pd.DataFrame,
@@ -280,14 +292,7 @@ def sim_vs_experiment_figure(
         axes[2, 0].plot(t, d[pb].sum(axis=1), color="tab:purple", **style, label=label)
         axes[2, 1].plot(t, d[names.POWER_POSITIVE], color="tab:purple", **style, label=label)
         for ax, column in ((axes[2, 0], "power_pb_W"), (axes[2, 1], "power_positive_W")):
-            ax.step(
-                *_windows(avg, column),
-                where="post",
-                color="k",
-                lw=2.0,
-                ls=style["ls"],
-                label=f"{label}: 5 s average",
-            )
+            _average_line(ax, avg, column, style["ls"], label)
     axes[2, 0].set_ylabel("PB power [W]")
     axes[2, 1].set_ylabel("total positive power [W]")
     step = max(1, n // MAX_POINTS)
@@ -304,14 +309,7 @@ def sim_vs_experiment_figure(
                 **style,
                 label=label,
             )
-            axes[3, 1].step(
-                *_windows(avg, "power_esb_W"),
-                where="post",
-                color="k",
-                lw=2.0,
-                ls=style["ls"],
-                label=f"{label}: 5 s average",
-            )
+            _average_line(axes[3, 1], avg, "power_esb_W", style["ls"], label)
     axes[3, 0].set_ylabel("consumed energy [J]")
     axes[3, 1].set_ylabel("ESB power [W]")
     if slots:
