@@ -21,7 +21,7 @@ from eleg_cli import names
 from eleg_cli.cli.main import cli
 from eleg_cli.config.loader import load_hardware
 from eleg_cli.hardware.budget import BusBudgetError, check_budget
-from eleg_cli.hardware.canopen_backend import CommissioningError
+from eleg_cli.hardware.canopen_backend import ENABLE_TICKS_MAX, CommissioningError
 from eleg_cli.hardware.emulator import Faults
 from eleg_cli.loop import StopRequest
 from eleg_cli.pipelines.analyze import profile_samples
@@ -345,3 +345,13 @@ def test_a_leg_too_far_from_its_first_pose_is_refused(tmp_path):
             run(leg, tmp_path, 1.0)
     (run_dir,) = tmp_path.iterdir()
     assert json.loads((run_dir / "metadata.json").read_text())["status"] == "failed"
+
+
+@pytest.mark.skipif(bool(REAL), reason="faults are injected by the emulator")
+def test_a_drive_that_does_not_enable_trips_within_a_few_ticks(tmp_path):
+    with emulated_leg("mono", faults=Faults(refuse_enable={"knee_pb"})) as leg:
+        outcome = run(leg, tmp_path, 2.0)
+    assert outcome.status == "failed" and outcome.exit_code == EXIT_DRIVE
+    assert "knee_pb is SWITCHED_ON, not OPERATION_ENABLED" in outcome.failure
+    df = pd.read_parquet(outcome.run.path / "samples.parquet")
+    assert len(df) - 500 == ENABLE_TICKS_MAX + 1  # then the controlled stop

@@ -24,6 +24,7 @@ FAULT_KINDS = (
     "late",
     "reject-mapping",
     "stuck-fault",
+    "refuse-enable",
     "identity",
     "no-heartbeat",
 )
@@ -162,7 +163,8 @@ def run_hardware_command(
 
 def parse_fault(text: str, faults) -> None:
     """`kind:target@tick`, `spike:role@tick=offset`, `drop-every:n`, `late:seconds`,
-    `reject-mapping:role`, `stuck-fault:role`, `identity:role=product code`."""
+    `reject-mapping:role`, `stuck-fault:role`, `refuse-enable:role`,
+    `identity:role=product code`."""
     kind, _, rest = text.partition(":")
     if kind not in FAULT_KINDS or not rest:
         raise ConfigError(
@@ -183,6 +185,8 @@ def parse_fault(text: str, faults) -> None:
             faults.reject_mapping.add(rest)
         elif kind == "stuck-fault":
             faults.stuck_in_fault.add(rest)
+        elif kind == "refuse-enable":
+            faults.refuse_enable.add(rest)
         elif kind == "identity":
             role, _, code = rest.partition("=")
             faults.identity[role] = int(code, 0)
@@ -219,7 +223,8 @@ def parse_fault(text: str, faults) -> None:
     metavar="KIND:TARGET[@TICK][=VALUE]",
     help="Inject a fault (repeatable): silent:knee_pb@2000, emcy:ankle_esb@500, "
     "drive-fault:hip_pb@100, spike:knee_pb@300=0.5, bus-silent:a@1000, drop-every:10, "
-    "late:0.002, reject-mapping:knee_pb, stuck-fault:hip_pb, identity:knee_pb=0x12, "
+    "late:0.002, reject-mapping:knee_pb, stuck-fault:hip_pb, refuse-enable:knee_pb, "
+    "identity:knee_pb=0x12, "
     "no-heartbeat:knee_pb@1000.",
 )
 @click.option(

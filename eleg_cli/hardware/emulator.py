@@ -2,9 +2,10 @@
 state machine, TPDOs answered and RPDOs applied on SYNC, drive-side watchdogs, faults on
 demand, and a plant injected from outside (this package knows no physics model).
 
-Frames of every bus go through one inbox to one thread, so a tick sees all buses at once: the
-plant advances when SYNC k has arrived on every bus (each bus delivers its RPDOs of tick k − 1
-before its SYNC k), then every drive answers with its TPDOs.
+Frames of every bus are handled on one thread (select() over the buses' sockets, or one inbox
+fed by a reader per bus), so a tick sees all buses at once. The plant advances with the
+commands of tick k − 1 as soon as every drive commanded has its RPDO (at SYNC k at the latest),
+and once SYNC k has arrived on every bus every drive answers with its TPDOs.
 
 * step-locked: the plant advances one control period per tick; deterministic (CI tests).
 * real-time: the plant advances as many periods as the wall clock says have passed since the
@@ -87,6 +88,7 @@ class Faults:
     no_heartbeat: dict[str, int] = field(default_factory=dict)  # role → tick its heartbeat stops
     reject_mapping: set[str] = field(default_factory=set)  # roles whose PDO mapping is refused
     stuck_in_fault: set[str] = field(default_factory=set)  # roles that start in FAULT for good
+    refuse_enable: set[str] = field(default_factory=set)  # roles that never enable operation
     identity: dict[str, int] = field(default_factory=dict)  # role → wrong product code
 
 
@@ -101,6 +103,7 @@ class EmulatedDrive:
         network.add_node(self.local)
         self.state = State.FAULT if node.role in faults.stuck_in_fault else State.SWITCH_ON_DISABLED
         self.stuck = node.role in faults.stuck_in_fault
+        self.refuses_enable = node.role in faults.refuse_enable
         self.controlword = 0
         self.torque_permille = 0
         self.latched: tuple[int, int] | None = None
@@ -130,6 +133,8 @@ class EmulatedDrive:
 
     def command(self, controlword: int) -> None:
         new = cia402.next_state(self.state, controlword, self.controlword)
+        if self.refuses_enable and new == State.OPERATION_ENABLED:
+            new = self.state
         if not (self.stuck and self.state == State.FAULT):
             self.state = new
         self.controlword = controlword
