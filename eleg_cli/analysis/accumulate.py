@@ -90,6 +90,11 @@ class RunAccumulator:
         self.err_sq_sum = np.zeros(len(names.JOINTS))
 
     def feed(self, chunk: Mapping[str, np.ndarray]) -> None:
+        """Add one chunk of samples (a diverged run's overflows become inf, reported as null)."""
+        with np.errstate(over="ignore", invalid="ignore"):
+            self._feed(chunk)
+
+    def _feed(self, chunk: Mapping[str, np.ndarray]) -> None:
         t = np.asarray(chunk[names.TIME], dtype=float)
         if t.size == 0:
             return

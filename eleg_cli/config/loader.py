@@ -174,7 +174,8 @@ def load_config(
         data["esb"] = esb_data["esb"]
     overrides = list(overrides)
     data = apply_overrides(data, overrides)
-    source = str(path) + (f" (with --set {', '.join(overrides)})" if overrides else "")
+    shown = ", ".join(" ".join(o.split()) for o in overrides)  # one line, however it was typed
+    source = str(path) + (f" (with --set {shown})" if overrides else "")
     return validate(Config, data, source), path
 
 

@@ -219,26 +219,31 @@ def references_for(config: Config, profile: Profile, duration_s: float | None) -
                 key="simulation.max_ticks",
             )
         limits = safety_limits(config)
+        where = f"profile {profile.name} on config {config.name}"
         for k0 in range(0, refs.n_ticks, CHECK_TICKS):
             chunk = refs.chunk(k0, k0 + CHECK_TICKS)
-            check_inside_limits(chunk, limits)
+            check_inside_limits(chunk, limits, where)
     except ProfileError as e:
-        raise ConfigError(profile.name, str(e), key="poses") from None
+        where = f"profile {profile.name} on config {config.name}"
+        raise ConfigError(where, f"{e} (leg.shank.length_m, leg.thigh.length_m)", "poses") from None
     return refs
 
 
-def check_inside_limits(chunk: References, limits: SafetyLimits) -> None:
-    """ConfigError at the first reference outside the joint limits."""
+def check_inside_limits(chunk: References, limits: SafetyLimits, where: str = "profile") -> None:
+    """ConfigError at the first reference outside the joint limits (`where`: which profile on
+    which config, for the message)."""
     for j, name in enumerate(names.JOINTS):
         lo, hi = limits.q_min[j], limits.q_max[j]
         bad = np.flatnonzero((chunk.q_ref_rad[:, j] < lo) | (chunk.q_ref_rad[:, j] > hi))
         if bad.size:
             k = bad[0]
             raise ConfigError(
-                "profile",
+                where,
                 f"at t = {chunk.t_s[k]:.3f} s the {name} reference "
                 f"{np.degrees(chunk.q_ref_rad[k, j]):.1f}° is outside its limits "
-                f"[{np.degrees(lo):.1f}°, {np.degrees(hi):.1f}°]",
+                f"[{np.degrees(lo):.1f}°, {np.degrees(hi):.1f}°] (the hip path through the "
+                "leg's lengths leg.shank.length_m, leg.thigh.length_m)",
+                key="leg.joint_limits_deg",
             )
 
 

@@ -10,7 +10,7 @@ import tomli_w
 from eleg_cli import names
 from eleg_cli.config.loader import dump_toml
 from eleg_cli.config.schema import Config
-from eleg_cli.errors import ConfigError
+from eleg_cli.errors import ConfigError, ModelError
 from eleg_cli.model.params import esb_slots, leg_params
 from eleg_cli.optimize.design import (
     Bounds,
@@ -90,6 +90,8 @@ def run_optimize(config: Config, out_root: Path, command: list[str]) -> Optimize
         ) from None
     except EmptyWorkspace as e:
         raise ConfigError(config.name, str(e), "optimize.cop_margin_m") from None
+    except ArithmeticError as e:  # e.g. a length of 1e154 squared
+        raise ModelError(f"config {config.name}: the workspace cannot be built: {e}") from None
     problem, published_problem = problems(config, ws, tendons)
     solver = (o.starts, o.seed, o.tolerance, o.max_iterations)
     published = published_problem.solve(min(o.starts, 4), *solver[1:])

@@ -132,8 +132,12 @@ class SimBackend:
             self.pos, self.vel = rest_state(
                 initial_q_rad, self.lp, self.ap, config.control.pretension.range_margin_m
             )
-        except ValueError as e:
-            raise ModelError(str(e)) from None
+        except ValueError as e:  # one line, with what to look at
+            detail = " ".join(str(e).split())
+            raise ModelError(
+                f"config {config.name}: leg: {detail} (look at the masses, lengths and the "
+                "contact model of this config)"
+            ) from None
         self._applied = new_applied(self.ap.topology.shape[0])
 
     @property

@@ -14,6 +14,7 @@ from eleg_cli.control.controller import initial_controller_state
 from eleg_cli.control.params import control_params
 from eleg_cli.control.profile import references_for
 from eleg_cli.control.safety import OK, safety_limits
+from eleg_cli.errors import ModelError
 from eleg_cli.loop import Controller, LoopOutcome, describe_outcome, run_loop
 from eleg_cli.model.params import esb_slots
 from eleg_cli.sim.backend import SimBackend
@@ -48,8 +49,14 @@ class Simulation:
     def __init__(self, config: Config, profile: Profile, duration_s: float | None = None):
         self.config = config
         self.esb_slots = esb_slots(config)
-        self.refs = references_for(config, profile, duration_s)
-        self.backend = SimBackend(config, self.refs.chunk(0, 1).q_ref_rad[0])
+        try:
+            self.refs = references_for(config, profile, duration_s)
+            self.backend = SimBackend(config, self.refs.chunk(0, 1).q_ref_rad[0])
+        except ArithmeticError as e:  # e.g. a length of 1e154 squared
+            raise ModelError(
+                f"config {config.name}: the model cannot be set up: {e} (a value far outside "
+                "any leg's range?)"
+            ) from None
         self.controller = Controller(
             control_params(config),
             initial_controller_state(self.backend.pretension_m),

@@ -20,7 +20,7 @@ from eleg_cli.errors import ElegError
 from eleg_cli.names import Group
 from eleg_cli.store import layout
 from eleg_cli.store.mcap_log import McapLog
-from eleg_cli.store.tables import samples_schema, write_part
+from eleg_cli.store.tables import OutOfRange, samples_schema, write_part
 
 
 class RecorderError(ElegError):
@@ -37,6 +37,8 @@ def describe_os_error(e: BaseException) -> str:
         if e.errno == errno.EFBIG:
             return f"file too large ({e.strerror})"
         return f"{e.strerror} (errno {e.errno}) writing {e.filename or 'the run'}"
+    if isinstance(e, OutOfRange):
+        return str(e)
     return f"{type(e).__name__}: {e}"
 
 

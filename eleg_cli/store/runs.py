@@ -73,6 +73,12 @@ class Run:
         missing = [c for c in self.expected_columns() if c not in df.columns]
         if missing:  # a format-1 file, or a directory without parts
             raise RunError(f"{where}: {missing_columns(missing)}")
+        ticks = self.metadata.get("ticks")
+        if self.status != "running" and isinstance(ticks, int) and len(df) != ticks:
+            raise RunError(
+                f"{where}: {len(df)} rows, but metadata.json records ticks = {ticks}: "
+                "a part is missing or was added"
+            )
         if self.status == "completed" and len(df):
             values = df.to_numpy(dtype=float, copy=False)
             bad = ~np.isfinite(values).all(axis=0)
@@ -115,4 +121,8 @@ def open_run(path: Path, kind: str | None = "sim") -> Run:
         raise RunError(f"{config_path}: malformed TOML ({e})") from None
     config = validate(Config, data, str(config_path))
     profile = path / layout.PROFILE
-    return Run(path, metadata, config, profile.read_text() if profile.is_file() else None)
+    try:
+        profile_text = profile.read_text() if profile.is_file() else None
+    except UnicodeDecodeError as e:
+        raise RunError(f"{profile}: not UTF-8 text ({e.reason} at byte {e.start})") from None
+    return Run(path, metadata, config, profile_text)

@@ -33,9 +33,26 @@ def samples_schema(columns: list[str], metadata: dict[str, str]) -> pa.Schema:
     return pa.schema(fields, metadata={f"eleg.{k}": v for k, v in metadata.items()})
 
 
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
+class OutOfRange(ValueError):
+    """A finite signal beyond what float32 keeps: stored, it would read as infinite."""
+
+
 def write_part(directory: Path, index: int, rows: np.ndarray, schema: pa.Schema) -> Path:
-    """One chunk of rows as part `index` of the samples dataset, renamed into place whole."""
+    """One chunk of rows as part `index` of the samples dataset, renamed into place whole.
+    OutOfRange if a signal exceeds the float32 range (3.4e38): a run that reaches that has
+    diverged, and storing it would turn a finite number into an infinite one."""
     by_column = np.ascontiguousarray(rows.T)
+    with np.errstate(invalid="ignore"):
+        beyond = np.abs(by_column[1:]) > FLOAT32_MAX  # (the time column stays float64)
+    if beyond.any():
+        c, k = np.unravel_index(int(np.argmax(beyond)), beyond.shape)
+        raise OutOfRange(
+            f"{schema.names[c + 1]} reached {by_column[c + 1, k]:.3g} at t = {rows[k, 0]:.3f} s, "
+            f"beyond what the samples keep (float32, {FLOAT32_MAX:.2g}): the run diverged"
+        )
     arrays = [
         pa.array(c.astype(field.type.to_pandas_dtype(), copy=False))
         for c, field in zip(by_column, schema, strict=True)
@@ -66,6 +83,9 @@ def read_samples(
         parts = sorted(path.glob(PART_GLOB))
         if not parts:
             return pd.DataFrame(columns=columns or [names.TIME], dtype=float)
+        for k, part in enumerate(parts):  # part-000000, part-000001, …: none missing between
+            if part.name != part_name(k):
+                raise SamplesCorrupted(f"{path}: {part_name(k)} is missing (found {part.name})")
         tables = [_read_table(p, columns) for p in parts]
         want = expected or tables[0].schema.names
         for part, table in zip(parts, tables, strict=True):

@@ -1,0 +1,199 @@
+"""Property-based abuse (hypothesis): random `--set` values on every key of a real config, and
+random corruptions of a real run directory, driven through the CLI.
+
+Properties: no traceback, ever; a refusal is exit 2 with one line that names the file and the
+key (or the run directory and file; or, when the model as a whole cannot be set up — no static
+equilibrium, an overflow — the config); a run that starts ends `completed` or `failed` with its
+cause, and `--json` prints exactly one JSON object; an analysis that succeeds on a corrupted
+run reports the energy of the intact run (never a silently wrong number).
+
+The default suite tries 150 + 150 cases; `pytest -m slow tests/test_properties.py` 1 000 + 1 000.
+"""
+
+import json
+import os
+import re
+import shutil
+import tomllib
+from pathlib import Path
+
+import pytest
+import tomli_w
+from click.testing import CliRunner
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from eleg_cli.cli.main import cli
+from eleg_cli.config.loader import load_config
+
+DEFAULT, LARGE = 150, 1000
+# "Error: <file, or profile on config mono>: <dotted key>: <what was expected>"
+KEY = re.compile(r"(?:[a-z_]+\.[A-Za-z0-9_.\[\]]+|poses|leg): \S")
+
+
+def leaf_keys(table: dict, prefix: str = "") -> list[str]:
+    keys = []
+    for k, v in table.items():
+        key = f"{prefix}{k}"
+        keys += leaf_keys(v, key + ".") if isinstance(v, dict) else [key]
+    return keys
+
+
+CONFIG = load_config("mono")[0]
+KEYS = sorted(leaf_keys(CONFIG.model_dump(exclude={"name"})))
+VALUES = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.floats(min_value=-1e308, max_value=1e308),
+    st.integers(min_value=-(2**63), max_value=2**63 - 1),
+    st.booleans(),
+    st.text(max_size=12),
+    st.lists(st.floats(allow_nan=True, allow_infinity=True), max_size=4),
+    st.just({"x": 1}),
+)
+
+
+def toml_literal(value) -> str:
+    if isinstance(value, dict):  # an inline table (tomli_w writes a [table] section)
+        return "{ " + ", ".join(f"{k} = {toml_literal(v)}" for k, v in value.items()) + " }"
+    if isinstance(value, list):  # on one line (tomli_w breaks arrays over lines)
+        return "[" + ", ".join(toml_literal(v) for v in value) + "]"
+    return tomli_w.dumps({"v": value}).split("=", 1)[1].strip()
+
+
+def invoke(*args):
+    return CliRunner().invoke(cli, [str(a) for a in args], catch_exceptions=True)
+
+
+def check_no_traceback(res) -> None:
+    assert res.exception is None or isinstance(res.exception, SystemExit), repr(res.exception)
+    assert "Traceback" not in res.output
+
+
+def abuse_settings(n: int):
+    return settings(
+        max_examples=n,
+        deadline=None,
+        suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+    )
+
+
+def set_values(tmp_path, key, value):
+    out = tmp_path / "runs"
+    shutil.rmtree(out, ignore_errors=True)
+    res = invoke(
+        "simulate", "--config", "mono", "--duration", "0.02", "--set",
+        f"{key}={toml_literal(value)}", "--out", out, "--json",
+    )  # fmt: skip
+    check_no_traceback(res)
+    if res.exit_code == 2:  # refused: one line naming the file and the key
+        lines = res.output.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("Error: ") and "mono" in lines[0]
+        said = lines[0].split("): ", 1)[-1]  # after the echo of the --set
+        if said.startswith("Error: config mono: "):  # the model as a whole: no single key
+            return
+        assert key in said or KEY.search(said) or re.search(r"[a-z_]+\.[a-z_]+", said), res.output
+        assert not out.exists() or not any(out.iterdir())  # nothing written
+        return
+    assert res.exit_code in (0, 1), res.output  # ran: completed, or failed with its cause
+    first, *rest = res.output.strip().splitlines()
+    summary = json.loads(first)
+    (run,) = out.iterdir()
+    meta = json.loads((run / "metadata.json").read_text())
+    assert summary["status"] == meta["status"] in ("completed", "failed")
+    if meta["status"] == "failed":
+        assert meta["failure_reason"] and summary["failure_reason"] == meta["failure_reason"]
+    json.loads((run / "summary.json").read_text())  # valid JSON, always
+    assert not list(run.rglob("*.partial"))
+
+
+@abuse_settings(DEFAULT)
+@given(key=st.sampled_from(KEYS), value=VALUES)
+def test_any_value_on_any_key_is_run_or_refused_in_one_line(tmp_path, key, value):
+    set_values(tmp_path, key, value)
+
+
+@pytest.mark.slow
+@abuse_settings(LARGE)
+@given(key=st.sampled_from(KEYS), value=VALUES)
+def test_any_value_on_any_key_large(tmp_path, key, value):
+    set_values(tmp_path, key, value)
+
+
+@pytest.fixture(scope="module")
+def intact_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("intact")
+    res = invoke("simulate", "--config", "mono", "--duration", "3", "--out", out, "--json")
+    run = Path(json.loads(res.output)["run_dir"])
+    res = invoke("analyze", run, "--json")
+    energy = json.loads(res.output)["runs"]["mono"]["energy"]["energy_consumed_J"]
+    shutil.rmtree(run / "analysis")
+    return run, energy
+
+
+CORRUPTIONS = st.sampled_from(["truncate", "flip", "delete", "garbage", "empty"])
+
+
+def corrupt_and_analyze(tmp_path, intact, kind, pick, where, byte):
+    source, energy = intact
+    run = tmp_path / "run"
+    shutil.rmtree(run, ignore_errors=True)
+    shutil.copytree(source, run)
+    files = sorted(p for p in run.rglob("*") if p.is_file())
+    target = files[pick % len(files)]
+    data = target.read_bytes()
+    at = int(where * len(data)) if data else 0
+    if kind == "truncate":
+        target.write_bytes(data[:at])
+    elif kind == "flip" and data:
+        flipped = bytearray(data)
+        flipped[min(at, len(data) - 1)] ^= byte or 1
+        target.write_bytes(bytes(flipped))
+    elif kind == "delete":
+        target.unlink()
+    elif kind == "garbage":
+        target.write_bytes(os.urandom(64))
+    else:
+        target.write_bytes(b"")
+    res = invoke("analyze", run, "--json")
+    check_no_traceback(res)
+    assert res.exit_code in (0, 2), res.output
+    if res.exit_code == 2:
+        lines = res.output.strip().splitlines()
+        assert len(lines) == 1 and str(run) in lines[0], res.output
+        return
+    got = json.loads(res.output)["runs"]
+    (only,) = got.values()
+    if only["energy"]["energy_consumed_J"] != pytest.approx(energy, rel=1e-9):
+        # a changed number must come from a changed input that is still valid: never from
+        # the samples (checksummed), only from what a person may edit (config, metadata)
+        assert target.suffix in (".toml", ".json"), (target.name, kind)
+
+
+@abuse_settings(DEFAULT)
+@given(
+    kind=CORRUPTIONS,
+    pick=st.integers(0, 10_000),
+    where=st.floats(0, 1),
+    byte=st.integers(0, 255),
+)
+def test_a_corrupted_run_is_refused_or_analysed_right(
+    tmp_path, intact_run, kind, pick, where, byte
+):
+    corrupt_and_analyze(tmp_path, intact_run, kind, pick, where, byte)
+
+
+@pytest.mark.slow
+@abuse_settings(LARGE)
+@given(
+    kind=CORRUPTIONS,
+    pick=st.integers(0, 10_000),
+    where=st.floats(0, 1),
+    byte=st.integers(0, 255),
+)
+def test_a_corrupted_run_large(tmp_path, intact_run, kind, pick, where, byte):
+    corrupt_and_analyze(tmp_path, intact_run, kind, pick, where, byte)
+
+
+def test_the_keys_cover_the_config():
+    assert len(KEYS) > 60 and "simulation.control_period_s" in KEYS
+    assert tomllib.loads(f"v = {toml_literal([1.0, float('nan')])}")["v"][0] == 1.0
