@@ -100,3 +100,16 @@ def test_a_dead_loop_process_leaves_every_received_chunk_written(tmp_path):
     with (run / "log.mcap").open("rb") as f:
         assert f.read()[-8:] == b"\x89MCAP0\r\n"  # finished: the closing magic is there
     assert {c.topic for _, c, _ in read_messages(run / "log.mcap")}
+
+
+def test_a_signal_beyond_float32_is_refused_not_stored_as_infinite(tmp_path):
+    import pytest
+
+    from eleg_cli.store.tables import OutOfRange, samples_schema, write_part
+
+    columns = names.columns(SLOTS, with_truth=False)
+    chunk = rows(10)
+    chunk[7, columns.index("tau_pb_knee_Nm")] = 1e300
+    with pytest.raises(OutOfRange, match=r"tau_pb_knee_Nm reached 1e\+300 at t = 0\.007 s"):
+        write_part(tmp_path, 0, chunk, samples_schema(columns, {}))
+    assert not list(tmp_path.iterdir())  # nothing written, not even a partial file
