@@ -72,6 +72,10 @@ def _abuse(tmp_path, kind):
             '[[segments]]\nkind = "hold"\nduration_s = 1e12\n'
         )
         return ["simulate", "--config", "mono", "--profile", str(profile)]
+    if kind in ("bad esb", "empty esb"):
+        esb = tmp_path / "esb.toml"
+        esb.write_text('[esb.knee]\nstiffness_N_per_m = "x"\n' if kind == "bad esb" else "[esb]\n")
+        return ["simulate", "--config", "mono", "--esb", str(esb)]
     if kind == "not utf-8":
         bad = tmp_path / "bad.toml"
         bad.write_bytes(b"\xff\xfe name = 1")
@@ -129,6 +133,8 @@ def _abuse(tmp_path, kind):
         ("huge hold", "exceed simulation.max_ticks = 1e+08"),
         ("fine grid", "optimize.max_poses: a step of 0.0005 rad makes a"),
         ("not utf-8", "bad.toml: is not UTF-8 text"),
+        ("bad esb", "esb.toml: esb.knee.topology_m_per_rad: required key is missing"),
+        ("empty esb", "esb.toml: esb: expected an [esb.<motor>] table"),
         ("string number", "joint_damping_Nms_per_rad: Input should be a valid number"),
         ("bool number", "simulation.substeps: Input should be a valid integer"),
         ("slash name", "name: Value error, expected a plain name"),

@@ -71,3 +71,19 @@ def test_a_file_size_limit_fails_the_run_and_says_so(tmp_path):
     assert "file too large" in done.stderr
     (run,) = tmp_path.iterdir()
     check_failed_run(run, "file too large")
+
+
+@pytest.mark.skipif(bool(mount_namespace_available()), reason=str(mount_namespace_available()))
+def test_analysing_a_read_only_run_is_one_line(tmp_path):
+    runs = tmp_path / "runs"
+    res = subprocess.run(
+        [ELEG, "simulate", "--config", "mono", "--duration", "1", "--out", runs, "--json"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    run = json.loads(res.stdout)["run_dir"]
+    script = f"mount --bind -o ro {run} {run} && {ELEG} analyze {run}"
+    done = subprocess.run(["unshare", "-m", "sh", "-c", script], capture_output=True, text=True)
+    assert done.returncode == 2 and "Traceback" not in done.stderr, done.stderr
+    assert "cannot write the analysis tables (Read-only file system)" in done.stderr

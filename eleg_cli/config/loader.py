@@ -10,7 +10,7 @@ from typing import Any
 import tomli_w
 from pydantic import BaseModel, ValidationError
 
-from eleg_cli.config.schema import Config, Profile
+from eleg_cli.config.schema import Config, EsbTables, Profile
 from eleg_cli.errors import ConfigError
 
 CONFIG_PATH_ENV = "ELEG_CONFIG_PATH"
@@ -169,13 +169,16 @@ def load_config(
     data.setdefault("name", path.stem)
     if esb_file is not None:
         esb_data = read_toml(Path(esb_file))
-        if "esb" not in esb_data:
+        if not isinstance(esb_data.get("esb"), dict) or not esb_data["esb"]:
             raise ConfigError(esb_file, "expected an [esb.<motor>] table", key="esb")
+        validate(EsbTables, {"esb": esb_data["esb"]}, esb_file)  # its problems are its own
         data["esb"] = esb_data["esb"]
     overrides = list(overrides)
     data = apply_overrides(data, overrides)
     shown = ", ".join(" ".join(o.split()) for o in overrides)  # one line, however it was typed
     source = str(path) + (f" (with --set {shown})" if overrides else "")
+    if "esb" in data and not data["esb"]:
+        raise ConfigError(source, "an empty [esb] table: name a tendon, or leave [esb] out", "esb")
     return validate(Config, data, source), path
 
 

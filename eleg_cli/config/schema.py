@@ -220,6 +220,12 @@ class Optimize(Strict):
     bounds: OptimizeBounds
 
 
+class EsbTables(Strict):
+    """The [esb] part alone, as an `eleg optimize` esb.toml holds it."""
+
+    esb: dict[Literal["ankle", "knee"], Esb]
+
+
 class Config(Strict):
     """A complete, runnable eLeg configuration."""
 

@@ -124,7 +124,13 @@ def analyze_runs(
     red = reductions({r.label: r.energy for r in results}, base)
     for r in results:
         r.reduction = red[r.label]
-        write_analysis(r, base)
+        try:
+            write_analysis(r, base)
+        except OSError as e:
+            raise RunError(
+                f"{r.run.path / 'analysis'}: cannot write the analysis tables ({e.strerror}): "
+                "analyse a copy of a read-only run"
+            ) from None
     return results, base
 
 
