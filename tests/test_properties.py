@@ -197,3 +197,60 @@ def test_a_corrupted_run_large(tmp_path, intact_run, kind, pick, where, byte):
 def test_the_keys_cover_the_config():
     assert len(KEYS) > 60 and "simulation.control_period_s" in KEYS
     assert tomllib.loads(f"v = {toml_literal([1.0, float('nan')])}")["v"][0] == 1.0
+
+
+PROFILE = tomllib.loads((Path(__file__).parent / "data" / "stand.toml").read_text())
+ESB = {"esb": CONFIG.model_dump(exclude_none=True)["esb"]}
+FILE_KEYS = st.one_of(
+    st.tuples(st.just("profile"), st.sampled_from(["name", "start", "poses.stand",
+              "segments.0.kind", "segments.0.duration_s", "segments.0.to"])),
+    st.tuples(st.just("esb"), st.sampled_from(sorted(leaf_keys(ESB)))),
+)  # fmt: skip
+
+
+def with_value(table: dict, dotted: str, value) -> dict:
+    out = json.loads(json.dumps(table))  # a deep copy
+    node, *path = out, *dotted.split(".")
+    for part in path[:-1]:
+        node = node[int(part)] if isinstance(node, list) else node[part]
+    last = path[-1]
+    if isinstance(node, list):
+        node[int(last)] = value
+    else:
+        node[last] = value
+    return out
+
+
+def file_abuse(tmp_path, which, key, value):
+    table = PROFILE if which == "profile" else ESB
+    path = tmp_path / f"{which}.toml"
+    try:
+        path.write_text(tomli_w.dumps(with_value(table, key, value)))
+    except (TypeError, ValueError):
+        return  # not expressible in TOML (e.g. a list of mixed types): no file to feed
+    out = tmp_path / "runs"
+    shutil.rmtree(out, ignore_errors=True)
+    option = "--profile" if which == "profile" else "--esb"
+    res = invoke("simulate", "--config", "mono", option, path, "--duration", "0.02",
+                 "--out", out, "--json")  # fmt: skip
+    check_no_traceback(res)
+    if res.exit_code == 2:
+        lines = res.output.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("Error: "), res.output
+        assert path.name in lines[0] or "mono" in lines[0] or "profile" in lines[0], res.output
+        return
+    assert res.exit_code in (0, 1), res.output
+    json.loads(res.output.strip().splitlines()[0])
+
+
+@abuse_settings(DEFAULT // 3)
+@given(which_key=FILE_KEYS, value=VALUES)
+def test_any_value_in_a_profile_or_esb_file_is_run_or_refused(tmp_path, which_key, value):
+    file_abuse(tmp_path, *which_key, value)
+
+
+@pytest.mark.slow
+@abuse_settings(LARGE // 2)
+@given(which_key=FILE_KEYS, value=VALUES)
+def test_any_value_in_a_profile_or_esb_file_large(tmp_path, which_key, value):
+    file_abuse(tmp_path, *which_key, value)

@@ -208,7 +208,14 @@ def references_for(config: Config, profile: Profile, duration_s: float | None) -
             duration_s,
         )
         if refs.n_ticks == 0:
-            raise ConfigError("--duration", f"{duration_s} s is shorter than one control period")
+            period = config.simulation.control_period_s
+            if duration_s is not None and duration_s < profile.duration_s:
+                raise ConfigError("--duration", f"{duration_s} s is shorter than one period")
+            raise ConfigError(
+                f"profile {profile.name}",
+                f"lasts {profile.duration_s:g} s, less than one control period ({period:g} s)",
+                key="segments",
+            )
         budget = config.simulation.max_ticks
         if refs.n_ticks > budget:
             raise ConfigError(
