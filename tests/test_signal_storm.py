@@ -38,8 +38,9 @@ def outcome_of(out: Path, proc: subprocess.Popen, signum: int) -> str:
         return "nothing written"
     (run,) = runs
     meta = json.loads((run / "metadata.json").read_text())
-    df = pd.read_parquet(run / "samples.parquet")
-    t = df[names.TIME].to_numpy()
+    parts = list((run / "samples.parquet").glob("part-*.parquet"))
+    df = pd.read_parquet(run / "samples.parquet") if parts else pd.DataFrame({names.TIME: []})
+    t = df[names.TIME].to_numpy()  # (killed before its first chunk: no part, no row)
     if len(t):
         assert t[0] == 0.0 and np.allclose(np.diff(t), 1e-3, rtol=1e-6)  # no gap
     if meta["status"] == "completed":
