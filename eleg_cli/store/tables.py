@@ -82,7 +82,7 @@ def read_samples(
     if path.is_dir():
         parts = sorted(path.glob(PART_GLOB))
         if not parts:
-            return pd.DataFrame(columns=columns or [names.TIME], dtype=float)
+            return pd.DataFrame(columns=columns or expected or [names.TIME], dtype=float)
         for k, part in enumerate(parts):  # part-000000, part-000001, …: none missing between
             if part.name != part_name(k):
                 raise SamplesCorrupted(f"{path}: {part_name(k)} is missing (found {part.name})")
