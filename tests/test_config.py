@@ -118,6 +118,13 @@ def _abuse(tmp_path, kind):
         "long name": ["simulate", "--config", "mono", "--set", f'name="{"n" * 300}"'],
         "tex name": ["simulate", "--config", "mono", "--set", 'name="a$b^{c}"'],
         "fine grid": ["optimize", "--config", "mono", "--set", "optimize.grid_step_rad=0.0005"],
+        "huge stiffness": [
+            "optimize",
+            "--config",
+            "mono",
+            "--set",
+            "esb.knee.stiffness_N_per_m=4.8e78",
+        ],
     }[kind]
 
 
@@ -132,6 +139,7 @@ def _abuse(tmp_path, kind):
         ("fifo", "esb.toml: is not a regular file"),
         ("huge hold", "exceed simulation.max_ticks = 1e+08"),
         ("fine grid", "optimize.max_poses: a step of 0.0005 rad makes a"),
+        ("huge stiffness", "config mono: the optimised design is not finite"),
         ("not utf-8", "bad.toml: is not UTF-8 text"),
         ("bad esb", "esb.toml: esb.knee.topology_m_per_rad: required key is missing"),
         ("empty esb", "esb.toml: esb: expected an [esb.<motor>] table"),

@@ -254,3 +254,34 @@ def test_any_value_in_a_profile_or_esb_file_is_run_or_refused(tmp_path, which_ke
 @given(which_key=FILE_KEYS, value=VALUES)
 def test_any_value_in_a_profile_or_esb_file_large(tmp_path, which_key, value):
     file_abuse(tmp_path, *which_key, value)
+
+
+OPTIMIZE_KEYS = sorted(k for k in KEYS if k.startswith(("optimize.", "esb.", "leg.")))
+
+
+def optimize_abuse(tmp_path, key, value):
+    out = tmp_path / "runs"
+    shutil.rmtree(out, ignore_errors=True)
+    res = invoke("optimize", "--config", "mono", "--set", f"{key}={toml_literal(value)}",
+                 "--out", out, "--json")  # fmt: skip
+    check_no_traceback(res)
+    if res.exit_code == 2:
+        lines = res.output.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("Error: ") and "mono" in lines[0]
+        assert not out.exists() or not any(out.iterdir())  # refused before any directory
+        return
+    assert res.exit_code == 0, res.output
+    json.loads(res.output.strip().splitlines()[-1])
+
+
+@abuse_settings(DEFAULT // 5)
+@given(key=st.sampled_from(OPTIMIZE_KEYS), value=VALUES)
+def test_any_value_on_an_optimize_key_is_designed_or_refused(tmp_path, key, value):
+    optimize_abuse(tmp_path, key, value)
+
+
+@pytest.mark.slow
+@abuse_settings(LARGE // 10)
+@given(key=st.sampled_from(OPTIMIZE_KEYS), value=VALUES)
+def test_any_value_on_an_optimize_key_large(tmp_path, key, value):
+    optimize_abuse(tmp_path, key, value)

@@ -1,5 +1,6 @@
 """`eleg optimize` from a validated config to a finished run directory (MODEL.md 8)."""
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -102,6 +103,14 @@ def run_optimize(config: Config, out_root: Path, command: list[str]) -> Optimize
         published.design.pretension_m,
     )
     optimised = problem.solve(*solver, initial=initial)
+    with np.errstate(over="ignore", invalid="ignore"):
+        summary = summarise(ws, problem, optimised, published_problem, published, tendons)
+    bad = non_finite_keys(summary)
+    if bad:  # a design of infinities is no design: say so before any directory exists
+        raise ModelError(
+            f"config {config.name}: the optimised design is not finite ({', '.join(bad[:3])}): "
+            "a stiffness, radius or bound far outside any leg's range?"
+        )
 
     run = RunDir.create(out_root, config.name, "optimize", command)
     try:
@@ -109,7 +118,6 @@ def run_optimize(config: Config, out_root: Path, command: list[str]) -> Optimize
         run.write("esb.toml", esb_toml(config, optimised.design, run.path.name))
         write_workspace(run, ws, problem, optimised.design, published_problem, published.design)
         figures = write_figures(run, ws, problem, optimised.design, config.name)
-        summary = summarise(ws, problem, optimised, published_problem, published, tendons)
         summary["figures"] = figures
         run.write_json("summary.json", summary)
         run.finish("completed")
@@ -117,6 +125,19 @@ def run_optimize(config: Config, out_root: Path, command: list[str]) -> Optimize
         run.finish("failed", f"writing the run failed: {type(e).__name__}: {e}")
         raise
     return OptimizeOutcome(run, summary, optimised, published, tendons)
+
+
+def non_finite_keys(value, path: str = "") -> list[str]:
+    """Where a JSON-like value holds NaN or ±inf (dotted paths)."""
+    if isinstance(value, float):
+        return [] if math.isfinite(value) else [path or "value"]
+    if isinstance(value, dict):
+        return [
+            k for key, v in value.items() for k in non_finite_keys(v, f"{path}.{key}".lstrip("."))
+        ]
+    if isinstance(value, list | tuple):
+        return [k for i, v in enumerate(value) for k in non_finite_keys(v, f"{path}[{i}]")]
+    return []
 
 
 def esb_toml(config: Config, design: Design, run_name: str) -> str:
