@@ -95,9 +95,10 @@ def analyze_runs(
     """Analyse each run, write its analysis/*.parquet, and compute reductions vs the baseline."""
     seen: dict[Path, Path] = {}
     for p in paths:
-        if Path(p).resolve() in seen:
-            raise RunError(f"{p} is given twice (also as {seen[Path(p).resolve()]})")
-        seen[Path(p).resolve()] = p
+        key = Path(p).resolve()
+        if key in seen:
+            raise RunError(f"{p} is given twice (also as {seen[key]})")
+        seen[key] = p
     runs = [open_run(p) for p in paths]
     check_same_profile(runs)
     labels = labels_for(runs)

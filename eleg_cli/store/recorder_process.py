@@ -12,6 +12,7 @@ group, and the loop's controlled stop still has to be recorded. It can be kept o
 CPU (`cpus`).
 """
 
+import contextlib
 import multiprocessing
 import os
 import signal
@@ -60,8 +61,7 @@ class RecorderProcess:
         self.process.start()
         child_end.close()
         self.free = list(range(RING_SLOTS))
-        self.rows_sent = 0
-        self.rows_written = 0
+        self.rows_written = 0  # rows sent; the child's count once it has closed
         self.results: dict = {}
         self.error: str | None = None
         self._closed = False
@@ -87,8 +87,7 @@ class RecorderProcess:
             slot = self.free.pop()
             self.ring[slot, : len(piece)] = piece
             self.conn.send(("rows", slot, len(piece)))
-            self.rows_sent += len(piece)
-        self.rows_written = self.rows_sent
+            self.rows_written += len(piece)
 
     def add_events(self, events: list[dict]) -> None:
         if events:
@@ -172,9 +171,8 @@ def _serve(
         try:
             if msg[0] == "rows":
                 _, slot, n = msg
-                rows = ring[slot, :n].copy()
-                conn.send(("free", slot))
-                recorder.write(rows)
+                recorder.write(ring[slot, :n].copy())  # kept even if the loop's process is gone
+                _tell(conn, ("free", slot))
             elif msg[0] == "events":
                 recorder.add_events(msg[1])
             else:
@@ -182,9 +180,7 @@ def _serve(
         except RecorderError as e:
             if error is None:
                 error = str(e).removeprefix("writing the run failed: ")
-                conn.send(("error", error))
-        except (BrokenPipeError, OSError):
-            pass  # the loop's process is gone; the files are still finished below
+                _tell(conn, ("error", error))
     try:
         recorder.close()
     except RecorderError as e:
@@ -192,7 +188,11 @@ def _serve(
     results = finish() if error is None else {}
     del ring
     shm.close()
-    try:
-        conn.send(("done", recorder.rows_written, error, results))
-    except (BrokenPipeError, OSError):
-        pass
+    _tell(conn, ("done", recorder.rows_written, error, results))
+
+
+def _tell(conn: Connection, msg: tuple) -> None:
+    """Send to the loop's process; if it is gone, the next receive ends the serving loop and
+    the files are finished all the same."""
+    with contextlib.suppress(BrokenPipeError, OSError):
+        conn.send(msg)

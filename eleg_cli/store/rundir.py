@@ -7,7 +7,6 @@ space that the final metadata and summary need, so that a run that fills the dis
 say so: it is given back when the run finishes.
 """
 
-import errno
 import json
 import subprocess
 from dataclasses import dataclass
@@ -69,9 +68,7 @@ class RunDir:
         started = utc_now()
         stamp = f"{started:%Y%m%dT%H%M%S}.{started.microsecond // 1000:03d}Z"
         try:
-            root.mkdir(parents=True, exist_ok=True)
-            if not root.is_dir():
-                raise NotADirectoryError(errno.ENOTDIR, "not a directory", str(root))
+            root.mkdir(parents=True, exist_ok=True)  # a file there: FileExistsError
         except OSError as e:
             raise OutputError(f"--out {root}: cannot hold run directories ({e.strerror})") from None
         for attempt in range(1000):

@@ -69,8 +69,9 @@ class Run:
         missing, or when a completed run holds non-finite values: an analysis of either would
         be a wrong number, not an error. A run that failed may end non-finite (its cause)."""
         where = self.path / layout.SAMPLES
-        df = read_samples(where, expected=self.expected_columns())
-        missing = [c for c in self.expected_columns() if c not in df.columns]
+        expected = self.expected_columns()
+        df = read_samples(where, expected=expected)
+        missing = [c for c in expected if c not in df.columns]
         if missing:  # a format-1 file, or a directory without parts
             raise RunError(f"{where}: {missing_columns(missing)}")
         ticks = self.metadata.get("ticks")
@@ -79,14 +80,12 @@ class Run:
                 f"{where}: {len(df)} rows, but metadata.json records ticks = {ticks}: "
                 "a part is missing or was added"
             )
-        if self.status == "completed" and len(df):
-            values = df.to_numpy(dtype=float, copy=False)
-            bad = ~np.isfinite(values).all(axis=0)
-            if bad.any():
-                cols = [c for c, b in zip(df.columns, bad, strict=True) if b]
-                first = int(np.argmax((~np.isfinite(values[:, bad])).any(axis=1)))
+        if self.status == "completed" and len(df):  # column by column: no float64 copy
+            bad = [c for c in df.columns if not np.isfinite(df[c].to_numpy()).all()]
+            if bad:
+                first = min(int(np.argmin(np.isfinite(df[c].to_numpy()))) for c in bad)
                 raise RunError(
-                    f"{where}: non-finite values in {', '.join(cols[:5])} (first at t = "
+                    f"{where}: non-finite values in {', '.join(bad[:5])} (first at t = "
                     f"{df[names.TIME].iloc[first]:.3f} s) in a run marked completed"
                 )
         return df[columns] if columns else df
