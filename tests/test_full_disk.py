@@ -69,6 +69,7 @@ def test_a_file_size_limit_fails_the_run_and_says_so(tmp_path):
     )
     assert done.returncode == 1 and "Traceback" not in done.stderr, done.stderr
     assert "file too large" in done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1  # one line, not one per unwritten message
     (run,) = tmp_path.iterdir()
     check_failed_run(run, "file too large")
 
