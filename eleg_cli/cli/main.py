@@ -8,6 +8,7 @@ from eleg_cli.cli.hardware import emulate_command, run_hardware_command
 from eleg_cli.cli.optimize import optimize
 from eleg_cli.cli.report import report
 from eleg_cli.cli.simulate import simulate
+from eleg_cli.cli.sweep import sweep
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -18,6 +19,7 @@ def cli() -> None:
 
 cli.add_command(simulate)
 cli.add_command(optimize)
+cli.add_command(sweep)
 cli.add_command(analyze)
 cli.add_command(report)
 cli.add_command(run_hardware_command)

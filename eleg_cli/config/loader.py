@@ -123,18 +123,32 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     return key.split("."), value
 
 
+def set_key(data: dict, parts: list[str], value: Any, source: str = "--set") -> None:
+    """Set one dotted key in place; intermediate tables are created so the schema can name
+    bad keys."""
+    node = data
+    for p in parts[:-1]:
+        nxt = node.setdefault(p, {})
+        if not isinstance(nxt, dict):
+            raise ConfigError(source, f"'{p}' is a value, not a table", key=".".join(parts))
+        node = nxt
+    node[parts[-1]] = value
+
+
 def apply_overrides(data: dict, overrides: Iterable[str]) -> dict:
-    """Set each dotted key; intermediate tables are created so the schema can name bad keys."""
+    """A copy of `data` with each `--set dotted.key=value` applied."""
     data = deep_merge({}, data)
     for text in overrides:
         parts, value = parse_override(text)
-        node = data
-        for p in parts[:-1]:
-            nxt = node.setdefault(p, {})
-            if not isinstance(nxt, dict):
-                raise ConfigError("--set", f"'{p}' is a value, not a table", key=".".join(parts))
-            node = nxt
-        node[parts[-1]] = value
+        set_key(data, parts, value)
+    return data
+
+
+def with_values(data: dict, values: dict[str, Any], source: str) -> dict:
+    """A copy of `data` with each dotted key of `values` set (a sweep point)."""
+    data = deep_merge({}, data)
+    for key, value in values.items():
+        set_key(data, key.split("."), value, source)
     return data
 
 
@@ -156,14 +170,13 @@ def validate(model: type[BaseModel], data: dict, source: str):
         raise ConfigError(source, msg + more, key=key) from None
 
 
-def load_config(
+def load_config_data(
     name_or_path: str,
     overrides: Iterable[str] = (),
     esb_file: str | None = None,
     search: Sequence[Path] = (),
-) -> tuple[Config, Path]:
-    """The validated config and its file; an `esb_file` (from `eleg optimize`) replaces [esb].
-    `search`: extra directories for named configs (`--config-dir`)."""
+) -> tuple[dict, Path, str]:
+    """The merged, not yet validated config data, its file, and the source its errors name."""
     path = find_config(name_or_path, search)
     data = read_with_extends(path)
     data.setdefault("name", path.stem)
@@ -177,9 +190,26 @@ def load_config(
     data = apply_overrides(data, overrides)
     shown = ", ".join(" ".join(o.split()) for o in overrides)  # one line, however it was typed
     source = str(path) + (f" (with --set {shown})" if overrides else "")
+    return data, path, source
+
+
+def validate_config(data: dict, source: str) -> Config:
+    """The validated config of merged data (an empty [esb] is refused: it names no tendon)."""
     if "esb" in data and not data["esb"]:
         raise ConfigError(source, "an empty [esb] table: name a tendon, or leave [esb] out", "esb")
-    return validate(Config, data, source), path
+    return validate(Config, data, source)
+
+
+def load_config(
+    name_or_path: str,
+    overrides: Iterable[str] = (),
+    esb_file: str | None = None,
+    search: Sequence[Path] = (),
+) -> tuple[Config, Path]:
+    """The validated config and its file; an `esb_file` (from `eleg optimize`) replaces [esb].
+    `search`: extra directories for named configs (`--config-dir`)."""
+    data, path, source = load_config_data(name_or_path, overrides, esb_file, search)
+    return validate_config(data, source), path
 
 
 def resolve_profile_path(

@@ -1,0 +1,218 @@
+"""`eleg sweep`: parameter studies on Dask distributed, one simulation per grid point."""
+
+import json
+import sys
+from pathlib import Path
+
+import click
+from tqdm import tqdm
+
+from eleg_cli.cli.errors import CliError
+from eleg_cli.cli.options import duration_option
+from eleg_cli.cli.signals import signal_stop
+from eleg_cli.errors import ElegError
+
+
+def _best_path(path: Path, config: str, several: bool) -> Path:
+    """--best-config FILE, with the config's name before the suffix when there are several."""
+    return path.with_name(f"{path.stem}-{config}{path.suffix or '.toml'}") if several else path
+
+
+@click.command()
+@click.option(
+    "--config",
+    "-c",
+    "config_names",
+    multiple=True,
+    help="A config name or TOML path (repeatable: each is swept over the same grid) "
+    "[default: mono].",
+)
+@click.option(
+    "--grid",
+    multiple=True,
+    metavar="KEY=SPEC",
+    help="A swept config key (repeatable; the axes span a full product). SPEC: [a, b, ...], "
+    "START:STOP:STEP (inclusive), linspace(A, B, N), logspace(A, B, N) or one value.",
+)
+@click.option(
+    "--zip",
+    "zipped",
+    multiple=True,
+    metavar="KEY=SPEC",
+    help="A key that moves together with the other --zip keys (same number of values).",
+)
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="As in simulate.")
+@click.option(
+    "--config-dir",
+    "config_dirs",
+    multiple=True,
+    type=click.Path(file_okay=False, exists=True, path_type=Path),
+    help="A directory of your own named configs (repeatable).",
+)
+@click.option("--profile", default=None, help="A motion profile for every point, as in simulate.")
+@click.option(
+    "--esb", "esb_file", default=None, type=click.Path(dir_okay=False), help="As in simulate."
+)
+@duration_option("Simulate only the first DURATION seconds of the profile at every point.")
+@click.option(
+    "--scheduler",
+    default=None,
+    metavar="ADDRESS",
+    help="An existing Dask scheduler (tcp://host:8786) [default: a local cluster].",
+)
+@click.option(
+    "--workers",
+    type=click.IntRange(1, 1024),
+    default=None,
+    help="Worker processes of the local cluster [default: one per core].",
+)
+@click.option(
+    "--resume",
+    type=click.Path(file_okay=False, exists=True, path_type=Path),
+    default=None,
+    help="Finish the points a sweep run directory does not have yet (its grid and configs are "
+    "read from it; --config, --grid, --zip, --set and --duration are not given).",
+)
+@click.option(
+    "--best-config",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Write the best point's full config here (with several configs: FILE-<config>.toml).",
+)
+@click.option(
+    "--out",
+    "out_root",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("runs"),
+    show_default=True,
+    help="Where the sweep run directory is created.",
+)
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of text.")
+def sweep(
+    config_names,
+    grid,
+    zipped,
+    overrides,
+    config_dirs,
+    profile,
+    esb_file,
+    duration,
+    scheduler,
+    workers,
+    resume,
+    best_config,
+    out_root,
+    as_json,
+):
+    """Simulate every point of a parameter grid on Dask and gather the results into one
+    sweep run directory (sweep.parquet: one row per point). The best point (least consumed
+    energy) of each config is printed. Ctrl-C keeps every finished point: --resume finishes.
+
+    \b
+    Examples:
+      eleg sweep --config mono --config bi --grid 'control.pretension.gain=logspace(-8,-4,17)'
+      eleg sweep --grid 'leg.trunk.mass_kg=10:30:5' --grid 'esb.knee.stiffness_N_per_m=[4000,8600]'
+      eleg sweep --config bi --zip 'a=[1,2]' --zip 'b=[3,4]' --duration 60
+      eleg sweep ... --scheduler tcp://10.0.0.5:8786
+    """
+    if resume is not None and (config_names or grid or zipped or overrides or duration):
+        raise click.UsageError("--resume reads the sweep from its directory: give only --resume")
+    bar = None
+    counts = {"done": 0, "failed": 0}
+
+    def on_start(run, n_points):
+        nonlocal bar
+        stop.arm()
+        bar = tqdm(
+            total=n_points,
+            unit="point",
+            desc=run.path.name,
+            disable=as_json or not sys.stderr.isatty(),
+            file=sys.stderr,
+        )
+
+    def on_result(row):
+        counts["done"] += 1
+        counts["failed"] += row["status"] != "completed"
+        bar.set_postfix(failed=counts["failed"], refresh=False)
+        bar.update(1)
+
+    with signal_stop(as_json) as stop:
+        try:
+            from eleg_cli.pipelines import sweep as S  # imported when it runs
+
+            if resume is not None:
+                plan = S.load_plan(resume)
+            else:
+                plan = S.plan_sweep(
+                    list(config_names) or ["mono"],
+                    list(grid),
+                    list(zipped),
+                    list(overrides),
+                    esb_file,
+                    profile,
+                    duration,
+                    list(config_dirs),
+                )
+            outcome = S.run_sweep(
+                plan, out_root, sys.argv, scheduler, workers, stop, resume, on_start, on_result
+            )
+            written = _write_best(S, plan, outcome, best_config)
+        except ElegError as e:
+            raise CliError(e) from None
+        finally:
+            if bar is not None:
+                bar.close()
+    if as_json:
+        click.echo(
+            json.dumps(
+                {
+                    "run_dir": str(outcome.run.path),
+                    "status": outcome.status,
+                    "failure_reason": outcome.reason,
+                    "points": outcome.total,
+                    "completed": outcome.completed,
+                    "failed": outcome.failed,
+                    "best": {n: _jsonable(r) for n, r in outcome.best.items()},
+                    "best_configs": [str(p) for p in written],
+                }
+            )
+        )
+    else:
+        click.echo(format_outcome(outcome, plan.keys, written))
+    if stop.signum is not None:
+        click.echo(f"sweep {outcome.status}: {outcome.reason}; --resume finishes it", err=True)
+        raise click.exceptions.Exit(stop.exit_code)
+    if outcome.status != "completed":
+        raise click.ClickException(f"sweep {outcome.status}: {outcome.reason}")
+
+
+def _jsonable(row: dict) -> dict:
+    return {k: v for k, v in row.items() if not isinstance(v, float) or v == v}
+
+
+def _write_best(S, plan, outcome, path: Path | None) -> list[Path]:
+    if path is None:
+        return []
+    written = []
+    for name, row in outcome.best.items():
+        target = _best_path(path, name, len(plan.configs) > 1)
+        S.write_best_config(plan, row["point"], target)
+        written.append(target)
+    return written
+
+
+def format_outcome(outcome, keys: list[str], written: list[Path]) -> str:
+    lines = [
+        f"sweep     {outcome.run.path}  ({outcome.status}: {outcome.completed} of "
+        f"{outcome.total} points completed, {outcome.failed} failed)"
+    ]
+    for name, row in outcome.best.items():
+        shown = ", ".join(
+            f"{k}={row[k]:.4g}" if isinstance(row[k], float) else f"{k}={row[k]}" for k in keys
+        )
+        lines.append(f"best      {name}: {shown}  →  {row['energy_consumed_J']:.1f} J consumed")
+    if not outcome.best:
+        lines.append("best      none: no point completed")
+    lines += [f"config    {p}" for p in written]
+    return "\n".join(lines)
