@@ -74,6 +74,11 @@ def _best_path(path: Path, config: str, several: bool) -> Path:
     "read from it; --config, --grid, --zip, --set and --duration are not given).",
 )
 @click.option(
+    "--keep-runs",
+    is_flag=True,
+    help="Also write every point's run directory (MCAP, Parquet) under the sweep's runs/.",
+)
+@click.option(
     "--best-config",
     type=click.Path(dir_okay=False, path_type=Path),
     default=None,
@@ -100,6 +105,7 @@ def sweep(
     scheduler,
     workers,
     resume,
+    keep_runs,
     best_config,
     out_root,
     as_json,
@@ -155,7 +161,16 @@ def sweep(
                     list(config_dirs),
                 )
             outcome = S.run_sweep(
-                plan, out_root, sys.argv, scheduler, workers, stop, resume, on_start, on_result
+                plan,
+                out_root,
+                sys.argv,
+                scheduler,
+                workers,
+                stop,
+                resume,
+                on_start,
+                on_result,
+                keep_runs,
             )
             written = _write_best(S, plan, outcome, best_config)
         except ElegError as e:

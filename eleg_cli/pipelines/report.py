@@ -8,7 +8,9 @@ import pandas as pd
 
 from eleg_cli.analysis.power_flows import spanned_joints
 from eleg_cli.pipelines.analyze import RunAnalysis, analyze_runs, profile_samples, run_tendons
+from eleg_cli.pipelines.sweep import is_sweep, sweep_table
 from eleg_cli.report import figures as F
+from eleg_cli.report import sweep_figures as SF
 from eleg_cli.report.landscapes import torque_landscapes
 from eleg_cli.report.output import Figure, Section, render_html, save_figure
 from eleg_cli.store.layout import write_atomic
@@ -34,7 +36,8 @@ class ReportOutcome:
 
 def build_report(paths: list[Path], out_dir: Path) -> ReportOutcome:
     """Report on simulate/run-hardware runs (compared, same profile) and optimize runs."""
-    runs = [open_run(p, kind=None) for p in paths]
+    sweeps = [p for p in paths if is_sweep(p)]
+    runs = [open_run(p, kind=None) for p in paths if p not in sweeps]
     sim_paths = [r.path for r in runs if r.backend != "optimize"]
     opt_runs = [r for r in runs if r.backend == "optimize"]
     if out_dir.exists() and (not out_dir.is_dir() or any(out_dir.iterdir())):
@@ -53,6 +56,8 @@ def build_report(paths: list[Path], out_dir: Path) -> ReportOutcome:
     if sim_paths:
         results, baseline = analyze_runs(sim_paths, None, (80.0, 120.0))
         sections += _run_sections(results, baseline, add)
+    for path in sweeps:
+        sections += _sweep_sections(path, add)
     for run in opt_runs:
         ws = pd.read_parquet(run.path / "workspace.parquet")
         q = ws[["q_ankle_rad", "q_knee_rad", "q_hip_rad"]].to_numpy()
@@ -195,3 +200,44 @@ def energy_table(results: list[RunAnalysis], baseline: str) -> pd.DataFrame:
         )
         rows[r.label] = row
     return pd.DataFrame(rows).T.astype(float).replace({np.nan: None})
+
+
+GAIN = "control.pretension.gain"
+
+
+def _sweep_sections(path: Path, add) -> list[Section]:
+    """The best points and the energy over the swept keys (Fig. 13 for the gain)."""
+    df, keys = sweep_table(path)
+    title = path.name
+    numeric = [k for k in keys if pd.api.types.is_numeric_dtype(df[k])]
+    figures = []
+    if len(keys) == 1 and numeric:
+        what = "Fig. 13: " if keys[0] == GAIN else ""
+        figures.append(
+            add(
+                SF.line_figure(df, keys[0], title),
+                f"sweep_{path.name}",
+                f"{what}consumed electrical energy over {keys[0]} per configuration; the star "
+                "marks the least, crosses mark failed points",
+            )
+        )
+    elif len(keys) == 2 and len(numeric) == 2:
+        figures.append(
+            add(
+                SF.heatmap_figure(df, keys[0], keys[1], title),
+                f"sweep_{path.name}",
+                f"Consumed electrical energy over {keys[0]} and {keys[1]}; the star marks the "
+                "least, blank cells failed",
+            )
+        )
+    ok = SF.completed(df)
+    best = ok.loc[ok.groupby("config", sort=False)[SF.OBJECTIVE].idxmin()] if len(ok) else ok
+    table = best.set_index("config")[["point", *keys, SF.OBJECTIVE]]
+    counts = df.groupby("config", sort=False)["status"].value_counts().unstack(fill_value=0)
+    done = {c: int(r.get("completed", 0)) for c, r in counts.iterrows()}
+    text = "; ".join(
+        f"{c}: {done[c]} completed, {int(r.sum()) - done[c]} failed" for c, r in counts.iterrows()
+    )
+    return [
+        Section(f"Sweep {path.name}: best points", text=text, table=table, figures=tuple(figures))
+    ]

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
@@ -33,7 +34,7 @@ from eleg_cli.config.loader import (
 from eleg_cli.config.schema import Config, Profile
 from eleg_cli.errors import ConfigError, ElegError
 from eleg_cli.model.params import esb_slots
-from eleg_cli.pipelines.simulate import new_accumulator, simulate_one
+from eleg_cli.pipelines.simulate import new_accumulator, run_simulation, simulate_one
 from eleg_cli.stop import StopRequest
 from eleg_cli.store import layout
 from eleg_cli.store.layout import PART_GLOB, part_name, write_atomic
@@ -43,6 +44,7 @@ SWEEP = "sweep.toml"
 RESULTS = "sweep.parquet"
 CONFIGS_DIR = "configs"
 PROFILES_DIR = "profiles"
+KEPT_RUNS = "runs"  # --keep-runs: one run directory per point
 FLUSH_S = 2.0  # the most a crash can lose of finished points
 OBJECTIVE = "energy_consumed_J"  # what "best" minimises: the paper's consumed energy
 UNSWEPT = ("name", "simulation.profile")  # a name or profile per point is one sweep per value
@@ -113,13 +115,21 @@ def _worker_name() -> str:
         return f"local:{os.getpid()}"
 
 
-def run_point(config: Config, profile: Profile, duration_s: float | None) -> dict[str, Any]:
-    """One point: its summary metrics, status and reason, wall time and worker. Metrics of a
-    failed point are null (a run cut short by a fault would look cheap), except how far it got.
-    Never raises for a bad point: one point must not stop a sweep."""
+def run_point(
+    config: Config, profile: Profile, duration_s: float | None, runs_dir: str | None = None
+) -> dict[str, Any]:
+    """One point: its summary metrics, status and reason, wall time and worker, and its run
+    directory if it writes one into `runs_dir`. Metrics of a failed point are null (a run cut
+    short by a fault would look cheap), except how far it got. Never raises for a bad point:
+    one point must not stop a sweep."""
     start = time.perf_counter()
+    run_dir = None
     try:
-        summary, reason = simulate_one(config, profile, duration_s)
+        if runs_dir is None:
+            summary, reason = simulate_one(config, profile, duration_s)
+        else:
+            outcome = run_simulation(config, profile, Path(runs_dir), ["eleg sweep"], duration_s)
+            summary, reason, run_dir = outcome.summary, outcome.failure, str(outcome.run.path)
         status = summary["status"]
         metrics = flatten_summary(summary)
     except ElegError as e:
@@ -134,6 +144,7 @@ def run_point(config: Config, profile: Profile, duration_s: float | None) -> dic
         "failure_reason": reason,
         "wall_s": time.perf_counter() - start,
         "worker": _worker_name(),
+        "run_dir": run_dir,
     }
 
 
@@ -257,12 +268,13 @@ def results_schema(plan: SweepPlan) -> pa.Schema:
         )
     fields = [pa.field("point", pa.int64()), pa.field("config", pa.string())]
     fields += [pa.field(a.key, _arrow_type(a.values)) for a in (*plan.grid, *plan.zipped)]
-    fields += [pa.field(m, pa.float64()) for m in metrics]
+    fields += [pa.field(m, pa.int64() if m == "ticks" else pa.float64()) for m in metrics]
     fields += [
         pa.field("status", pa.string()),
         pa.field("failure_reason", pa.string()),
         pa.field("wall_s", pa.float64()),
         pa.field("worker", pa.string()),
+        pa.field("run_dir", pa.string()),
     ]
     return pa.schema(fields, metadata={"eleg.objective": OBJECTIVE})
 
@@ -325,6 +337,7 @@ def open_client(scheduler: str | None, workers: int | None):
         processes=True,
         dashboard_address=None,
         silence_logs=logging.ERROR,
+        preload=["eleg_cli.pipelines.sweep_worker"],
     )
     return Client(cluster), cluster
 
@@ -364,9 +377,11 @@ def run_sweep(
     resume: Path | None = None,
     on_start: Callable[[RunDir, int], None] | None = None,
     on_result: Callable[[dict], None] | None = None,
+    keep_runs: bool = False,
 ) -> SweepOutcome:
     """Run every point not yet in the results (all of them, unless resuming) and gather the
-    results into the sweep run directory as they arrive."""
+    results into the sweep run directory as they arrive. `keep_runs`: every point also writes
+    its own run directory under the sweep's `runs/` (on a cluster, a path the workers share)."""
     stop = stop if stop is not None else StopRequest()
     schema = results_schema(plan)
     if resume is None:
@@ -386,22 +401,23 @@ def run_sweep(
         on_start(run, len(todo))
     status, reason = "completed", None
     started = time.perf_counter()
-    try:
-        client, cluster = open_client(scheduler, workers)
-    except BaseException as e:
-        run.finish("failed", str(e))
-        raise
-    try:
-        status, reason = _gather(client, plan, todo, writer, stop, on_result, run.path.name)
-    except BaseException as e:
+    if todo:
+        try:
+            client, cluster = open_client(scheduler, workers)
+        except BaseException as e:
+            run.finish("failed", str(e))
+            raise
+        try:
+            status, reason = _gather(client, plan, todo, writer, stop, on_result, keep_runs)
+        except BaseException as e:
+            writer.flush()
+            run.finish("failed", f"{type(e).__name__}: {e}")
+            raise
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
         writer.flush()
-        run.finish("failed", f"{type(e).__name__}: {e}")
-        raise
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
-    writer.flush()
     table = read_results(run.path)
     statuses = table.column("status").to_pylist() if table is not None else []
     completed = statuses.count("completed")
@@ -423,7 +439,7 @@ def run_sweep(
     )
 
 
-def _read_metadata(path: Path) -> dict:
+def _read_metadata(path: Path, allow_running: bool = False) -> dict:
     import json
 
     try:
@@ -432,7 +448,7 @@ def _read_metadata(path: Path) -> dict:
         raise SweepError(f"{path}: not a sweep run directory ({e})") from None
     if not isinstance(metadata, dict) or metadata.get("backend") != "sweep":
         raise SweepError(f"{path}: not a sweep run directory (backend is not 'sweep')")
-    if metadata.get("status") == "running":
+    if metadata.get("status") == "running" and not allow_running:
         raise SweepError(
             f"{path}: says it is still running: another eleg may be working on it (if none is, "
             "it crashed: set its metadata status to 'aborted' and resume)"
@@ -440,13 +456,14 @@ def _read_metadata(path: Path) -> dict:
     return metadata
 
 
-def _gather(client, plan, todo, writer, stop, on_result, prefix) -> tuple[str, str | None]:
+def _gather(client, plan, todo, writer, stop, on_result, keep_runs) -> tuple[str, str | None]:
     """Submit the points, write each result as it arrives; (status, reason) at the end."""
     from distributed import as_completed
-    from distributed.client import FutureCancelledError
     from distributed.scheduler import KilledWorker
 
     profiles = {n: client.scatter(p, broadcast=True) for n, p in plan.profiles.items()}
+    runs_dir = str(writer.directory.parent.resolve() / KEPT_RUNS) if keep_runs else None
+    prefix = writer.directory.parent.name
     futures = {}
     for p in todo:
         f = client.submit(
@@ -454,30 +471,29 @@ def _gather(client, plan, todo, writer, stop, on_result, prefix) -> tuple[str, s
             p.config,
             profiles[p.config_name],
             plan.duration_s,
+            runs_dir,
             key=f"{prefix}-point-{p.index}",
             pure=False,
         )
         futures[f.key] = (f, p)
-    pending = as_completed([f for f, _ in futures.values()])
+    # results are gathered by as_completed itself, on the client's loop (errors as values)
+    pending = as_completed([f for f, _ in futures.values()], with_results=True, raise_errors=False)
     finished = 0
     while not pending.is_empty():
         if stop():
-            for f, _ in futures.values():
-                f.cancel()
+            client.cancel([f for f, _ in futures.values()])
             return "aborted", (
                 f"interrupted by {stop.reason} after {finished} of {len(todo)} points"
             )
         if not pending.has_ready():
             time.sleep(0.05)
             continue
-        for f in pending.next_batch(block=False):
+        for f, result in pending.next_batch(block=False):
             _, point = futures.pop(f.key)
-            try:
-                result = f.result()
-            except KilledWorker as e:
-                result = _lost(f"the workers running it died ({e})")
-            except FutureCancelledError:
-                continue
+            if isinstance(result, KilledWorker):
+                result = _lost(f"the workers running it died ({result})")
+            elif isinstance(result, BaseException):  # a failure of Dask's, not of the point
+                result = _lost(f"{type(result).__name__}: {result}")
             row = {"point": point.index, "config": point.config_name, **point.values, **result}
             writer.add(row)
             finished += 1
@@ -487,7 +503,7 @@ def _gather(client, plan, todo, writer, stop, on_result, prefix) -> tuple[str, s
 
 
 def _lost(reason: str) -> dict:
-    return {"status": "failed", "failure_reason": reason, "wall_s": None, "worker": None}
+    return {"status": "failed", "failure_reason": reason}
 
 
 def write_best_config(plan: SweepPlan, index: int, path: Path) -> None:
@@ -496,3 +512,22 @@ def write_best_config(plan: SweepPlan, index: int, path: Path) -> None:
         write_atomic(path, dump_toml(plan.points[index].config))
     except OSError as e:
         raise SweepError(f"--best-config {path}: cannot be written ({e.strerror})") from None
+
+
+def is_sweep(path: Path) -> bool:
+    """Whether `path` is a sweep run directory (by its definition file)."""
+    return (Path(path) / SWEEP).is_file()
+
+
+def sweep_table(path: Path) -> tuple[pd.DataFrame, list[str]]:
+    """The results of a sweep as a table, and its swept keys (for the report)."""
+    _read_metadata(path, allow_running=True)  # a sweep's, in a format this eleg reads
+    try:
+        definition = read_toml(path / SWEEP)
+        keys = [a["key"] for k in ("grid", "zip") for a in definition.get(k, [])]
+    except (ConfigError, KeyError, TypeError) as e:
+        raise SweepError(f"{path / SWEEP}: malformed sweep definition ({e})") from None
+    table = read_results(path)
+    if table is None:
+        raise SweepError(f"{path}: no point has finished yet")
+    return table.to_pandas(), keys
