@@ -97,3 +97,46 @@ def test_eleg_config_path_names_directories_of_named_configs(tmp_path, monkeypat
     assert run.name.endswith("_heavy_sim") and "mass_kg = 22.0" in (run / "config.toml").read_text()
     res = CliRunner().invoke(cli, ["simulate", "--config", "light", "--out", str(tmp_path / "r")])
     assert res.exit_code == 2 and "heavy" in res.output  # the known names include the lab's
+
+
+@pytest.mark.slow
+def test_a_dask_worker_of_a_non_editable_install_runs_sweep_points(installed, tmp_path):
+    """A scheduler and a worker started as on a cluster node, from the wheel (configs from
+    package data, no source tree): the sweep's points run there and equal local results."""
+    from distributed import Client
+
+    from eleg_cli.pipelines import sweep as S
+
+    env = {"PYTHONPATH": str(installed), "PATH": "/usr/bin:/bin", "HOME": str(tmp_path)}
+    address_file = tmp_path / "scheduler.json"
+    common = ["--scheduler-file", str(address_file), "--no-dashboard"]
+    scheduler = subprocess.Popen(
+        [sys.executable, "-m", "distributed.cli.dask_scheduler", "--port", "0", *common],
+        env=env,
+        cwd=tmp_path,
+        stderr=subprocess.DEVNULL,
+    )
+    worker = subprocess.Popen(
+        [sys.executable, "-m", "distributed.cli.dask_worker", "--nthreads", "1", *common],
+        env=env,
+        cwd=tmp_path,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        with Client(scheduler_file=str(address_file), timeout="60s") as client:
+            client.wait_for_workers(1, timeout=60)
+            where = client.run(lambda: __import__("eleg_cli").__file__)
+            address = client.scheduler.address
+        assert all(w.startswith(str(installed)) for w in where.values()), where
+        plan = S.plan_sweep(["mono"], ["control.pretension.gain=[1e-7, 1e-6]"], [], duration_s=0.5)
+        outcome = S.run_sweep(plan, tmp_path / "runs", ["test"], scheduler=address)
+        assert (outcome.status, outcome.completed) == ("completed", 2)
+        rows = S.read_results(outcome.run.path).to_pandas().set_index("point")
+        for p in plan.points:
+            local = S.run_point(p.config, plan.profiles["mono"], plan.duration_s)
+            assert rows.loc[p.index, "energy_consumed_J"] == local["energy_consumed_J"]
+            assert rows.loc[p.index, "worker"] in where
+    finally:
+        for proc in (worker, scheduler):
+            proc.terminate()
+            proc.wait(timeout=30)

@@ -101,16 +101,92 @@ def plant_terms(pos, vel, i_pb, i_esb, lp, ap):
 
 @njit(cache=True)
 def step_semi_implicit(pos, vel, i_pb, i_esb, h, lp, ap):
-    """One semi-implicit Euler step in place: damping implicit, springs and gravity explicit."""
-    M, f, D = plant_terms(pos, vel, i_pb, i_esb, lp, ap)
-    n = f.shape[0]
-    for a in range(n):  # M + h D and h f, in place
-        f[a] *= h
-        for b in range(n):
-            M[a, b] += h * D[a, b]
-    dv = solve_spd(M, f)
-    vel += dv
-    pos += h * vel
+    """One semi-implicit Euler step in place: damping implicit, springs and gravity explicit,
+    (M + h D) Δv = h f with the terms of `plant_terms`.
+
+    Solved by eliminating the actuators: in M + h D each rotor and slider couples to the leg
+    only (its own diagonal entry plus a column C into the joints), so with B that diagonal,
+    (A − C B⁻¹ Cᵀ) Δv_leg = b_leg − C B⁻¹ b_act is a 6×6 solve and Δv_act = B⁻¹ (b_act − Cᵀ Δv_leg)
+    follows entry by entry. The same system as the full 11×11 one, at a fifth of the work."""
+    n_esb = ap.topology.shape[0]
+    q = pos[:N_Q]
+    qd = vel[:N_Q]
+    A, G, Cqd = leg_dynamics_terms(q, qd, lp)  # A starts as M6 and becomes the Schur complement
+    b = G - Cqd  # h f of the leg, then the Schur right-hand side
+    for j in range(N_JOINTS):
+        b[3 + j] -= lp.joint_damping * qd[3 + j]
+        A[3 + j, 3 + j] += h * lp.joint_damping
+    cpos, cvel, Jc = contact_points(q, qd, lp)
+    F_grf, slope = contact_forces(cpos, cvel, lp)
+    for r in range(4):
+        fr = F_grf[r]
+        hw = h * slope[r]
+        for a in range(N_Q):
+            ja = Jc[r, a]
+            if ja != 0.0:
+                b[a] += ja * fr
+                for c in range(N_Q):
+                    A[a, c] += hw * ja * Jc[r, c]
+    for a in range(N_Q):
+        b[a] *= h
+
+    # power branches: rotor m = 6 + j couples to joint 3 + j through the SEA damping
+    r2 = ap.pb_gear_ratio * ap.pb_gear_ratio
+    rotor_inertia = ap.pb_rotor_inertia * r2
+    rotor_damping = ap.pb_motor_damping * r2
+    c_pb = h * ap.pb_damping
+    b_act = np.empty(N_JOINTS + n_esb)  # h f of each actuator
+    B_act = np.empty(N_JOINTS + n_esb)  # its diagonal entry of M + h D
+    hd_esb = np.zeros(n_esb)  # h d_p of each taut tendon: its slider's coupling to the joints
+    for j in range(N_JOINTS):
+        m = N_Q + j
+        qj = 3 + j
+        tau = ap.pb_stiffness * (pos[m] - q[qj]) + ap.pb_damping * (vel[m] - qd[qj])
+        b[qj] += h * tau
+        f_m = ap.pb_torque_constant * ap.pb_gear_ratio * i_pb[j] - rotor_damping * vel[m] - tau
+        B = rotor_inertia + h * (rotor_damping + ap.pb_damping)
+        A[qj, qj] += c_pb - c_pb * c_pb / B  # own damping, minus C B⁻¹ Cᵀ with C = −h d
+        b[qj] += c_pb * h * f_m / B
+        b_act[j] = h * f_m
+        B_act[j] = B
+
+    # energy storage branches: slider s = 9 + e couples to the joints its tendon spans
+    if n_esb > 0:
+        s2 = ap.esb_ratio * ap.esb_ratio
+        slider_mass = ap.esb_rotor_inertia * s2
+        slider_damping = ap.esb_motor_damping * s2
+        p = pos[N_Q + N_JOINTS :]
+        pd = vel[N_Q + N_JOINTS :]
+        elong, elong_rate = tendon_elongations(p, pd, q[3:], qd[3:], ap.topology)
+        F = tendon_forces(elong, elong_rate, ap.tendon_stiffness, ap.tendon_damping)
+        for e in range(n_esb):
+            s = N_Q + N_JOINTS + e
+            for j in range(N_JOINTS):
+                b[3 + j] -= h * ap.topology[e, j] * F[e]
+            f_s = ap.esb_torque_constant * ap.esb_ratio * i_esb[e] - slider_damping * vel[s] - F[e]
+            hd = h * ap.tendon_damping[e] if F[e] > 0.0 else 0.0  # d_p w wᵀ, w = (t, 1)
+            B = slider_mass + h * slider_damping + hd
+            t = ap.topology[e]
+            for a in range(N_JOINTS):
+                b[3 + a] -= hd * t[a] * h * f_s / B  # C = h d_p t at the joints
+                for c in range(N_JOINTS):
+                    A[3 + a, 3 + c] += (hd - hd * hd / B) * t[a] * t[c]
+            hd_esb[e] = hd
+            b_act[N_JOINTS + e] = h * f_s
+            B_act[N_JOINTS + e] = B
+
+    dv_leg = solve_spd(A, b)
+    for j in range(N_JOINTS):
+        vel[N_Q + j] += (b_act[j] + c_pb * dv_leg[3 + j]) / B_act[j]
+    for e in range(n_esb):
+        acc = b_act[N_JOINTS + e]
+        for a in range(N_JOINTS):
+            acc -= hd_esb[e] * ap.topology[e, a] * dv_leg[3 + a]
+        vel[N_Q + N_JOINTS + e] += acc / B_act[N_JOINTS + e]
+    for a in range(N_Q):
+        vel[a] += dv_leg[a]
+    for i in range(pos.shape[0]):
+        pos[i] += h * vel[i]
 
 
 @njit(cache=True)
