@@ -4,6 +4,7 @@ A trip is a (code, index) pair so that the compiled loops can return it; `descri
 turns it into the sentence a user reads.
 """
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -35,23 +36,28 @@ def safety_limits(config: Config) -> SafetyLimits:
     )
 
 
-@njit(cache=True)
-def _finite(*arrays):
-    for x in arrays:
-        for v in x:
-            if not np.isfinite(v):
-                return False
+@njit(cache=True, inline="always")
+def _all_finite(x) -> bool:
+    for i in range(x.shape[0]):
+        if not math.isfinite(x[i]):
+            return False
     return True
 
 
 @njit(cache=True, inline="always")
 def measurement_fault(meas, limits):
-    """(code, index) of the first limit the measurements break, (OK, −1) if none."""
+    """(code, index) of the first limit the measurements break, (OK, −1) if none. Each array
+    is checked on its own: a loop over a tuple of them cost 0.4 µs a tick."""
     m = meas
     if not (
-        _finite(m.q_rad, m.qd_radps, m.motor_rad, m.motor_radps)
-        and _finite(m.slider_m, m.slider_mps, m.tendon_force_N)
-        and np.isfinite(m.foot_pitch_rad)
+        _all_finite(m.q_rad)
+        and _all_finite(m.qd_radps)
+        and _all_finite(m.motor_rad)
+        and _all_finite(m.motor_radps)
+        and _all_finite(m.slider_m)
+        and _all_finite(m.slider_mps)
+        and _all_finite(m.tendon_force_N)
+        and math.isfinite(m.foot_pitch_rad)
     ):
         return NOT_FINITE, -1
     if abs(meas.foot_pitch_rad) > np.pi / 2:
