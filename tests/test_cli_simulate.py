@@ -11,6 +11,7 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
 from eleg_cli.cli.main import cli
+from eleg_cli.store.mcap_log import read_events
 
 SUMMARY_KEYS = {
     "duration_s",
@@ -86,7 +87,7 @@ def test_simulate_writes_a_complete_run_directory(tmp_path, name, motors):
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         summary_rec = reader.get_summary()
         topics = {c.topic: c for c in summary_rec.channels.values()}
-        assert {"/eleg/joints", "/eleg/base", "/eleg/actuators", "/eleg/events"} <= set(topics)
+        assert {"/eleg/joints", "/eleg/base", "/eleg/actuators", "/rosout"} <= set(topics)
         counts = summary_rec.statistics.channel_message_counts
         assert counts[topics["/eleg/joints"].id] == 3000
         schema = summary_rec.schemas[topics["/eleg/joints"].schema_id]
@@ -94,15 +95,15 @@ def test_simulate_writes_a_complete_run_directory(tmp_path, name, motors):
         for *_, decoded in reader.iter_decoded_messages(topics=["/eleg/joints"]):
             k = round(decoded.t_s * 1000)
             assert decoded.q_knee_rad == df["q_knee_rad"].iloc[k]
-            assert decoded.tau_net_knee_nm == df["tau_net_knee_Nm"].iloc[k]
+            assert decoded.tau_net_knee_newton_metre == df["tau_net_knee_Nm"].iloc[k]
             if k > 5:
                 break
     with (run_dir / "log.mcap").open("rb") as f:
         reader = make_reader(f)
         names = {m.name for m in reader.iter_metadata()}
         assert "config" in names
-        events = [json.loads(m.data) for _, c, m in reader.iter_messages(topics=["/eleg/events"])]
-        assert events[0]["kind"] == "segment" and events[-1]["message"] == "completed"
+    events = read_events(run_dir / "log.mcap")
+    assert events[0]["kind"] == "segment" and events[-1]["message"] == "completed"
 
 
 def test_human_summary_and_overrides(tmp_path):

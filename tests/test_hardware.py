@@ -33,7 +33,7 @@ from eleg_cli.pipelines.run_hardware import (
     run_hardware,
 )
 from eleg_cli.pipelines.simulate import simulate_one
-from eleg_cli.store.mcap_log import read_messages
+from eleg_cli.store.mcap_log import read_events, read_messages
 from eleg_cli.store.runs import open_run
 
 REAL = os.environ.get("ELEG_TEST_HARDWARE")  # e.g. configs/hardware/eleg-can.toml
@@ -165,7 +165,7 @@ def test_an_emulated_run_directory_reads_like_a_simulated_one(emulated_run, tmp_
     assert (run_dir / "hardware.toml").is_file()
     assert outcome.summary["timing"]["ticks"] == 8500
     topics = {c.topic for _, c, _ in read_messages(run_dir / "log.mcap")}
-    assert {"/eleg/joints", "/eleg/actuators", "/eleg/timing", "/eleg/events"} <= topics
+    assert {"/eleg/joints", "/eleg/actuators", "/eleg/timing", "/rosout", "/tf"} <= topics
     sim = CliRunner().invoke(
         cli, ["simulate", "--config", "mono", "--duration", "8", "--out", str(tmp_path), "--json"]
     )
@@ -207,12 +207,9 @@ def test_every_trip_is_a_controlled_stop_with_its_exit_code(tmp_path, faults, co
     trip_tick = len(df) - 500
     # ticks counted by the emulator trip there; a heartbeat is watched on the wall clock
     assert 300 <= trip_tick <= (2000 if "heartbeat" in words else 305)
-    events = [
-        m.data
-        for _, c, m in read_messages(outcome.run.path / "log.mcap")
-        if c.topic == "/eleg/events"
-    ]
-    assert any(words.encode() in e for e in events)
+    events = read_events(outcome.run.path / "log.mcap")
+    assert any(words in e["message"] for e in events)
+    assert any(e["kind"] == "fault" and e["level"] == 40 for e in events)  # ERROR
     # the stop ramps the commands to zero
     last = df.iloc[-1]
     assert abs(last[names.current("pb", "knee")]) < 0.2
@@ -327,11 +324,7 @@ def test_a_leg_off_its_first_pose_is_ramped_there_then_runs_the_profile(tmp_path
     assert knee_error == pytest.approx(offset[1], abs=np.radians(0.5))  # it started where it was
     for j in names.JOINTS:  # and arrived: what the impedance leaves of 10° is below 1°
         assert abs(at_zero[names.q(j)] - at_zero[names.q_ref(j)]) < np.radians(1.0), j
-    events = [
-        json.loads(m.data)
-        for _, c, m in read_messages(outcome.run.path / "log.mcap")
-        if c.topic == "/eleg/events"
-    ]
+    events = read_events(outcome.run.path / "log.mcap")
     assert any(e["message"] == "ramp from the measured pose" for e in events)
     assert len(profile_samples(open_run(outcome.run.path))) == 2000  # the ramp is not analysed
 

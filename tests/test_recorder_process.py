@@ -60,7 +60,7 @@ def test_chunks_larger_than_a_slot_are_split_and_the_consumers_results_come_back
     assert recorder.results == {"rows": 280, "chunks": 4}  # 100 + 100 + 50 + 30
     df = pd.read_parquet(run / "samples.parquet")
     np.testing.assert_array_equal(df.to_numpy(dtype=float), stored(np.concatenate(sent)))
-    assert "/eleg/events" in {c.topic for _, c, _ in read_messages(run / "log.mcap")}
+    assert "/rosout" in {c.topic for _, c, _ in read_messages(run / "log.mcap")}
 
 
 def test_a_dead_loop_process_leaves_every_received_chunk_written(tmp_path):

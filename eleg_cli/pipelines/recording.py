@@ -10,8 +10,11 @@ import numpy as np
 from eleg_cli import __version__
 from eleg_cli.config.schema import Config, Profile
 from eleg_cli.control.profile import ReferenceStream
+from eleg_cli.model.params import leg_params
+from eleg_cli.model.urdf import leg_urdf
 from eleg_cli.names import Group
 from eleg_cli.store import layout
+from eleg_cli.store.mcap_log import Robot
 from eleg_cli.store.recorder import Recorder
 from eleg_cli.store.recorder_process import RecorderProcess
 from eleg_cli.store.rundir import RunDir
@@ -49,7 +52,14 @@ def recorder_kwargs(
             "config": texts,
         },
         attachments=texts,
+        robot=robot_of(config),
     )
+
+
+def robot_of(config: Config) -> Robot:
+    """The URDF of the config's leg and the offsets its frames sit at, for /tf."""
+    lp = leg_params(config)
+    return Robot(leg_urdf(config), lp.r1, lp.l2, lp.l3)
 
 
 def chunk_recorder(

@@ -166,10 +166,12 @@ def _run(config, profile, hw, backend, refs, out_root, command, stop, on_start, 
     run.save_metadata()
     texts = {"config.toml": config_toml, "profile.toml": profile_toml, "hardware.toml": hw_toml}
     # the writer runs in a process of its own: its GIL is not the loop's (recorder_process.py)
+    kwargs = recorder_kwargs(run, config, profile, backend.name, columns, groups, texts)
+    run.write(layout.URDF, kwargs["robot"].urdf)
     recorder = RecorderProcess(
         CHUNK_TICKS,
         len(columns),
-        recorder_kwargs(run, config, profile, backend.name, columns, groups, texts),
+        kwargs,
         partial(hardware_consumers, slots, refs.period_s, index),
         cpus=cpus_except(hw.timing.loop_cpu),
     )

@@ -77,6 +77,7 @@ def run_simulation(
     texts = {"config.toml": config_toml, "profile.toml": profile_toml}
     consumers = (lambda rows: acc.feed_rows(rows, index),)
     kwargs = recorder_kwargs(run, config, profile, sim.backend.name, sim.columns, sim.groups, texts)
+    run.write(layout.URDF, kwargs["robot"].urdf)
     recorder = Recorder(**kwargs, consumers=consumers)
     if on_start is not None:
         on_start(run, sim.n_ticks)

@@ -22,6 +22,7 @@ PROFILE = "profile.toml"
 SAMPLES = "samples.parquet"
 LOG = "log.mcap"
 SUMMARY = "summary.json"
+URDF = "robot.urdf"  # the configured leg, for ROS tools, Foxglove and Pinocchio
 PART_GLOB = "part-*.parquet"
 
 

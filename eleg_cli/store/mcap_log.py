@@ -1,24 +1,31 @@
-"""The run's MCAP log, written while the run goes: signal groups as fixed-layout ROS 2 messages,
-events as JSON, one zstd chunk per chunk of samples (≤ 2 s), flushed to the OS at once so a
-killed run loses at most the chunk being filled.
+"""The run's MCAP log, written while the run goes, every message ROS 2 (CDR): one zstd chunk
+per chunk of samples (≤ 2 s), flushed to the OS at once so a killed run loses at most the chunk
+being filled.
 
-Each signal group is one topic `/eleg/<group>` whose `.msg` schema is a flat list of fields
-named like the Parquet columns but lowercased, as ROS 2 requires (`tau_net_knee_Nm` →
-`tau_net_knee_nm`): `float64 t_s` first, then float32 signals (as in the Parquet), CDR-encoded
-(little endian). That layout needs no padding, so a message is the 4-byte CDR header followed
-by the row's bytes: whole columns are encoded with NumPy instead of one field at a time.
+* `/eleg/<group>` (`eleg_msgs/msg/<Group>`): each signal group, every tick, a flat list of
+  fields named like the Parquet columns with the unit spelled out in lowercase, as ROS 2 field
+  names must be lowercase (`tau_net_knee_Nm` → `tau_net_knee_newton_metre`; the unit is also
+  in the `.msg` comment): `float64 t_s` first, then float32 signals (as in the Parquet). That
+  layout needs no padding, so a message is the 4-byte CDR header followed by the row's bytes:
+  whole columns are encoded with NumPy instead of one field at a time.
+* `/rosout` (`rcl_interfaces/msg/Log`): the run's events (profile segments, faults, the final
+  status), which Foxglove's Log panel and `ros2 bag` show.
+* `/joint_states` (`sensor_msgs/msg/JointState`: position, velocity, effort = net joint torque)
+  and `/tf` (`tf2_msgs/msg/TFMessage`: world → foot → shank → thigh → trunk) at ROBOT_RATE_HZ,
+  and the URDF once on `/robot_description` (`std_msgs/msg/String`, also attached as
+  `robot.urdf`): Foxglove's 3D panel animates the leg from these.
 """
 
 import bisect
 import contextlib
 import errno
-import json
 import logging
 import os
 import re
 import resource
 import shutil
 from collections.abc import Iterator
+from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 
@@ -32,22 +39,41 @@ from mcap.stream_reader import CRCValidationError
 from eleg_cli import names
 from eleg_cli.errors import ElegError
 from eleg_cli.names import Group
+from eleg_cli.store import ros2
 
 MAGIC = b"\x89MCAP0\r\n"  # opens and closes every MCAP file
 FULL_MARGIN_BYTES = 1 << 20  # a write failed this close to a limit: that limit is the cause
 CDR_LE_HEADER = b"\x00\x01\x00\x00"
 SCHEMA_PACKAGE = "eleg_msgs"
-EVENTS_TOPIC = "/eleg/events"
-EVENT_SCHEMA = {
-    "type": "object",
-    "title": "eleg event",
-    "properties": {
-        "t_s": {"type": "number", "description": "time since the start of the run (s)"},
-        "kind": {"type": "string", "description": "segment | fault | status"},
-        "message": {"type": "string"},
-    },
-    "required": ["t_s", "kind", "message"],
+EVENTS_TOPIC = "/rosout"
+LEVELS = {"fault": ros2.ERROR, "failed": ros2.ERROR, "aborted": ros2.WARN}  # else INFO
+ROBOT_RATE_HZ = 100.0  # /joint_states and /tf: enough to watch; every tick is in /eleg/*
+WORLD = "world"
+# ROS 2 field names are lowercase: each unit suffix spelled out so that none reads as another
+# (`_Nm` lowercased would be nanometres)
+ROS2_UNITS = {
+    "_rad": "_rad",
+    "_radps": "_rad_per_s",
+    "_Nm": "_newton_metre",
+    "_N": "_newton",
+    "_m": "_metre",
+    "_mps": "_metre_per_s",
+    "_A": "_ampere",
+    "_V": "_volt",
+    "_W": "_watt",
+    "_s": "_s",
 }
+
+
+@dataclass(frozen=True)
+class Robot:
+    """What /tf and /robot_description need: the URDF and the joint offsets it puts the
+    frames at (m)."""
+
+    urdf: str
+    ankle_behind_foot_m: float  # the ankle behind the foot's CoM along the sole (r1)
+    shank_m: float  # ankle to knee (l2)
+    thigh_m: float  # knee to hip (l3)
 
 
 def ros2_type_name(group: str) -> str:
@@ -55,18 +81,28 @@ def ros2_type_name(group: str) -> str:
     return f"{SCHEMA_PACKAGE}/msg/" + "".join(part.capitalize() for part in group.split("_"))
 
 
+def ros2_field_name(column: str) -> str:
+    """`tau_net_knee_Nm` → `tau_net_knee_newton_metre`: lowercase, the unit spelled out."""
+    stem, _, unit = column.rpartition("_")
+    return (stem + ROS2_UNITS["_" + unit]).lower()
+
+
 def ros2_field_names(columns: list[str]) -> list[str]:
-    """ROS 2 field names (lowercase) for Parquet column names; refuses names that collide."""
-    lowered = [c.lower() for c in columns]
-    if len(set(lowered)) != len(lowered):
-        raise ValueError(f"columns collide when lowercased for ROS 2: {columns}")
-    return lowered
+    """ROS 2 field names for Parquet column names; refuses names that collide."""
+    fields = [ros2_field_name(c) for c in columns]
+    if len(set(fields)) != len(fields):
+        raise ValueError(f"columns collide as ROS 2 field names: {columns}")
+    return fields
 
 
-def ros2_schema(fields: list[str]) -> bytes:
-    """`float64 t_s`, then a float32 per signal (the precision the Parquet columns keep)."""
-    time, *signals = ros2_field_names(fields)
-    return "\n".join([f"float64 {time}"] + [f"float32 {f}" for f in signals]).encode()
+def ros2_schema(columns: list[str]) -> bytes:
+    """`float64 t_s`, then a float32 per signal (the precision the Parquet columns keep), each
+    with its unit as a comment."""
+    time, *signals = ros2_field_names(columns)
+    lines = [f"float64 {time}  # s"] + [
+        f"float32 {f}  # {names.unit_of(c)}" for f, c in zip(signals, columns[1:], strict=True)
+    ]
+    return "\n".join(lines).encode()
 
 
 def cdr_messages(values: np.ndarray) -> list[bytes]:
@@ -134,6 +170,7 @@ class McapLog:
         groups: list[Group],
         metadata: dict[str, dict[str, str]],
         attachments: dict[str, str],
+        robot: Robot | None = None,
     ):
         self.path = path
         self.start_ns = int(start.timestamp() * 1e9)
@@ -151,12 +188,10 @@ class McapLog:
                 f"/eleg/{g.name}", schema=schema, message_encoding="cdr", context=self.context
             )
             self.channels.append((channel, [index[c] for c in fields]))
-        event_schema = Schema(
-            name="eleg.Event", encoding="jsonschema", data=json.dumps(EVENT_SCHEMA).encode()
-        )
-        self.events_channel = Channel(
-            EVENTS_TOPIC, schema=event_schema, message_encoding="json", context=self.context
-        )
+        self.events_channel = self._channel(EVENTS_TOPIC, ros2.LOG_TYPE, ros2.LOG)
+        self.robot = robot
+        if robot is not None:
+            self._robot_channels(robot, index)
         # the config goes in first, so that a log cut short still says what ran
         for name, record in metadata.items():
             self.writer.write_metadata(name, record)
@@ -168,8 +203,72 @@ class McapLog:
                 media_type="application/toml",
                 data=text.encode(),
             )
+        if robot is not None:
+            self.writer.attach(
+                log_time=self.start_ns,
+                create_time=self.start_ns,
+                name="robot.urdf",
+                media_type="application/xml",
+                data=robot.urdf.encode(),
+            )
+            description = self._channel("/robot_description", ros2.STRING_TYPE, ros2.STRING)
+            description.log(ros2.string_message(robot.urdf), log_time=self.start_ns)
         self._flush()
         self.pending: list[tuple[int, dict]] = []  # (log time ns, event), sorted
+        self.last_t = -np.inf  # time of the last row written (s)
+
+    def _channel(self, topic: str, type_name: str, definition: str) -> Channel:
+        schema = Schema(name=type_name, encoding="ros2msg", data=definition.encode())
+        return Channel(topic, schema=schema, message_encoding="cdr", context=self.context)
+
+    def _robot_channels(self, robot: Robot, index: dict[str, int]) -> None:
+        """/joint_states and /tf from the joint columns and the base pose (the plant's, or a
+        foot at the origin pitched as the controller believes it on hardware)."""
+        self.joint_states = ros2.joint_states(names.JOINTS)
+        self.joint_columns = [
+            index[name(j)] for name in (names.q, names.qd, names.tau_net) for j in names.JOINTS
+        ]
+        links = ["foot", "shank", "thigh", "trunk"]
+        self.tf = ros2.transforms([(WORLD, "foot"), *zip(links, links[1:], strict=False)])
+        base = names.BASE[:3]
+        self.base_columns = [index[c] for c in base] if all(c in index for c in base) else None
+        self.pitch_column = index[names.FOOT_PITCH]
+        self.q_columns = [index[names.q(j)] for j in names.JOINTS]
+        self.joint_states_channel = self._channel(
+            "/joint_states", ros2.JOINT_STATE_TYPE, ros2.JOINT_STATE
+        )
+        self.tf_channel = self._channel("/tf", ros2.TF_TYPE, ros2.TF)
+
+    def _robot_messages(self, rows: np.ndarray, times: np.ndarray) -> list[tuple[int, list]]:
+        """(row index, [(log, message), ...]) of the rows due for /joint_states and /tf."""
+        t = rows[:, 0]
+        due = np.flatnonzero(
+            np.floor(t * ROBOT_RATE_HZ + 1e-6)
+            > np.floor(np.r_[self.last_t, t[:-1]] * ROBOT_RATE_HZ + 1e-6)
+        )
+        if due.size == 0:
+            return []
+        r = self.robot
+        sub = rows[due]
+        if self.base_columns is not None:
+            x, z, pitch = (sub[:, c] for c in self.base_columns)
+        else:
+            x, z, pitch = np.zeros(len(sub)), np.zeros(len(sub)), sub[:, self.pitch_column]
+        angles = [pitch] + [sub[:, c] for c in self.q_columns]
+        offsets = [(x, z), (-r.ankle_behind_foot_m, 0.0), (0.0, r.shank_m), (0.0, r.thigh_m)]
+        values = np.zeros((len(sub), 28))
+        for i, ((ox, oz), a) in enumerate(zip(offsets, angles, strict=True)):
+            values[:, 7 * i] = ox
+            values[:, 7 * i + 2] = oz
+            values[:, 7 * i + 4] = -np.sin(a / 2)  # about −y: the model's counter-clockwise
+            values[:, 7 * i + 6] = np.cos(a / 2)
+        stamps = times[due]
+        joints = self.joint_states.encode(stamps, sub[:, self.joint_columns])
+        tfs = self.tf.encode(stamps, values)
+        return [
+            (int(k), [(self.joint_states_channel.log, js), (self.tf_channel.log, tf)])
+            for k, js, tf in zip(due, joints, tfs, strict=True)
+        ]
 
     def _time_ns(self, t_s: float) -> int:
         return self.start_ns + round(t_s * 1e9)
@@ -190,19 +289,29 @@ class McapLog:
     def _write_events_until(self, t_ns: int | None) -> None:
         while self.pending and (t_ns is None or self.pending[0][0] <= t_ns):
             t, ev = self.pending.pop(0)
-            self.events_channel.log(json.dumps(ev).encode(), log_time=t)
+            level = LEVELS.get(ev["kind"], LEVELS.get(ev["message"], ros2.INFO))
+            message = ros2.log_message(t, level, f"eleg.{ev['kind']}", ev["message"])
+            self.events_channel.log(message, log_time=t)
 
     def write_chunk(self, rows: np.ndarray) -> None:
         """The messages of every group for these rows, closed as one chunk and flushed."""
         if len(rows) == 0:
             return
-        times = (self.start_ns + np.round(rows[:, 0] * 1e9).astype(np.int64)).tolist()
+        times_ns = self.start_ns + np.round(rows[:, 0] * 1e9).astype(np.int64)
+        times = times_ns.tolist()
         channels = [(ch.log, cdr_messages(rows[:, cols])) for ch, cols in self.channels]
+        robot = self._robot_messages(rows, times_ns) if self.robot is not None else []
+        self.last_t = float(rows[-1, 0])
+        next_robot = 0
         for k, t in enumerate(times):
             if self.pending and self.pending[0][0] <= t:
                 self._write_events_until(t)
             for log, messages in channels:
                 log(messages[k], log_time=t)
+            if next_robot < len(robot) and robot[next_robot][0] == k:
+                for log, message in robot[next_robot][1]:
+                    log(message, log_time=t)
+                next_robot += 1
         self._flush()
 
     def close(self) -> None:
@@ -246,3 +355,23 @@ def read_messages(path: Path, topics: list[str] | None = None) -> Iterator[tuple
                 raise LogCorrupted(
                     f"{path}: unreadable record ({e}): the log is corrupted"
                 ) from None
+
+
+def read_events(path: Path) -> list[dict]:
+    """The run's events from /rosout: {log_time_ns, level, kind, message}, in log order."""
+    from mcap_ros2.decoder import DecoderFactory
+
+    factory, decode = DecoderFactory(), None
+    events = []
+    for schema, channel, message in read_messages(path, [EVENTS_TOPIC]):
+        decode = decode or factory.decoder_for(channel.message_encoding, schema)
+        msg = decode(message.data)
+        events.append(
+            {
+                "log_time_ns": message.log_time,
+                "level": msg.level,
+                "kind": msg.name.removeprefix("eleg."),
+                "message": msg.msg,
+            }
+        )
+    return sorted(events, key=lambda e: e["log_time_ns"])

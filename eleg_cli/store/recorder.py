@@ -19,7 +19,7 @@ import numpy as np
 from eleg_cli.errors import ElegError
 from eleg_cli.names import Group
 from eleg_cli.store import layout
-from eleg_cli.store.mcap_log import McapLog
+from eleg_cli.store.mcap_log import McapLog, Robot
 from eleg_cli.store.tables import OutOfRange, samples_schema, write_part
 
 
@@ -56,12 +56,13 @@ class Recorder:
         attachments: dict[str, str],
         consumers: tuple[Callable[[np.ndarray], None], ...] = (),
         max_queued: int = 4,
+        robot: Robot | None = None,
     ):
         self.samples_dir = run_path / layout.SAMPLES
         self.samples_dir.mkdir()
         self.schema = samples_schema(columns, file_metadata)
         self.log = McapLog(
-            run_path / layout.LOG, started, columns, groups, log_metadata, attachments
+            run_path / layout.LOG, started, columns, groups, log_metadata, attachments, robot
         )
         self.consumers = consumers
         self.parts = 0
