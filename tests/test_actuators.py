@@ -3,7 +3,12 @@
 import numpy as np
 import pytest
 
-from eleg_cli.model.actuators import esb_joint_torques, tendon_elongations, tendon_forces
+from eleg_cli.model.actuators import (
+    esb_joint_torques,
+    tendon_elongations,
+    tendon_force,
+    tendon_forces,
+)
 from eleg_cli.model.electrical import drive_output
 
 
@@ -63,3 +68,13 @@ def test_voltage_limit_caps_the_current():
     i, v = drive_output(30.0, 45.0, 0.318, 30.0, 48.0)  # R i + bemf = 54.5 V > 48 V
     assert v == pytest.approx(48.0)
     assert i == pytest.approx(3.0 / 0.318)
+
+
+def test_the_per_tendon_force_of_the_tick_equals_the_array_one(rng):
+    T = np.array([[-0.07, -0.035207, 0.0], [0.0, 0.06, 0.0]])
+    k, d = np.array([5900.0, 8600.0]), np.array([0.2, 0.2])
+    for _ in range(200):
+        p, pd = rng.normal(scale=0.02, size=2), rng.normal(size=2)
+        q, qd = rng.uniform(-1, 1, 3), rng.normal(size=3)
+        F = tendon_forces(*tendon_elongations(p, pd, q, qd, T), k, d)
+        assert [tendon_force(e, p, pd, q, qd, T, k, d) for e in range(2)] == list(F)

@@ -8,6 +8,7 @@ from eleg_cli.model.leg import (
     contact_forces,
     contact_points,
     gravity_force,
+    joint_gravity_into,
     leg_dynamics_terms,
     mass_matrix,
     potential_energy,
@@ -44,6 +45,15 @@ def test_gravity_is_minus_gradient_of_potential(params, rng):
         )
         assert np.allclose(G, -grad, atol=1e-5)
         assert G[1] == pytest.approx(-lp.masses.sum() * lp.g)
+
+
+def test_closed_form_joint_gravity_equals_the_jacobian_one(params, rng):
+    """What the controller compensates every tick is G(q)'s joint part, to round-off."""
+    _, lp, _, _ = params
+    for _ in range(20):
+        q = random_pose(rng, lp)
+        out = joint_gravity_into(q, lp, np.empty(3))
+        assert out == pytest.approx(gravity_force(q, lp)[3:], rel=1e-13, abs=1e-12)
 
 
 def test_coriolis_matches_christoffel_form(params, rng):

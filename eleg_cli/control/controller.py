@@ -15,8 +15,7 @@ from eleg_cli.control.impedance import impedance_torque
 from eleg_cli.control.pretension import update_pretension
 from eleg_cli.control.records import ControlOutput
 from eleg_cli.control.sea import sea_motor_torque
-from eleg_cli.model.actuators import esb_joint_torques
-from eleg_cli.model.leg import N_Q, LegParams, gravity_force
+from eleg_cli.model.leg import N_JOINTS, N_Q, LegParams, joint_gravity_into
 
 
 class ControlParams(NamedTuple):
@@ -56,6 +55,7 @@ class ControllerState(NamedTuple):
     slider_error_prev: np.ndarray  # (n_esb) m
     slider_error_rate_filt: np.ndarray  # (n_esb) m/s
     pose: np.ndarray  # (6) scratch: the measured pose gravity compensation is evaluated at
+    gravity: np.ndarray  # (3) scratch: the joint gravity torques at that pose
 
 
 def initial_controller_state(pretension_m: np.ndarray) -> ControllerState:
@@ -68,6 +68,7 @@ def initial_controller_state(pretension_m: np.ndarray) -> ControllerState:
         np.zeros(n),
         np.zeros(n),
         np.zeros(N_Q),
+        np.zeros(N_JOINTS),
     )
 
 
@@ -86,41 +87,55 @@ def measured_pose(meas, q):
 def control_tick(meas, setpoint, cp, cs):
     """Motor current commands for one tick from `Measurements` and a `Setpoint` (SI).
 
-    Updates the controller state `cs` in place and returns a `ControlOutput`.
+    Updates the controller state `cs` in place and returns a `ControlOutput`. Joint by joint
+    in scalars: the only arrays a tick allocates are the ones it returns.
     """
-    q_joints = meas.q_rad
-    qd_joints = meas.qd_radps
-    G_joints = gravity_force(measured_pose(meas, cs.pose), cp.leg)[3:]
-    tau_ref = impedance_torque(
-        q_joints,
-        qd_joints,
-        setpoint.q_rad,
-        setpoint.qd_radps,
-        G_joints,
-        cp.kp,
-        cp.kd,
-        cs.velocity_error_filt,
-        cp.impedance_filter_a,
-    )
-    tau_esb = esb_joint_torques(meas.tendon_force_N, cp.topology)
-    # torque distribution: the slow ESBs give what they give, the SEAs close the loop
-    tau_pb_ref = tau_ref - tau_esb
-    tau_m1 = sea_motor_torque(
-        tau_pb_ref,
-        meas.motor_rad - q_joints,
-        meas.motor_radps - qd_joints,
-        cp.pb_stiffness,
-        cp.pb_gear_ratio,
-        cp.sea_gain,
-        cp.sea_damping_s,
-        cs.deflection_rate_filt,
-        cp.sea_filter_a,
-    )
-    i_pb = tau_m1 / cp.pb_torque_constant
+    q, qd = meas.q_rad, meas.qd_radps
+    n_esb = meas.slider_m.shape[0]
+    tau_ref = np.empty(N_JOINTS)
+    tau_esb = np.empty(N_JOINTS)
+    tau_pb_ref = np.empty(N_JOINTS)
+    i_pb = np.empty(N_JOINTS)
+    i_esb = np.empty(n_esb)
+    G_joints = joint_gravity_into(measured_pose(meas, cs.pose), cp.leg, cs.gravity)
+    F = meas.tendon_force_N
+    for j in range(N_JOINTS):
+        tau_ref[j] = impedance_torque(
+            j,
+            q,
+            qd,
+            setpoint.q_rad,
+            setpoint.qd_radps,
+            G_joints,
+            cp.kp,
+            cp.kd,
+            cs.velocity_error_filt,
+            cp.impedance_filter_a,
+        )
+        # the measured ESB torque −Tᵀ F; the slow ESBs give what they give, the SEAs close
+        # the loop on the rest (torque distribution)
+        t = 0.0
+        for e in range(n_esb):
+            t -= cp.topology[e, j] * F[e]
+        tau_esb[j] = t
+        tau_pb_ref[j] = tau_ref[j] - t
+        tau_m1 = sea_motor_torque(
+            j,
+            tau_pb_ref[j],
+            meas.motor_rad[j] - q[j],
+            meas.motor_radps[j] - qd[j],
+            cp.pb_stiffness,
+            cp.pb_gear_ratio,
+            cp.sea_gain,
+            cp.sea_damping_s,
+            cs.deflection_rate_filt,
+            cp.sea_filter_a,
+        )
+        i_pb[j] = tau_m1 / cp.pb_torque_constant
     update_pretension(
         cs.pretension_ref,
         tau_pb_ref,
-        q_joints,
+        q,
         cp.topology,
         cp.stiffness_hat,
         cp.torque_weights,
@@ -130,17 +145,19 @@ def control_tick(meas, setpoint, cp, cs):
         cp.pretension_lo,
         cp.pretension_hi,
     )
-    tau_m2 = esb_motor_torque(
-        cs.pretension_ref,
-        meas.slider_m,
-        meas.tendon_force_N,
-        cp.esb_ratio,
-        cp.esb_gain,
-        cp.esb_damping_s,
-        cs.slider_error_prev,
-        cs.slider_error_rate_filt,
-        cp.esb_filter_a,
-        cp.period_s,
-    )
-    i_esb = tau_m2 / cp.esb_torque_constant
+    for e in range(n_esb):
+        tau_m2 = esb_motor_torque(
+            e,
+            cs.pretension_ref,
+            meas.slider_m,
+            F,
+            cp.esb_ratio,
+            cp.esb_gain,
+            cp.esb_damping_s,
+            cs.slider_error_prev,
+            cs.slider_error_rate_filt,
+            cp.esb_filter_a,
+            cp.period_s,
+        )
+        i_esb[e] = tau_m2 / cp.esb_torque_constant
     return ControlOutput(i_pb, i_esb, tau_ref, tau_esb)

@@ -11,9 +11,7 @@ def lowpass_coefficient(period_s: float, cutoff_Hz: float) -> float:
     return x / (x + 1.0)
 
 
-@njit(cache=True)
-def lowpass_update(state, u, a):
-    """Filter the array u into `state` in place and return it."""
-    for i in range(state.shape[0]):
-        state[i] = a * u[i] + (1.0 - a) * state[i]
-    return state
+@njit(cache=True, inline="always")
+def lowpass_step(state, u, a):
+    """The filter's next state for input u: a u + (1 − a) state."""
+    return a * u + (1.0 - a) * state

@@ -53,6 +53,21 @@ def tendon_elongation(p, t, q_joints):
     return p + s
 
 
+@njit(cache=True, inline="always")
+def tendon_force(e, p, pd, q_joints, qd_joints, topology, stiffness, damping):
+    """The force of tendon e (N), as `tendon_forces` of `tendon_elongations` computes it, in
+    scalars: what every tick asks for each tendon, without temporaries."""
+    s = 0.0
+    sd = 0.0
+    for j in range(q_joints.shape[0]):
+        s += topology[e, j] * q_joints[j]
+        sd += topology[e, j] * qd_joints[j]
+    elong = p[e] + s
+    if elong > 0.0:
+        return max(0.0, stiffness[e] * elong + damping[e] * (pd[e] + sd))
+    return 0.0
+
+
 @njit(cache=True)
 def tendon_forces(elong, elong_rate, stiffness, damping):
     """Unidirectional tendon force (N): k Δ + d Δ̇ while taut, clipped at zero; 0 while slack."""

@@ -120,6 +120,23 @@ def gravity_force(q, lp):
     return mat_t_vec(J, gc)
 
 
+@njit(cache=True, inline="always")
+def joint_gravity_into(q, lp, out):
+    """The joint entries of G(q) (ankle, knee, hip; N m) into `out`, in closed form: what the
+    controller compensates every tick, without building J (gravity_force, tested equal)."""
+    p2 = q[2] + q[3]
+    p3 = p2 + q[4]
+    p4 = p3 + q[5]
+    s2, s3, s4 = np.sin(p2), np.sin(p3), np.sin(p4)
+    m2, m3, m4 = lp.masses[1], lp.masses[2], lp.masses[3]
+    trunk = m4 * lp.r4 * s4
+    thigh = m3 * lp.r3 * s3 + m4 * lp.l3 * s3 + trunk
+    out[2] = lp.g * trunk
+    out[1] = lp.g * thigh
+    out[0] = lp.g * (m2 * lp.r2 * s2 + (m3 + m4) * lp.l2 * s2 + thigh)
+    return out
+
+
 @njit(cache=True)
 def potential_energy(q, lp):
     """Gravitational potential energy Σ m g y (J), for checking G = −∇V."""

@@ -9,7 +9,7 @@ implicitly: (M + h D) Δv = h f (MODEL.md 7).
 import numpy as np
 from numba import njit
 
-from eleg_cli.model.actuators import tendon_elongations, tendon_forces
+from eleg_cli.model.actuators import tendon_elongations, tendon_force, tendon_forces
 from eleg_cli.model.leg import (
     N_JOINTS,
     N_Q,
@@ -157,14 +157,16 @@ def step_semi_implicit(pos, vel, i_pb, i_esb, h, lp, ap):
         slider_damping = ap.esb_motor_damping * s2
         p = pos[N_Q + N_JOINTS :]
         pd = vel[N_Q + N_JOINTS :]
-        elong, elong_rate = tendon_elongations(p, pd, q[3:], qd[3:], ap.topology)
-        F = tendon_forces(elong, elong_rate, ap.tendon_stiffness, ap.tendon_damping)
+        q_j, qd_j = q[3:], qd[3:]
         for e in range(n_esb):
             s = N_Q + N_JOINTS + e
+            F = tendon_force(
+                e, p, pd, q_j, qd_j, ap.topology, ap.tendon_stiffness, ap.tendon_damping
+            )
             for j in range(N_JOINTS):
-                b[3 + j] -= h * ap.topology[e, j] * F[e]
-            f_s = ap.esb_torque_constant * ap.esb_ratio * i_esb[e] - slider_damping * vel[s] - F[e]
-            hd = h * ap.tendon_damping[e] if F[e] > 0.0 else 0.0  # d_p w wᵀ, w = (t, 1)
+                b[3 + j] -= h * ap.topology[e, j] * F
+            f_s = ap.esb_torque_constant * ap.esb_ratio * i_esb[e] - slider_damping * vel[s] - F
+            hd = h * ap.tendon_damping[e] if F > 0.0 else 0.0  # d_p w wᵀ, w = (t, 1)
             B = slider_mass + h * slider_damping + hd
             t = ap.topology[e]
             for a in range(N_JOINTS):

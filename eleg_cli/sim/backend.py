@@ -14,7 +14,7 @@ from eleg_cli.control.records import Applied, ControlOutput, Measurements, Setpo
 from eleg_cli.control.safety import BACKEND_FAULT, OK
 from eleg_cli.errors import ModelError
 from eleg_cli.loop import check_and_record
-from eleg_cli.model.actuators import tendon_elongations, tendon_forces
+from eleg_cli.model.actuators import tendon_force
 from eleg_cli.model.electrical import drive_output
 from eleg_cli.model.equilibrium import rest_state
 from eleg_cli.model.leg import N_JOINTS, N_Q, contact_forces, contact_points
@@ -28,9 +28,13 @@ DIVERGED = BACKEND_FAULT  # the plant's state became NaN or inf
 def sense(pos, vel, ap):
     """Ideal sensors: output encoders, motor encoders, sliders, tendon force gauges, an IMU."""
     q, qd, theta_m, thetad_m, p, pd = split_state(pos, vel)
-    elong, elong_rate = tendon_elongations(p, pd, q[3:], qd[3:], ap.topology)
-    force = tendon_forces(elong, elong_rate, ap.tendon_stiffness, ap.tendon_damping)
-    return Measurements(q[3:], qd[3:], theta_m, thetad_m, p, pd, force, q[2])
+    q_j, qd_j = q[3:], qd[3:]
+    force = np.empty(p.shape[0])
+    for e in range(p.shape[0]):
+        force[e] = tendon_force(
+            e, p, pd, q_j, qd_j, ap.topology, ap.tendon_stiffness, ap.tendon_damping
+        )
+    return Measurements(q_j, qd_j, theta_m, thetad_m, p, pd, force, q[2])
 
 
 def new_applied(n_esb: int) -> Applied:
