@@ -9,7 +9,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from eleg_cli.model.smallmath import mat_t_vec, mat_vec, weighted_gram
+from eleg_cli.model.smallmath import mat_t_vec, weighted_gram
 
 N_Q = 6
 N_JOINTS = 3
@@ -46,8 +46,14 @@ def link_chain(q, qd, lp):
     X = [x1, y1, θ1, x2, y2, φ2, x3, y3, φ3, x4, y4, φ4]; a link at angle φ runs along
     u(φ) = (−sin φ, cos φ) from its proximal joint.
     """
-    J = np.zeros((12, N_Q))
-    bias = np.zeros(12)
+    return link_chain_into(q, qd, lp, np.empty((12, N_Q)), np.empty(12))
+
+
+@njit(cache=True, inline="always")
+def link_chain_into(q, qd, lp, J, bias):
+    """`link_chain` into given arrays (the integrator's tick allocates nothing)."""
+    J[:] = 0.0
+    bias[:] = 0.0
     th1 = q[2]
     c1 = np.cos(th1)
     s1 = np.sin(th1)
@@ -176,24 +182,47 @@ def leg_dynamics_terms(q, qd, lp):
     return M, G, Cqd
 
 
+@njit(cache=True, inline="always")
+def contact_point(i, q, qd, lp):
+    """Signed distance d along the sole from the foot CoM (heel i = 0, toe i = 1), position
+    and velocity (x, y, ẋ, ẏ) of that contact point."""
+    d = -lp.r_heel if i == 0 else lp.r_toe
+    c1 = np.cos(q[2])
+    s1 = np.sin(q[2])
+    return d, q[0] + d * c1, q[1] + d * s1, qd[0] - d * s1 * qd[2], qd[1] + d * c1 * qd[2]
+
+
+@njit(cache=True, inline="always")
+def contact_force(y, xd, yd, lp):
+    """Ground reaction (Fx, Fy) of one contact point (N), MODEL.md 2.3, and the slopes
+    −∂Fx/∂ẋ, −∂Fy/∂ẏ the integrator treats implicitly; zero above the ground."""
+    if y > 0.0:
+        return 0.0, 0.0, 0.0, 0.0
+    fy = lp.contact_stiffness * (-y)
+    slope_y = 0.0
+    if yd < 0.0:
+        fy += lp.contact_damping * (-yd)
+        slope_y = lp.contact_damping
+    th = np.tanh(lp.coulomb_slope * xd)
+    fx = -lp.coulomb_force * th - lp.viscous_per_load * fy * xd
+    slope_x = lp.coulomb_force * lp.coulomb_slope * (1.0 - th * th) + lp.viscous_per_load * fy
+    return fx, fy, slope_x, slope_y
+
+
 @njit(cache=True)
 def contact_points(q, qd, lp):
     """Heel and toe positions, velocities and J_GRF (4×6) rows [x_heel, y_heel, x_toe, y_toe]."""
     c1 = np.cos(q[2])
     s1 = np.sin(q[2])
     Jc = np.zeros((4, N_Q))
-    # signed distance of each contact from the foot CoM along the sole
-    offs = np.array([-lp.r_heel, lp.r_toe])
     pos = np.empty(4)
+    vel = np.empty(4)
     for i in range(2):
-        d = offs[i]
+        d, pos[2 * i], pos[2 * i + 1], vel[2 * i], vel[2 * i + 1] = contact_point(i, q, qd, lp)
         Jc[2 * i, 0] = 1.0
         Jc[2 * i, 2] = -d * s1
         Jc[2 * i + 1, 1] = 1.0
         Jc[2 * i + 1, 2] = d * c1
-        pos[2 * i] = q[0] + d * c1
-        pos[2 * i + 1] = q[1] + d * s1
-    vel = mat_vec(Jc, qd)
     return pos, vel, Jc
 
 
@@ -206,18 +235,7 @@ def contact_forces(pos, vel, lp):
     F = np.zeros(4)
     slope = np.zeros(4)
     for i in range(2):
-        y = pos[2 * i + 1]
-        if y <= 0.0:
-            yd = vel[2 * i + 1]
-            xd = vel[2 * i]
-            fy = lp.contact_stiffness * (-y)
-            if yd < 0.0:
-                fy += lp.contact_damping * (-yd)
-                slope[2 * i + 1] = lp.contact_damping
-            th = np.tanh(lp.coulomb_slope * xd)
-            F[2 * i] = -lp.coulomb_force * th - lp.viscous_per_load * fy * xd
-            F[2 * i + 1] = fy
-            slope[2 * i] = (
-                lp.coulomb_force * lp.coulomb_slope * (1.0 - th * th) + lp.viscous_per_load * fy
-            )
+        F[2 * i], F[2 * i + 1], slope[2 * i], slope[2 * i + 1] = contact_force(
+            pos[2 * i + 1], vel[2 * i], vel[2 * i + 1], lp
+        )
     return F, slope

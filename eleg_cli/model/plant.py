@@ -13,9 +13,12 @@ from eleg_cli.model.actuators import tendon_elongations, tendon_force, tendon_fo
 from eleg_cli.model.leg import (
     N_JOINTS,
     N_Q,
+    contact_force,
     contact_forces,
+    contact_point,
     contact_points,
     leg_dynamics_terms,
+    link_chain_into,
     potential_energy,
 )
 from eleg_cli.model.smallmath import mat_t_vec, solve_spd, weighted_gram
@@ -111,22 +114,46 @@ def step_semi_implicit(pos, vel, i_pb, i_esb, h, lp, ap):
     n_esb = ap.topology.shape[0]
     q = pos[:N_Q]
     qd = vel[:N_Q]
-    A, G, Cqd = leg_dynamics_terms(q, qd, lp)  # A starts as M6 and becomes the Schur complement
-    b = G - Cqd  # h f of the leg, then the Schur right-hand side
+    # the leg: A = M6 = Jᵀ Mc J and b = G − C q̇ = Jᵀ (Gc − Mc J̇q̇), summed row by row of J
+    J = np.empty((12, N_Q))
+    bias = np.empty(12)
+    link_chain_into(q, qd, lp, J, bias)
+    A = np.zeros((N_Q, N_Q))  # becomes M6 + h D of the leg, then the Schur complement
+    b = np.zeros(N_Q)  # becomes h f of the leg, then the Schur right-hand side
+    for r in range(12):
+        k, axis = r // 3, r % 3
+        mc = lp.inertias[k] if axis == 2 else lp.masses[k]
+        w = (-lp.masses[k] * lp.g if axis == 1 else 0.0) - mc * bias[r]
+        for a in range(N_Q):
+            ja = J[r, a]
+            if ja != 0.0:
+                b[a] += ja * w
+                mja = mc * ja
+                for c in range(a, N_Q):
+                    A[a, c] += mja * J[r, c]
+    for a in range(N_Q):
+        for c in range(a):
+            A[a, c] = A[c, a]
     for j in range(N_JOINTS):
         b[3 + j] -= lp.joint_damping * qd[3 + j]
         A[3 + j, 3 + j] += h * lp.joint_damping
-    cpos, cvel, Jc = contact_points(q, qd, lp)
-    F_grf, slope = contact_forces(cpos, cvel, lp)
-    for r in range(4):
-        fr = F_grf[r]
-        hw = h * slope[r]
-        for a in range(N_Q):
-            ja = Jc[r, a]
-            if ja != 0.0:
-                b[a] += ja * fr
-                for c in range(N_Q):
-                    A[a, c] += hw * ja * Jc[r, c]
+    # heel and toe: J_GRF rows (1, 0, −d sin θ1) for x and (0, 1, d cos θ1) for y
+    c1, s1 = np.cos(q[2]), np.sin(q[2])
+    for i in range(2):
+        d, _, y, xd, yd = contact_point(i, q, qd, lp)
+        fx, fy, slope_x, slope_y = contact_force(y, xd, yd, lp)
+        jx, jy = -d * s1, d * c1
+        b[0] += fx
+        b[1] += fy
+        b[2] += jx * fx + jy * fy
+        hx, hy = h * slope_x, h * slope_y
+        A[0, 0] += hx
+        A[1, 1] += hy
+        A[0, 2] += hx * jx
+        A[2, 0] += hx * jx
+        A[1, 2] += hy * jy
+        A[2, 1] += hy * jy
+        A[2, 2] += hx * jx * jx + hy * jy * jy
     for a in range(N_Q):
         b[a] *= h
 

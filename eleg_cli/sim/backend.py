@@ -17,7 +17,7 @@ from eleg_cli.loop import check_and_record
 from eleg_cli.model.actuators import tendon_force
 from eleg_cli.model.electrical import drive_output
 from eleg_cli.model.equilibrium import rest_state
-from eleg_cli.model.leg import N_JOINTS, N_Q, contact_forces, contact_points
+from eleg_cli.model.leg import N_JOINTS, N_Q, contact_force, contact_point
 from eleg_cli.model.params import actuator_params, leg_params
 from eleg_cli.model.plant import SCHEME_RK4, SCHEME_SEMI_IMPLICIT, advance, split_state
 
@@ -81,15 +81,19 @@ def plant_fault(pos, vel):
 def record_truth(row, pos, vel, lp):
     """The plant-truth columns (names.base_columns): floating base, heel/toe GRF, CoP."""
     q, qd = pos[:6], vel[:6]
-    cpos, cvel, _ = contact_points(q, qd, lp)
-    grf, _ = contact_forces(cpos, cvel, lp)
     for i in range(3):
         row[i] = q[i]
         row[3 + i] = qd[i]
-    for i in range(4):
-        row[6 + i] = grf[i]
-    load = grf[1] + grf[3]
-    row[10] = (cpos[0] * grf[1] + cpos[2] * grf[3]) / load if load > 0.0 else np.nan
+    moment = 0.0  # Σ x Fy over the contacts, for the CoP
+    load = 0.0
+    for i in range(2):
+        _, x, y, xd, yd = contact_point(i, q, qd, lp)
+        fx, fy, _, _ = contact_force(y, xd, yd, lp)
+        row[6 + 2 * i] = fx
+        row[7 + 2 * i] = fy
+        moment += x * fy
+        load += fy
+    row[10] = moment / load if load > 0.0 else np.nan
 
 
 @njit(cache=True, nogil=True)
