@@ -58,3 +58,21 @@ def test_sea_tracks_the_torque_reference():
     for j in names.JOINTS:
         err = df[names.tau_ref(j)] - df[names.tau_pb(j)]
         assert np.sqrt(np.mean(err**2)) < 0.5
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_any_non_finite_measurement_trips_not_finite(bad):
+    """Every sensor array and the foot pitch: one NaN or inf anywhere is NOT_FINITE."""
+    from eleg_cli.control.records import Measurements
+    from eleg_cli.control.safety import FELL, NOT_FINITE, OK, SafetyLimits, measurement_fault
+
+    limits = SafetyLimits(-np.ones(3), np.ones(3), -np.ones(2), np.ones(2))
+    fine = Measurements(*(np.zeros(3),) * 4, *(np.zeros(2),) * 3, 0.0)
+    assert measurement_fault(fine, limits) == (OK, -1)
+    for field in range(7):
+        for index in range(fine[field].shape[0]):
+            arrays = [a.copy() for a in fine[:7]]
+            arrays[field][index] = bad
+            assert measurement_fault(Measurements(*arrays, 0.0), limits) == (NOT_FINITE, -1)
+    assert measurement_fault(fine._replace(foot_pitch_rad=bad), limits) == (NOT_FINITE, -1)
+    assert measurement_fault(fine._replace(foot_pitch_rad=2.0), limits) == (FELL, 2)

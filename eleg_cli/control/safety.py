@@ -4,7 +4,6 @@ A trip is a (code, index) pair so that the compiled loops can return it; `descri
 turns it into the sentence a user reads.
 """
 
-import math
 from typing import NamedTuple
 
 import numpy as np
@@ -37,28 +36,30 @@ def safety_limits(config: Config) -> SafetyLimits:
 
 
 @njit(cache=True, inline="always")
-def _all_finite(x) -> bool:
+def _nan_if_not_finite(x) -> float:
+    """0.0 if every entry of x is finite, else NaN: x·0 is NaN for ±inf and NaN. Branch-free,
+    so the check of every measurement costs a few ns a tick."""
+    s = 0.0
     for i in range(x.shape[0]):
-        if not math.isfinite(x[i]):
-            return False
-    return True
+        s += x[i] * 0.0
+    return s
 
 
 @njit(cache=True, inline="always")
 def measurement_fault(meas, limits):
-    """(code, index) of the first limit the measurements break, (OK, −1) if none. Each array
-    is checked on its own: a loop over a tuple of them cost 0.4 µs a tick."""
+    """(code, index) of the first limit the measurements break, (OK, −1) if none."""
     m = meas
-    if not (
-        _all_finite(m.q_rad)
-        and _all_finite(m.qd_radps)
-        and _all_finite(m.motor_rad)
-        and _all_finite(m.motor_radps)
-        and _all_finite(m.slider_m)
-        and _all_finite(m.slider_mps)
-        and _all_finite(m.tendon_force_N)
-        and math.isfinite(m.foot_pitch_rad)
-    ):
+    zero = (
+        _nan_if_not_finite(m.q_rad)
+        + _nan_if_not_finite(m.qd_radps)
+        + _nan_if_not_finite(m.motor_rad)
+        + _nan_if_not_finite(m.motor_radps)
+        + _nan_if_not_finite(m.slider_m)
+        + _nan_if_not_finite(m.slider_mps)
+        + _nan_if_not_finite(m.tendon_force_N)
+        + m.foot_pitch_rad * 0.0
+    )
+    if zero != 0.0:  # NaN compares unequal
         return NOT_FINITE, -1
     if abs(meas.foot_pitch_rad) > np.pi / 2:
         return FELL, 2

@@ -21,7 +21,7 @@ from eleg_cli.model.leg import (
     link_chain_into,
     potential_energy,
 )
-from eleg_cli.model.smallmath import mat_t_vec, solve_spd, weighted_gram
+from eleg_cli.model.smallmath import mat_t_vec, solve_spd, solve_spd_in_place, weighted_gram
 
 SCHEME_SEMI_IMPLICIT = 0
 SCHEME_RK4 = 1
@@ -162,9 +162,10 @@ def step_semi_implicit(pos, vel, i_pb, i_esb, h, lp, ap):
     rotor_inertia = ap.pb_rotor_inertia * r2
     rotor_damping = ap.pb_motor_damping * r2
     c_pb = h * ap.pb_damping
-    b_act = np.empty(N_JOINTS + n_esb)  # h f of each actuator
-    B_act = np.empty(N_JOINTS + n_esb)  # its diagonal entry of M + h D
-    hd_esb = np.zeros(n_esb)  # h d_p of each taut tendon: its slider's coupling to the joints
+    act = np.empty((3, N_JOINTS + n_esb))
+    b_act = act[0]  # h f of each actuator
+    B_act = act[1]  # its diagonal entry of M + h D
+    hd_esb = act[2, N_JOINTS:]  # h d_p of each taut tendon: its slider's coupling to the joints
     for j in range(N_JOINTS):
         m = N_Q + j
         qj = 3 + j
@@ -204,7 +205,8 @@ def step_semi_implicit(pos, vel, i_pb, i_esb, h, lp, ap):
             b_act[N_JOINTS + e] = h * f_s
             B_act[N_JOINTS + e] = B
 
-    dv_leg = solve_spd(A, b)
+    solve_spd_in_place(A, b)
+    dv_leg = b
     for j in range(N_JOINTS):
         vel[N_Q + j] += (b_act[j] + c_pb * dv_leg[3 + j]) / B_act[j]
     for e in range(n_esb):

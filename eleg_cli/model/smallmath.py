@@ -77,3 +77,35 @@ def solve_spd(A, b):
             s -= L[k, i] * x[k]
         x[i] = s / L[i, i]
     return x
+
+
+@njit(cache=True, inline="always")
+def solve_spd_in_place(A, b) -> bool:
+    """b ← A⁻¹ b for symmetric positive definite A by Cholesky, A's lower triangle overwritten
+    with the factor: the integrator's tick allocates nothing. False if A is not SPD (b is then
+    NaN, for the run's NaN check to report)."""
+    n = A.shape[0]
+    for j in range(n):
+        s = A[j, j]
+        for k in range(j):
+            s -= A[j, k] * A[j, k]
+        if s <= 0.0:
+            b[:] = np.nan
+            return False
+        A[j, j] = np.sqrt(s)
+        for i in range(j + 1, n):
+            s = A[i, j]
+            for k in range(j):
+                s -= A[i, k] * A[j, k]
+            A[i, j] = s / A[j, j]
+    for i in range(n):
+        s = b[i]
+        for k in range(i):
+            s -= A[i, k] * b[k]
+        b[i] = s / A[i, i]
+    for i in range(n - 1, -1, -1):
+        s = b[i]
+        for k in range(i + 1, n):
+            s -= A[k, i] * b[k]
+        b[i] = s / A[i, i]
+    return True
