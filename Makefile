@@ -41,6 +41,7 @@ lint: install
 
 bench: install
 	$(PY) benchmarks/bench_simulate.py
+	$(PY) benchmarks/bench_sweep.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache

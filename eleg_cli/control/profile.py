@@ -196,6 +196,9 @@ def sample_references(
     return stream.chunk(0, stream.n_ticks)
 
 
+_FOLLOWABLE: set[tuple] = set()  # profiles, periods, lengths and limits already checked
+
+
 def references_for(config: Config, profile: Profile, duration_s: float | None) -> ReferenceStream:
     """The profile's reference stream, refused if the leg cannot follow it anywhere (checked
     chunk by chunk, so that a long profile costs time here but no memory)."""
@@ -226,10 +229,22 @@ def references_for(config: Config, profile: Profile, duration_s: float | None) -
                 key="simulation.max_ticks",
             )
         limits = safety_limits(config)
-        where = f"profile {profile.name} on config {config.name}"
-        for k0 in range(0, refs.n_ticks, CHECK_TICKS):
-            chunk = refs.chunk(k0, k0 + CHECK_TICKS)
-            check_inside_limits(chunk, limits, where)
+        key = (
+            profile.model_dump_json(),
+            refs.period_s,
+            refs.n_ticks,
+            config.leg.shank.length_m,
+            config.leg.thigh.length_m,
+            tuple(np.concatenate([limits.q_min, limits.q_max])),
+        )
+        if key not in _FOLLOWABLE:  # a sweep's points share their profile: checked once
+            where = f"profile {profile.name} on config {config.name}"
+            for k0 in range(0, refs.n_ticks, CHECK_TICKS):
+                chunk = refs.chunk(k0, k0 + CHECK_TICKS)
+                check_inside_limits(chunk, limits, where)
+            if len(_FOLLOWABLE) >= 256:
+                _FOLLOWABLE.clear()
+            _FOLLOWABLE.add(key)
     except ProfileError as e:
         where = f"profile {profile.name} on config {config.name}"
         raise ConfigError(where, f"{e} (leg.shank.length_m, leg.thigh.length_m)", "poses") from None
