@@ -5,6 +5,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pyarrow.parquet as pq
 import pytest
 from click.testing import CliRunner
 from mcap.reader import make_reader
@@ -71,7 +72,15 @@ def test_simulate_writes_a_complete_run_directory(tmp_path, name, motors):
     for col in ("t_s", "q_knee_rad", "base_x_m", "tau_net_knee_Nm", "i_pb_knee_A", "v_pb_hip_V"):
         assert col in df.columns
     assert df["t_s"].dtype == np.float64  # time keeps float64; every signal is float32
-    assert set(df.drop(columns="t_s").dtypes) == {np.dtype(np.float32)}
+    assert set(df.drop(columns=["t_s", "time_utc"]).dtypes) == {np.dtype(np.float32)}
+    # the absolute time beside it: the run's UTC start plus t_s, to the nanosecond
+    started = pd.Timestamp(json.loads((run_dir / "metadata.json").read_text())["started_utc"])
+    offset = (df["time_utc"] - started).dt.total_seconds().to_numpy()
+    assert np.allclose(offset, df["t_s"].to_numpy(), atol=1e-6)
+    kv = pq.read_schema(next((run_dir / "samples.parquet").glob("part-*.parquet"))).metadata
+    for key in ("format_version", "eleg_version", "git_revision", "started_utc", "config"):
+        assert kv[f"eleg.{key}".encode()]
+    assert kv[b"eleg.config.toml"].decode() == (run_dir / "config.toml").read_text()
     if name != "sea":
         assert {"v_esb_ankle_V", "force_knee_N", "p_ref_ankle_m"} <= set(df.columns)
     # consumed energy is the integral of the positive power of the logged columns

@@ -58,7 +58,7 @@ def test_chunks_larger_than_a_slot_are_split_and_the_consumers_results_come_back
     recorder.close()
     assert recorder.rows_written == 280
     assert recorder.results == {"rows": 280, "chunks": 4}  # 100 + 100 + 50 + 30
-    df = pd.read_parquet(run / "samples.parquet")
+    df = pd.read_parquet(run / "samples.parquet").drop(columns="time_utc")
     np.testing.assert_array_equal(df.to_numpy(dtype=float), stored(np.concatenate(sent)))
     assert "/rosout" in {c.topic for _, c, _ in read_messages(run / "log.mcap")}
 
@@ -87,13 +87,13 @@ def test_a_dead_loop_process_leaves_every_received_chunk_written(tmp_path):
     for _ in range(100):  # the child notices the closed pipe and finishes the files
         if (run / "log.mcap").exists() and not list(run.rglob("*.partial")):
             try:
-                df = pd.read_parquet(run / "samples.parquet")
+                df = pd.read_parquet(run / "samples.parquet").drop(columns="time_utc")
                 if len(df) == 2500:
                     break
             except (OSError, ValueError):
                 pass
         subprocess.run(["sleep", "0.1"])
-    df = pd.read_parquet(run / "samples.parquet")
+    df = pd.read_parquet(run / "samples.parquet").drop(columns="time_utc")
     assert len(df) == 2500
     expected = stored(np.concatenate([rows(2000, 0), rows(500, 2000)]))
     np.testing.assert_array_equal(df.to_numpy(dtype=float), expected)
@@ -111,5 +111,5 @@ def test_a_signal_beyond_float32_is_refused_not_stored_as_infinite(tmp_path):
     chunk = rows(10)
     chunk[7, columns.index("tau_pb_knee_Nm")] = 1e300
     with pytest.raises(OutOfRange, match=r"tau_pb_knee_Nm reached 1e\+300 at t = 0\.007 s"):
-        write_part(tmp_path, 0, chunk, samples_schema(columns, {}))
+        write_part(tmp_path, 0, chunk, samples_schema(columns, {}), 0)
     assert not list(tmp_path.iterdir())  # nothing written, not even a partial file

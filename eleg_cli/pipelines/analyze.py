@@ -5,6 +5,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from eleg_cli import __version__
 from eleg_cli.analysis.energy import (
     energy_balance,
     energy_row,
@@ -16,7 +17,9 @@ from eleg_cli.analysis.power_flows import power_flow_table, tendon_power_flows
 from eleg_cli.analysis.torques import torque_table
 from eleg_cli.model.params import actuator_params, esb_slots
 from eleg_cli.store.layout import write_atomic
+from eleg_cli.store.rundir import git_revision
 from eleg_cli.store.runs import Run, RunError, open_run
+from eleg_cli.store.tables import table_parquet
 
 
 @dataclass
@@ -153,5 +156,14 @@ def write_analysis(r: RunAnalysis, baseline: str) -> None:
     if len(r.power_flows):
         tables["power_flows"] = r.power_flows
         tables["power_flow_series"] = r.flow_series
+    metadata = {
+        "format_version": str(r.run.metadata.get("format_version")),
+        "eleg_version": __version__,
+        "git_revision": git_revision(),
+        "run": str(r.run.path),
+        "run_started_utc": str(r.run.metadata.get("started_utc")),
+        "config": r.run.name,
+        "baseline": baseline,
+    }
     for name, table in tables.items():
-        write_atomic(out / f"{name}.parquet", table.to_parquet(index=False))
+        write_atomic(out / f"{name}.parquet", table_parquet(table, metadata))

@@ -46,7 +46,14 @@ def recorder_kwargs(
         columns=columns,
         groups=groups,
         started=run.started,
-        file_metadata={**identity, "format_version": str(layout.FORMAT_VERSION)},
+        file_metadata={
+            **identity,
+            "format_version": str(layout.FORMAT_VERSION),
+            "eleg_version": __version__,
+            "git_revision": run.metadata["git_revision"],
+            "started_utc": run.metadata["started_utc"],
+            "config.toml": texts["config.toml"],  # the resolved config, every value
+        },
         log_metadata={
             "eleg": {"config_name": config.name, "eleg_version": __version__, **identity},
             "config": texts,

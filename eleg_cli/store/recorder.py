@@ -61,6 +61,7 @@ class Recorder:
         self.samples_dir = run_path / layout.SAMPLES
         self.samples_dir.mkdir()
         self.schema = samples_schema(columns, file_metadata)
+        self.start_ns = int(started.timestamp() * 1e9)
         self.log = McapLog(
             run_path / layout.LOG, started, columns, groups, log_metadata, attachments, robot
         )
@@ -101,7 +102,7 @@ class Recorder:
                 continue  # keep draining, so that the loop never blocks on a dead writer
             try:
                 if kind == "rows":  # the samples first: rows_written counts what they hold
-                    write_part(self.samples_dir, self.parts, item, self.schema)
+                    write_part(self.samples_dir, self.parts, item, self.schema, self.start_ns)
                     self.parts += 1
                     self.rows_written += len(item)
                     for consume in self.consumers:

@@ -81,7 +81,7 @@ class Run:
                 "a part is missing or was added"
             )
         if self.status == "completed" and len(df):  # column by column: no float64 copy
-            bad = [c for c in df.columns if not np.isfinite(df[c].to_numpy()).all()]
+            bad = [c for c in expected if not np.isfinite(df[c].to_numpy()).all()]
             if bad:
                 first = min(int(np.argmin(np.isfinite(df[c].to_numpy()))) for c in bad)
                 raise RunError(

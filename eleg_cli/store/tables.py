@@ -23,13 +23,17 @@ FORMAT_1_RENAMES = {f"tau_esb_{j}_Nm": names.tau_esb_total(j) for j in names.JOI
 }
 
 
+TIME_UTC = "time_utc"  # the absolute time of each sample: the run's UTC start plus t_s
+
+
 def samples_schema(columns: list[str], metadata: dict[str, str]) -> pa.Schema:
-    """Columns with their unit as field metadata (float64 time, float32 signals) and the run's
-    key-value metadata."""
+    """Columns with their unit as field metadata (float64 time, float32 signals), then
+    `time_utc` (timestamp, ns, UTC), and the run's key-value metadata (`eleg.*`)."""
     fields = [
         pa.field(c, pa.float64() if c == names.TIME else pa.float32(), {"unit": names.unit_of(c)})
         for c in columns
     ]
+    fields.append(pa.field(TIME_UTC, pa.timestamp("ns", tz="UTC"), {"unit": "ns since 1970 UTC"}))
     return pa.schema(fields, metadata={f"eleg.{k}": v for k, v in metadata.items()})
 
 
@@ -40,8 +44,11 @@ class OutOfRange(ValueError):
     """A finite signal beyond what float32 keeps: stored, it would read as infinite."""
 
 
-def write_part(directory: Path, index: int, rows: np.ndarray, schema: pa.Schema) -> Path:
-    """One chunk of rows as part `index` of the samples dataset, renamed into place whole.
+def write_part(
+    directory: Path, index: int, rows: np.ndarray, schema: pa.Schema, start_ns: int
+) -> Path:
+    """One chunk of rows as part `index` of the samples dataset, renamed into place whole;
+    `start_ns`: the run's UTC start, for `time_utc`.
     OutOfRange if a signal exceeds the float32 range (3.4e38): a run that reaches that has
     diverged, and storing it would turn a finite number into an infinite one."""
     by_column = np.ascontiguousarray(rows.T)
@@ -55,8 +62,10 @@ def write_part(directory: Path, index: int, rows: np.ndarray, schema: pa.Schema)
         )
     arrays = [
         pa.array(c.astype(field.type.to_pandas_dtype(), copy=False))
-        for c, field in zip(by_column, schema, strict=True)
+        for c, field in zip(by_column, schema, strict=False)  # the rows' columns
     ]
+    utc = start_ns + np.round(rows[:, 0] * 1e9).astype(np.int64)
+    arrays.append(pa.array(utc, type=schema.field(TIME_UTC).type))
     table = pa.Table.from_arrays(arrays, schema=schema)
     path = directory / part_name(index)
     sink = pa.BufferOutputStream()
@@ -115,3 +124,19 @@ def _read_table(path: Path, columns: list[str] | None) -> pa.Table:
         return pq.read_table(path, columns=columns, page_checksum_verification=True)
     except (pa.ArrowException, OSError) as e:
         raise SamplesCorrupted(f"{path}: unreadable samples ({e})") from None
+
+
+def table_parquet(df: pd.DataFrame, metadata: dict[str, str]) -> bytes:
+    """A table (analysis results) as Parquet bytes with `eleg.*` key-value metadata and each
+    column's unit, where its name ends with one, as field metadata."""
+    table = pa.Table.from_pandas(df, preserve_index=False)
+    fields = []
+    for f in table.schema:
+        try:
+            fields.append(f.with_metadata({"unit": names.unit_of(f.name)}))
+        except ValueError:  # a label, a ratio: no unit
+            fields.append(f)
+    schema = pa.schema(fields, metadata={f"eleg.{k}": v for k, v in metadata.items()})
+    sink = pa.BufferOutputStream()
+    pq.write_table(table.cast(schema), sink, compression="zstd", write_page_checksum=True)
+    return sink.getvalue().to_pybytes()
