@@ -8,7 +8,14 @@ import threading
 import click
 
 from eleg_cli.cli.errors import CliError
-from eleg_cli.cli.options import config_options, duration_option, output_options
+from eleg_cli.cli.options import (
+    complete_hardware,
+    complete_profile,
+    config_options,
+    duration_option,
+    label_option,
+    output_options,
+)
 from eleg_cli.cli.signals import signal_stop
 from eleg_cli.config.hardware import ROLES
 from eleg_cli.config.loader import load_config, load_hardware, load_profile, resolve_profile_path
@@ -35,15 +42,19 @@ def hardware_option(f):
         "--hardware",
         "hardware_name",
         required=True,
+        shell_complete=complete_hardware,
         help="The hardware config: a TOML path, or a name in configs/hardware "
         "(eleg-can, eleg-udp, eleg-virtual).",
     )(f)
 
 
 def profile_option(f):
-    return click.option("--profile", default=None, help="Motion profile (as for `eleg simulate`).")(
-        f
-    )
+    return click.option(
+        "--profile",
+        default=None,
+        shell_complete=complete_profile,
+        help="Motion profile (as for `eleg simulate`).",
+    )(f)
 
 
 @click.command("run-hardware")
@@ -64,6 +75,7 @@ def profile_option(f):
     help="Do not pace the loop: for an emulator started with --step-locked (tests).",
 )
 @output_options("Print one JSON object instead of text.")
+@label_option
 def run_hardware_command(
     config_name,
     config_dirs,
@@ -76,6 +88,7 @@ def run_hardware_command(
     step_locked,
     out_root,
     as_json,
+    label,
 ):
     """Run the profile on the leg with the same controllers as `eleg simulate`; writes the same
     run directory (`runs/<time>_<name>_hw/` or `_emulated/`).
@@ -125,6 +138,7 @@ def run_hardware_command(
                 confirm=confirm,
                 step_locked=step_locked,
                 on_start=lambda run, n: stop.arm(),
+                label=label,
             )
         except ElegError as e:
             raise CliError(e) from None

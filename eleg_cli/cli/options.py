@@ -6,6 +6,36 @@ from pathlib import Path
 import click
 
 
+def _names_in(subdir: str, incomplete: str) -> list:
+    """Shell completion: the TOML names in `subdir` of every configs directory, then paths."""
+    from click.shell_completion import CompletionItem
+
+    from eleg_cli.config.loader import config_dirs  # at completion time only
+
+    found = sorted(
+        {
+            p.stem
+            for d in config_dirs()
+            for p in (d / subdir).glob("*.toml")
+            if p.stem != "base" and p.stem.startswith(incomplete)
+        }
+    )
+    return [CompletionItem(n) for n in found] + [CompletionItem(incomplete, type="file")]
+
+
+def complete_config(ctx, param, incomplete):
+    """Config names (sea, mono, bi, your own) for `--config`."""
+    return _names_in(".", incomplete)
+
+
+def complete_profile(ctx, param, incomplete):
+    return _names_in("profiles", incomplete)
+
+
+def complete_hardware(ctx, param, incomplete):
+    return _names_in("hardware", incomplete)
+
+
 def config_options(example_set: str):
     """--config, --config-dir and --set, as every command that builds a leg takes them."""
 
@@ -31,6 +61,7 @@ def config_options(example_set: str):
             "config_name",
             default="mono",
             show_default=True,
+            shell_complete=complete_config,
             help="A config name (sea, mono, bi, or one in a --config-dir) or a TOML path.",
         )(f)
 
@@ -77,3 +108,28 @@ def window(ctx, param, value):
     if not (math.isfinite(start) and math.isfinite(end) and start < end):
         raise click.BadParameter(f"expected finite START < END, got {start} {end}")
     return value
+
+
+MAX_LABEL = 80
+
+
+def valid_label(ctx, param, value):
+    """--label: one printable line of at most MAX_LABEL characters."""
+    if value is None:
+        return value
+    if not value.strip() or len(value) > MAX_LABEL or not value.isprintable():
+        raise click.BadParameter(
+            f"expected one printable line of 1 to {MAX_LABEL} characters, got {value!r}"
+        )
+    return value.strip()
+
+
+def label_option(f):
+    """--label: how tables and figures name the run (default: its config's name)."""
+    return click.option(
+        "--label",
+        default=None,
+        callback=valid_label,
+        help="Name the run in analyze's tables and report's figures (default: the config's "
+        "name, or the directory name where two runs share it).",
+    )(f)

@@ -9,7 +9,13 @@ from tqdm import tqdm
 
 from eleg_cli import names
 from eleg_cli.cli.errors import CliError
-from eleg_cli.cli.options import config_options, duration_option, output_options
+from eleg_cli.cli.options import (
+    complete_profile,
+    config_options,
+    duration_option,
+    label_option,
+    output_options,
+)
 from eleg_cli.cli.signals import signal_stop
 from eleg_cli.config.loader import load_config, load_profile, resolve_profile_path
 from eleg_cli.errors import ElegError
@@ -20,6 +26,7 @@ from eleg_cli.errors import ElegError
 @click.option(
     "--profile",
     default=None,
+    shell_complete=complete_profile,
     help="Motion profile: a TOML path or a name in configs/profiles "
     "[default: the config's simulation.profile, the 140 s eLeg profile].",
 )
@@ -32,7 +39,10 @@ from eleg_cli.errors import ElegError
 )
 @duration_option("Simulate only the first DURATION seconds of the profile.")
 @output_options("Print one JSON object instead of text.")
-def simulate(config_name, config_dirs, overrides, profile, esb_file, duration, out_root, as_json):
+@label_option
+def simulate(
+    config_name, config_dirs, overrides, profile, esb_file, duration, out_root, as_json, label
+):
     """Simulate a configuration and write a run directory (MCAP log, Parquet samples, summary).
 
     Ctrl-C or SIGTERM stop the run between 2 s chunks: it ends `aborted` with every sample
@@ -71,7 +81,15 @@ def simulate(config_name, config_dirs, overrides, profile, esb_file, duration, o
             from eleg_cli.pipelines.simulate import run_simulation  # imported when it runs
 
             outcome = run_simulation(
-                config, profile_def, out_root, sys.argv, duration, stop, on_start, on_progress
+                config,
+                profile_def,
+                out_root,
+                sys.argv,
+                duration,
+                stop,
+                on_start,
+                on_progress,
+                label,
             )
         except ElegError as e:
             raise CliError(e) from None

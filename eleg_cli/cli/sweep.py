@@ -8,7 +8,7 @@ import click
 from tqdm import tqdm
 
 from eleg_cli.cli.errors import CliError
-from eleg_cli.cli.options import duration_option
+from eleg_cli.cli.options import complete_config, complete_profile, duration_option
 from eleg_cli.cli.signals import signal_stop
 from eleg_cli.errors import ElegError
 
@@ -24,6 +24,7 @@ def _best_path(path: Path, config: str, several: bool) -> Path:
     "-c",
     "config_names",
     multiple=True,
+    shell_complete=complete_config,
     help="A config name or TOML path (repeatable: each is swept over the same grid) "
     "[default: mono].",
 )
@@ -49,7 +50,12 @@ def _best_path(path: Path, config: str, several: bool) -> Path:
     type=click.Path(file_okay=False, exists=True, path_type=Path),
     help="A directory of your own named configs (repeatable).",
 )
-@click.option("--profile", default=None, help="A motion profile for every point, as in simulate.")
+@click.option(
+    "--profile",
+    default=None,
+    shell_complete=complete_profile,
+    help="A motion profile for every point, as in simulate.",
+)
 @click.option(
     "--esb", "esb_file", default=None, type=click.Path(dir_okay=False), help="As in simulate."
 )

@@ -36,9 +36,10 @@ class RunAnalysis:
 
 
 def labels_for(runs: list[Run]) -> list[str]:
-    """Config names, or directory names where two runs share a config name."""
-    names = [r.name for r in runs]
-    return [r.name if names.count(r.name) == 1 else r.path.name for r in runs]
+    """Each run's --label, else its config's name; the directory name where two runs would
+    share one."""
+    wanted = [r.metadata.get("label") or r.name for r in runs]
+    return [w if wanted.count(w) == 1 else r.path.name for w, r in zip(wanted, runs, strict=True)]
 
 
 def pick_baseline(runs: list[Run], labels: list[str], baseline: Path | None) -> str:

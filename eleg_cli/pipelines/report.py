@@ -1,5 +1,6 @@
 """`eleg report`: figures (PNG + SVG) and one self-contained HTML page from run directories."""
 
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -28,6 +29,17 @@ ENERGY_COLUMNS = {
 }
 
 
+def file_stem(text: str, taken: set[str]) -> str:
+    """A figure's file name from text that holds run labels (any characters): letters, digits,
+    `.`, `_` and `-` only, and not one already taken."""
+    stem = re.sub(r"[^A-Za-z0-9._-]+", "_", text).strip("._") or "figure"
+    unique, n = stem, 1
+    while unique in taken:
+        n += 1
+        unique = f"{stem}-{n}"
+    return unique
+
+
 @dataclass
 class ReportOutcome:
     html: Path
@@ -50,6 +62,7 @@ def build_report(paths: list[Path], out_dir: Path) -> ReportOutcome:
     written: list[str] = []
 
     def add(fig, stem: str, caption: str) -> Figure:
+        stem = file_stem(stem, {n.rsplit(".", 1)[0] for n in written})
         written.extend(save_figure(fig, fig_dir, stem))
         return Figure(stem, caption)
 

@@ -93,8 +93,10 @@ def run_hardware(
     step_locked: bool = False,
     buses: dict | None = None,
     on_start: Callable[[RunDir, int], None] | None = None,
+    label: str | None = None,
 ) -> HardwareOutcome:
-    """Commission, check, run the profile, stop under control, and write the run directory."""
+    """Commission, check, run the profile, stop under control, and write the run directory
+    (`label`: how tables and figures name it)."""
     stop = stop if stop is not None else StopRequest()
     slots = esb_slots(config)
     refs = references_for(config, profile, duration_s)
@@ -125,6 +127,7 @@ def run_hardware(
                 on_start,
                 report,
                 confirm,
+                label,
             )
     finally:
         backend.close()
@@ -151,12 +154,14 @@ def _start_check(
     )
 
 
-def _run(config, profile, hw, backend, refs, out_root, command, stop, on_start, report, confirm):
+def _run(
+    config, profile, hw, backend, refs, out_root, command, stop, on_start, report, confirm, label
+):
     slots = backend.esb_slots
     groups = names.signal_groups(slots, with_truth=False)
     columns = names.columns(slots, with_truth=False)
     index = {c: i for i, c in enumerate(columns)}
-    run = RunDir.create(out_root, config.name, backend.name, command)
+    run = RunDir.create(out_root, config.name, backend.name, command, label)
     config_toml, profile_toml = dump_toml(config), dump_toml(profile)
     hw_toml = dump_toml(hw)
     run.write(layout.CONFIG, config_toml)

@@ -64,11 +64,12 @@ def run_simulation(
     stop: StopRequest | None = None,
     on_start: Callable[[RunDir, int], None] | None = None,
     on_progress: Callable[[int], None] | None = None,
+    label: str | None = None,
 ) -> SimulationOutcome:
     """Set up (fails before any directory exists on bad input), run, record while running."""
     stop = stop if stop is not None else StopRequest()
     sim = Simulation(config, profile, duration_s)
-    run = RunDir.create(out_root, config.name, sim.backend.name, command)
+    run = RunDir.create(out_root, config.name, sim.backend.name, command, label)
     config_toml, profile_toml = dump_toml(config), dump_toml(profile)
     run.write(layout.CONFIG, config_toml)
     run.write(layout.PROFILE, profile_toml)

@@ -63,8 +63,11 @@ class RunDir:
     metadata: dict[str, Any]
 
     @classmethod
-    def create(cls, root: Path, name: str, backend: str, command: list[str]) -> "RunDir":
-        """A new run directory with status `running`; never reuses an existing one."""
+    def create(
+        cls, root: Path, name: str, backend: str, command: list[str], label: str | None = None
+    ) -> "RunDir":
+        """A new run directory with status `running`; never reuses an existing one. `label`:
+        how tables and figures name the run (None: by its config)."""
         started = utc_now()
         stamp = f"{started:%Y%m%dT%H%M%S}.{started.microsecond // 1000:03d}Z"
         try:
@@ -89,6 +92,7 @@ class RunDir:
                 "git_revision": git_revision(),
                 "backend": backend,
                 "name": name,
+                "label": label,
                 "command": command,
                 "status": "running",
                 "started_utc": started.isoformat(),
