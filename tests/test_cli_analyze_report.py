@@ -256,3 +256,41 @@ def test_a_log_chunk_that_fails_its_crc_is_an_error_not_a_shorter_log(short_runs
     log.write_bytes(bytes(data))
     with pytest.raises(LogCorrupted, match="log.mcap"):
         sum(1 for _ in read_messages(log))
+
+
+def test_a_report_says_where_its_numbers_come_from_and_a_single_run_stands_alone(tmp_path):
+    """Provenance (runs, versions, revision, dates, commands, config differences); one run
+    alone has no 'reductions' against itself."""
+    runs = []
+    for gain in ("3e-7", "1e-6"):
+        result = CliRunner().invoke(
+            cli,
+            [
+                "simulate",
+                "--config",
+                "mono",
+                "--duration",
+                "1",
+                "--set",
+                f"control.pretension.gain={gain}",
+                "--json",
+                "--out",
+                str(tmp_path / "runs"),
+            ],
+        )
+        assert result.exit_code == 0, result.output
+        runs.append(json.loads(result.output)["run_dir"])
+    alone = CliRunner().invoke(cli, ["report", runs[0], "--out", str(tmp_path / "one")])
+    assert alone.exit_code == 0, alone.output
+    page = (tmp_path / "one" / "report.html").read_text()
+    assert "Reductions against" not in page and "reduction of" not in page
+    assert "mono alone" in page and "Provenance" in page and runs[0] in page
+    meta = json.loads((Path(runs[0]) / "metadata.json").read_text())
+    assert meta["git_revision"] in page and meta["started_utc"] in page
+    both = CliRunner().invoke(cli, ["report", *runs, "--out", str(tmp_path / "two")])
+    assert both.exit_code == 0, both.output
+    page = (tmp_path / "two" / "report.html").read_text()
+    assert "Reductions against" in page
+    diff = page[page.index("configs differ") :]
+    assert "control.pretension.gain" in diff and "3e-07" in diff and "1e-06" in diff
+    assert "n/a" in page and ">None<" not in page  # the squat mean of a 1 s run

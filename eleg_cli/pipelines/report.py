@@ -1,12 +1,15 @@
 """`eleg report`: figures (PNG + SVG) and one self-contained HTML page from run directories."""
 
+import json
 import re
 from dataclasses import dataclass
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from eleg_cli import __version__
 from eleg_cli.analysis.power_flows import spanned_joints
 from eleg_cli.pipelines.analyze import RunAnalysis, analyze_runs, profile_samples, run_tendons
 from eleg_cli.pipelines.sweep import is_sweep, sweep_table
@@ -15,6 +18,7 @@ from eleg_cli.report import sweep_figures as SF
 from eleg_cli.report.landscapes import torque_landscapes
 from eleg_cli.report.output import Figure, Section, render_html, save_figure
 from eleg_cli.store.layout import write_atomic
+from eleg_cli.store.rundir import git_revision
 from eleg_cli.store.runs import RunError, open_run
 
 ENERGY_COLUMNS = {
@@ -85,6 +89,7 @@ def build_report(paths: list[Path], out_dir: Path) -> ReportOutcome:
         sections.append(Section(f"ESB design: {run.name}", figures=(fig,)))
     if not sections:
         raise RunError("nothing to report")
+    sections.append(provenance_section(runs, sweeps))
     page = render_html("eleg report", sections, fig_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     write_atomic(out_dir / "report.html", page)
@@ -108,13 +113,13 @@ def _run_sections(results: list[RunAnalysis], baseline: str, add) -> list[Sectio
             ),
         )
     ]
-    sections.append(
-        Section(
-            "Energy summary",
-            text=f"Reductions against {baseline}.",
-            table=energy_table(results, baseline),
-        )
-    )
+    table = energy_table(results, baseline)
+    if len(results) == 1:  # nothing to reduce against: the run's own numbers
+        table = table.drop(columns=[c for c in table.columns if c.startswith("reduction")])
+        text = f"{first.label} alone: compare it with another run to see reductions."
+    else:
+        text = f"Reductions against {baseline}."
+    sections.append(Section("Energy summary", text=text, table=table))
     sections.append(
         Section(
             "Per configuration",
@@ -254,3 +259,70 @@ def _sweep_sections(path: Path, add) -> list[Section]:
     return [
         Section(f"Sweep {path.name}: best points", text=text, table=table, figures=tuple(figures))
     ]
+
+
+def _flat(data: dict, prefix: str = "") -> dict[str, object]:
+    out: dict[str, object] = {}
+    for k, v in data.items():
+        if isinstance(v, dict):
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def config_differences(runs: list) -> pd.DataFrame | None:
+    """The config keys whose values differ between the runs (one column per run), or None."""
+    if len(runs) < 2:
+        return None
+    flats = [_flat(r.config.model_dump(mode="json")) for r in runs]
+    keys = sorted({k for f in flats for k in f})
+    differ = [k for k in keys if len({repr(f.get(k)) for f in flats}) > 1 and k != "name"]
+    if not differ:
+        return None
+    return pd.DataFrame(
+        {
+            r.path.name: [str(f.get(k, "—")) for k in differ]
+            for r, f in zip(runs, flats, strict=True)
+        },
+        index=differ,
+    )
+
+
+def provenance_section(runs: list, sweeps: list[Path]) -> Section:
+    """Which runs, written by which eleg (version, git revision), when, by which command; and
+    how the compared runs' configs differ."""
+    rows = {}
+    for r in runs:
+        m = r.metadata
+        rows[str(r.path)] = {
+            "label": m.get("label") or r.name,
+            "backend": r.backend,
+            "status": m.get("status"),
+            "eleg": m.get("eleg_version"),
+            "git revision": m.get("git_revision"),
+            "started (UTC)": m.get("started_utc"),
+            "ended (UTC)": m.get("ended_utc"),
+            "command": " ".join(map(str, m.get("command") or [])),
+        }
+    for path in sweeps:
+        m = json.loads((path / "metadata.json").read_text())
+        rows[str(path)] = {
+            "label": m.get("name"),
+            "backend": "sweep",
+            "status": m.get("status"),
+            "eleg": m.get("eleg_version"),
+            "git revision": m.get("git_revision"),
+            "started (UTC)": m.get("started_utc"),
+            "ended (UTC)": m.get("ended_utc"),
+            "command": " ".join(map(str, m.get("command") or [])),
+        }
+    text = (
+        f"Generated {datetime.now(UTC).isoformat(timespec='seconds')} by eleg {__version__} "
+        f"(git {git_revision()})."
+    )
+    sections_table = pd.DataFrame(rows).T
+    diff = config_differences([r for r in runs if r.backend != "optimize"])
+    if diff is not None:
+        text += " The compared runs' configs differ in the keys of the second table."
+    return Section("Provenance", text=text, table=sections_table, extra_table=diff)

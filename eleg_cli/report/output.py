@@ -36,6 +36,17 @@ class Section:
     text: str = ""
     figures: tuple[Figure, ...] = ()
     table: pd.DataFrame | None = None
+    extra_table: pd.DataFrame | None = None
+
+
+def _cell(value):
+    """A table cell as the report shows it: floats to two decimals (three significant digits
+    when that would hide them: a gain of 3e-7), n/a for a missing one."""
+    if value is None or (isinstance(value, float) and value != value):
+        return "n/a"
+    if isinstance(value, float):
+        return f"{value:.2f}" if value == 0 or 0.01 <= abs(value) < 1e6 else f"{value:.3g}"
+    return value
 
 
 def render_html(title: str, sections: list[Section], figure_dir: Path) -> str:
@@ -53,8 +64,9 @@ def render_html(title: str, sections: list[Section], figure_dir: Path) -> str:
         parts.append(f"<h2>{html.escape(s.heading)}</h2>")
         if s.text:
             parts.append(f"<p>{html.escape(s.text)}</p>")
-        if s.table is not None:
-            parts.append(s.table.to_html(float_format=lambda x: f"{x:.2f}", na_rep="n/a"))
+        for table in (s.table, s.extra_table):
+            if table is not None:  # to_html escapes every cell and label
+                parts.append(table.map(_cell).to_html())
         for f in s.figures:
             png = base64.b64encode((figure_dir / f"{f.stem}.png").read_bytes()).decode()
             stem = html.escape(f.stem)  # stems carry run names: never raw into an attribute
