@@ -60,13 +60,31 @@ def test_report_contains_every_figure(short_runs, tmp_path):
     res = invoke("report", *short_runs.values(), "--out", tmp_path / "report")
     assert res.exit_code == 0, res.output
     page = (tmp_path / "report" / "report.html").read_text()
-    stems = ["profile", "tracking", "torques", "power", "cumulative_energy", "tendon_work_bi_ankle"]
+    stems = [
+        "profile",
+        "tracking",
+        "torques",
+        "power",
+        "cumulative_energy",
+        "pretension",
+        "tendon_work_bi_ankle",
+    ]
+    figures = tmp_path / "report" / "figures"
     for stem in stems:
         assert f"id='{stem}'" in page
-        for ext in ("png", "svg"):
-            assert (tmp_path / "report" / "figures" / f"{stem}.{ext}").stat().st_size > 1000
+        for ext in ("png", "svg", "pdf"):
+            assert (figures / f"{stem}.{ext}").stat().st_size > 1000
     assert page.count("data:image/png;base64,") == len(stems)
     assert "consumed [J]" in page  # the energy table
+    assert "knee peak" in page  # the SEA torque table
+    # print-ready: 300 dpi at two columns (7.2 in), SVG text kept as text
+    from PIL import Image
+
+    with Image.open(figures / "torques.png") as png:
+        assert png.size[0] == round(7.2 * 300)
+    svg = (figures / "torques.svg").read_text()
+    assert "biarticulated" in svg and "<text" in svg
+    assert "(a)" in svg and "(i)" in svg  # lettered panels
     again = invoke("report", *short_runs.values(), "--out", tmp_path / "report")
     assert again.exit_code == 2 and "never overwrites" in again.output
 

@@ -145,7 +145,15 @@ def _run_sections(results: list[RunAnalysis], baseline: str, add) -> list[Sectio
                     "cumulative_energy",
                     "Cumulative consumed electrical energy per configuration",
                 ),
-            ),
+            )
+            + _pretension_figures(frames, add),
+        )
+    )
+    sections.append(
+        Section(
+            "SEA torque",
+            text="Signed mean and peak |τ| of the SEA (power branch) torque per joint [N m].",
+            table=sea_torque_table(results),
         )
     )
     for r in results:
@@ -202,6 +210,27 @@ def _run_sections(results: list[RunAnalysis], baseline: str, add) -> list[Sectio
             )
             sections.append(Section(f"Comparison of two {config} runs", figures=(fig,)))
     return sections
+
+
+def _pretension_figures(frames: dict[str, pd.DataFrame], add) -> tuple[Figure, ...]:
+    fig = F.pretension_figure(frames)
+    if fig is None:
+        return ()
+    caption = "ESB pretension p (slider) and its gradient-descent reference p_ref (Fig. 14/17)"
+    return (add(fig, "pretension", caption),)
+
+
+def sea_torque_table(results: list[RunAnalysis]) -> pd.DataFrame:
+    """Per run: mean and peak SEA torque of each joint (the paper's knee 35/55 → 0/5 N m)."""
+    rows = {}
+    for r in results:
+        t = r.torques.set_index("joint")
+        rows[F.title_of(r.label)] = {
+            f"{j} {stat}": float(t.loc[j, f"pb_{stat}_Nm"])
+            for j in ("ankle", "knee", "hip")
+            for stat in ("mean", "peak")
+        }
+    return pd.DataFrame(rows).T
 
 
 def energy_table(results: list[RunAnalysis], baseline: str) -> pd.DataFrame:

@@ -13,6 +13,49 @@ from eleg_cli.analysis.energy import positive_power_W, sample_period_s  # noqa: 
 
 JOINTS = names.JOINTS
 CONFIG_COLOURS = {"sea": "tab:blue", "mono": "tab:orange", "bi": "tab:green"}
+TITLES = {"sea": "SEA-only", "mono": "monoarticulated", "bi": "biarticulated"}
+SEA_COLOUR, ESB_COLOUR, NET_COLOUR = "tab:blue", "tab:red", "k"  # the same in every figure
+ONE_COLUMN_IN, TWO_COLUMN_IN = 3.5, 7.2  # a journal's column widths
+# sized for print: small type, thin lines; SVG keeps its text as text
+STYLE = {
+    "font.size": 7,
+    "axes.titlesize": 8,
+    "axes.labelsize": 7,
+    "legend.fontsize": 6.5,
+    "xtick.labelsize": 6.5,
+    "ytick.labelsize": 6.5,
+    "lines.linewidth": 0.8,
+    "svg.fonttype": "none",
+    "pdf.fonttype": 42,
+}
+plt.rcParams.update(STYLE)
+
+
+def title_of(label: str) -> str:
+    """What a figure calls a run: the configuration's descriptive name, or its own label."""
+    return TITLES.get(label, label)
+
+
+def letter(ax, i: int) -> None:
+    """The panel letter (a), (b), … in the axes' top-left corner."""
+    ax.text(
+        0.015,
+        0.97,
+        f"({chr(ord('a') + i)})",
+        transform=ax.transAxes,
+        va="top",
+        fontweight="bold",
+        fontsize=7,
+    )
+
+
+def legend_below(fig, ax, ncol: int = 4) -> None:
+    """One legend for the whole figure, under the panels, out of the data's way."""
+    handles, labels = ax.get_legend_handles_labels()
+    if handles:
+        fig.legend(handles, labels, loc="outside lower center", ncol=ncol, frameon=False)
+
+
 OTHER_COLOURS = ["tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan", "tab:red"]
 MAX_POINTS = 4000  # per plotted line: 1 kHz over 140 s would make heavy SVGs for no visible gain
 
@@ -61,50 +104,55 @@ def profile_figure(df: pd.DataFrame, title: str):
 
 
 def _joint_grid(runs: dict[str, pd.DataFrame], height: float, draw, ylabel: str):
-    """Columns = runs, rows = joints; draw(ax, thinned samples, run label, joint)."""
+    """Columns = runs, rows = joints, one y-range per row (the point is the comparison);
+    draw(ax, thinned samples, run label, joint). Panels lettered across rows."""
     fig, axes = plt.subplots(
-        3, len(runs), figsize=(4.5 * len(runs), height), sharex=True, squeeze=False
+        3,
+        len(runs),
+        figsize=(TWO_COLUMN_IN, height),
+        sharex=True,
+        sharey="row",
+        squeeze=False,
+        layout="constrained",
     )
     for col, (label, df) in enumerate(runs.items()):
         d = _thin(df)
         for row, j in enumerate(JOINTS):
             ax = axes[row, col]
             draw(ax, d, label, j)
-            ax.set_ylabel(ylabel.format(joint=j))
             ax.grid(alpha=0.3)
-            ax.legend(loc="upper right", fontsize=8)
-        axes[0, col].set_title(label)
+            letter(ax, row * len(runs) + col)
+        axes[0, col].set_title(title_of(label))
         axes[-1, col].set_xlabel("time [s]")
-    fig.tight_layout()
-    return fig
+    for row, j in enumerate(JOINTS):
+        axes[row, 0].set_ylabel(ylabel.format(joint=j))
+    return fig, axes
 
 
 def tracking_figure(runs: dict[str, pd.DataFrame], colours: dict[str, str]):
-    """Per configuration (columns): tracking error per joint over time."""
+    """Per configuration (columns): tracking error q_ref − q per joint over time."""
 
     def draw(ax, d, label, j):
         err = (d[names.q_ref(j)] - d[names.q(j)]) * 1e3
-        ax.plot(d[names.TIME], err, color=colours[label], lw=0.8, label=f"{label}: q_ref − q")
+        ax.plot(d[names.TIME], err, color=colours[label], lw=0.6)
 
-    return _joint_grid(runs, 7, draw, "{joint} tracking error [mrad]")
+    fig, _ = _joint_grid(runs, 5.0, draw, "{joint}: q_ref − q [mrad]")
+    return fig
 
 
 def torque_figure(runs: dict[str, pd.DataFrame], colours: dict[str, str]):
     """Per configuration (columns) and joint (rows): SEA, ESB and net torque (Fig. 14a–i)."""
 
     def draw(ax, d, label, j):
-        ax.plot(d[names.TIME], d[names.tau_net(j)], color="0.3", lw=1.2, label="net")
-        ax.plot(d[names.TIME], d[names.tau_pb(j)], color=colours[label], lw=1, label="SEA (PB)")
-        ax.plot(
-            d[names.TIME],
-            d[names.tau_esb_total(j)],
-            color=colours[label],
-            lw=1,
-            ls="--",
-            label="ESB",
-        )
+        t = d[names.TIME]
+        ax.plot(t, d[names.tau_net(j)], color=NET_COLOUR, lw=1.0, label="net (SEA + ESB)")
+        ax.plot(t, d[names.tau_pb(j)], color=SEA_COLOUR, lw=0.7, label="SEA (power branch)")
+        if names.tau_esb_total(j) in d.columns and d[names.tau_esb_total(j)].any():
+            ax.plot(t, d[names.tau_esb_total(j)], color=ESB_COLOUR, lw=0.7, label="ESB (tendons)")
 
-    return _joint_grid(runs, 8, draw, "{joint} torque [N m]")
+    fig, axes = _joint_grid(runs, 5.6, draw, "{joint} torque [N m]")
+    legend_below(fig, max(axes[0], key=lambda ax: len(ax.get_lines())), ncol=3)
+    return fig
 
 
 def _windows(avg: pd.DataFrame, column: str) -> tuple[np.ndarray, np.ndarray]:
@@ -117,44 +165,95 @@ def _windows(avg: pd.DataFrame, column: str) -> tuple[np.ndarray, np.ndarray]:
 def power_figure(
     runs: dict[str, pd.DataFrame], averages: dict[str, pd.DataFrame], colours: dict[str, str]
 ):
-    """Per configuration: electrical power of the PB and ESB motors, with 5 s averages of the
-    positive power as thick dashed lines (Fig. 14j–l)."""
+    """Per configuration: electrical power of the PB motors, the ESB motors and in total
+    (Σ max(P, 0)), each with the 5 s averages of positive power as thick dashed steps
+    (Fig. 14j–l); one y-range per row."""
     fig, axes = plt.subplots(
-        2, len(runs), figsize=(4.5 * len(runs), 5.5), sharex=True, sharey="row", squeeze=False
+        3,
+        len(runs),
+        figsize=(TWO_COLUMN_IN, 4.8),
+        sharex=True,
+        sharey="row",
+        squeeze=False,
+        layout="constrained",
+    )
+    rows = (
+        ("pb", "PB power [W]", SEA_COLOUR),
+        ("esb", "ESB power [W]", ESB_COLOUR),
+        ("total", "total positive power [W]", NET_COLOUR),
     )
     for col, (label, df) in enumerate(runs.items()):
         d = _thin(df)
         avg = averages[label]
-        for row, branch in enumerate(("pb", "esb")):
+        for row, (branch, ylabel, colour) in enumerate(rows):
             ax = axes[row, col]
-            cols = [
-                names.power(b, slot) for b, slot in names.motors(names.ESB_SLOTS) if b == branch
-            ]
-            cols = [c for c in cols if c in df.columns]
-            if cols:
-                ax.plot(
-                    d[names.TIME],
-                    d[cols].sum(axis=1),
-                    color=colours[label],
-                    lw=0.7,
-                    label=f"{branch.upper()} power (Σ motors)",
-                )
+            if branch == "total":
+                power, average = d[names.POWER_POSITIVE], "power_positive_W"
+            else:
+                cols = [
+                    names.power(b, slot) for b, slot in names.motors(names.ESB_SLOTS) if b == branch
+                ]
+                cols = [c for c in cols if c in df.columns]
+                power, average = (d[cols].sum(axis=1) if cols else None), f"power_{branch}_W"
+            if power is None:
+                ax.text(0.5, 0.5, "no ESB", transform=ax.transAxes, ha="center", color="0.5")
+            else:
+                ax.plot(d[names.TIME], power, color=colour, lw=0.5, label="power (Σ motors)")
                 ax.step(
-                    *_windows(avg, f"power_{branch}_W"),
+                    *_windows(avg, average),
                     where="post",
                     color="k",
-                    lw=2.2,
+                    lw=1.6,
                     ls="--",
                     label="5 s average of positive power",
                 )
-                ax.legend(loc="upper right", fontsize=8)
-            else:
-                ax.text(0.5, 0.5, "no ESB", transform=ax.transAxes, ha="center", color="0.5")
-            ax.set_ylabel(f"{branch.upper()} electrical power [W]")
             ax.grid(alpha=0.3)
-        axes[0, col].set_title(label)
+            letter(ax, row * len(runs) + col)
+            if col == 0:
+                ax.set_ylabel(ylabel)
+        axes[0, col].set_title(title_of(label))
         axes[-1, col].set_xlabel("time [s]")
-    fig.tight_layout()
+    legend_below(fig, axes[0, 0], ncol=2)
+    return fig
+
+
+def pretension_figure(runs: dict[str, pd.DataFrame]):
+    """Per configuration with tendons (columns) and ESB (rows): the pretension p (slider) and
+    the gradient-descent controller's reference p_ref over time, or None if no run has one."""
+    slots = [e for e in names.ESB_SLOTS if any(names.pretension(e) in d for d in runs.values())]
+    with_esb = {k: d for k, d in runs.items() if any(names.pretension(e) in d for e in slots)}
+    if not with_esb:
+        return None
+    fig, axes = plt.subplots(
+        len(slots),
+        len(with_esb),
+        figsize=(TWO_COLUMN_IN, 1.6 * len(slots) + 0.8),
+        sharex=True,
+        sharey="row",
+        squeeze=False,
+        layout="constrained",
+    )
+    for col, (label, df) in enumerate(with_esb.items()):
+        d = _thin(df)
+        for row, e in enumerate(slots):
+            ax = axes[row, col]
+            if names.pretension(e) in d:
+                ax.plot(d[names.TIME], 1e3 * d[names.pretension(e)], color=ESB_COLOUR, label="p")
+                ax.plot(
+                    d[names.TIME],
+                    1e3 * d[names.pretension_ref(e)],
+                    color="k",
+                    ls="--",
+                    lw=0.7,
+                    label="p_ref",
+                )
+            ax.grid(alpha=0.3)
+            letter(ax, row * len(with_esb) + col)
+            if col == 0:
+                ax.set_ylabel(f"{e} ESB pretension [mm]")
+        axes[0, col].set_title(title_of(label))
+        axes[-1, col].set_xlabel("time [s]")
+    legend_below(fig, axes[0, 0], ncol=2)
     return fig
 
 
@@ -180,7 +279,7 @@ def tendon_work_figure(
 
 def cumulative_energy_figure(runs: dict[str, pd.DataFrame], colours: dict[str, str]):
     """Cumulative consumed electrical energy per configuration."""
-    fig, ax = plt.subplots(figsize=(9, 4.5))
+    fig, ax = plt.subplots(figsize=(ONE_COLUMN_IN, 2.6), layout="constrained")
     for label, df in runs.items():
         energy = cumulative_consumed_energy_J(df)
         step = max(1, len(df) // MAX_POINTS)
@@ -188,15 +287,13 @@ def cumulative_energy_figure(runs: dict[str, pd.DataFrame], colours: dict[str, s
             df[names.TIME].to_numpy()[::step],
             energy[::step],
             color=colours[label],
-            lw=2,
-            label=f"{label}: {energy[-1]:.0f} J",
+            lw=1.4,
+            label=f"{title_of(label)}: {energy[-1]:.0f} J",
         )
     ax.set_xlabel("time [s]")
     ax.set_ylabel("consumed electrical energy [J]")
-    ax.set_title("cumulative consumed energy")
-    ax.legend()
+    ax.legend(loc="upper left", frameon=False)
     ax.grid(alpha=0.3)
-    fig.tight_layout()
     return fig
 
 

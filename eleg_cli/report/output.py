@@ -12,13 +12,15 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import pandas as pd  # noqa: E402
 
+PNG_DPI = 300  # print resolution at the size the figure is drawn (3.5 or 7.2 in wide)
+
 
 def save_figure(fig, directory: Path, stem: str) -> list[str]:
-    """Write PNG and SVG; returns the file names."""
+    """Write PNG (300 dpi), SVG (text as text) and PDF; returns the file names."""
     directory.mkdir(parents=True, exist_ok=True)
     names = []
-    for ext in ("png", "svg"):
-        fig.savefig(directory / f"{stem}.{ext}", dpi=110)
+    for ext in ("png", "svg", "pdf"):
+        fig.savefig(directory / f"{stem}.{ext}", dpi=PNG_DPI)
         names.append(f"{stem}.{ext}")
     plt.close(fig)
     return names
