@@ -285,3 +285,51 @@ def test_any_value_on_an_optimize_key_is_designed_or_refused(tmp_path, key, valu
 @given(key=st.sampled_from(OPTIMIZE_KEYS), value=VALUES)
 def test_any_value_on_an_optimize_key_large(tmp_path, key, value):
     optimize_abuse(tmp_path, key, value)
+
+
+@pytest.mark.slow
+@abuse_settings(25)  # a report draws every figure: seconds per example
+@given(
+    kind=CORRUPTIONS,
+    pick=st.integers(0, 10_000),
+    where=st.floats(0, 1),
+    byte=st.integers(0, 255),
+)
+def test_a_corrupted_run_is_reported_or_refused_in_one_line(
+    tmp_path, intact_run, kind, pick, where, byte
+):
+    """`eleg report` meets the same corruptions as analyze: a report, or one line and exit 2,
+    and never a half-written report directory."""
+    source, _ = intact_run
+    run = tmp_path / "run"
+    shutil.rmtree(run, ignore_errors=True)
+    shutil.copytree(source, run)
+    files = sorted(p for p in run.rglob("*") if p.is_file())
+    target = files[pick % len(files)]
+    data = target.read_bytes()
+    at = int(where * len(data)) if data else 0
+    corrupted = {
+        "truncate": data[:at],
+        "flip": bytes(
+            b ^ ((byte or 1) if i == min(at, len(data) - 1) else 0) for i, b in enumerate(data)
+        ),
+        "delete": None,
+        "garbage": os.urandom(64),
+        "empty": b"",
+    }[kind]
+    if corrupted is None:
+        target.unlink()
+    else:
+        target.write_bytes(corrupted)
+    out = tmp_path / "report"
+    shutil.rmtree(out, ignore_errors=True)
+    res = invoke("report", run, "--out", out)
+    check_no_traceback(res)
+    assert res.exit_code in (0, 2), res.output
+    if res.exit_code == 2:
+        lines = res.output.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("Error:"), res.output
+        assert not (out / "report.html").exists()
+    else:
+        assert (out / "report.html").stat().st_size > 10_000
+        shutil.rmtree(run / "analysis", ignore_errors=True)

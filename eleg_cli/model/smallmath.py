@@ -49,33 +49,11 @@ def weighted_gram(J, w):
 
 @njit(cache=True)
 def solve_spd(A, b):
-    """x with A x = b for symmetric positive definite A, by Cholesky (A is not modified)."""
-    n = A.shape[0]
-    L = np.zeros((n, n))
-    for j in range(n):
-        s = A[j, j]
-        for k in range(j):
-            s -= L[j, k] * L[j, k]
-        if s <= 0.0:
-            return np.full(n, np.nan)  # not SPD: let the run's NaN check report it
-        L[j, j] = np.sqrt(s)
-        for i in range(j + 1, n):
-            s = A[i, j]
-            for k in range(j):
-                s -= L[i, k] * L[j, k]
-            L[i, j] = s / L[j, j]
-    y = np.empty(n)
-    for i in range(n):
-        s = b[i]
-        for k in range(i):
-            s -= L[i, k] * y[k]
-        y[i] = s / L[i, i]
-    x = np.empty(n)
-    for i in range(n - 1, -1, -1):
-        s = y[i]
-        for k in range(i + 1, n):
-            s -= L[k, i] * x[k]
-        x[i] = s / L[i, i]
+    """x with A x = b for symmetric positive definite A, by Cholesky (A is not modified; NaN
+    if A is not SPD, for the run's NaN check to report)."""
+    L = A.copy()
+    x = b.copy()
+    solve_spd_in_place(L, x)
     return x
 
 

@@ -318,34 +318,28 @@ def config_differences(runs: list) -> pd.DataFrame | None:
     )
 
 
+def _provenance_row(m: dict, label: str | None) -> dict:
+    return {
+        "label": label,
+        "backend": m.get("backend"),
+        "status": m.get("status"),
+        "eleg": m.get("eleg_version"),
+        "git revision": m.get("git_revision"),
+        "started (UTC)": m.get("started_utc"),
+        "ended (UTC)": m.get("ended_utc"),
+        "command": " ".join(map(str, m.get("command") or [])),
+    }
+
+
 def provenance_section(runs: list, sweeps: list[Path]) -> Section:
     """Which runs, written by which eleg (version, git revision), when, by which command; and
     how the compared runs' configs differ."""
-    rows = {}
-    for r in runs:
-        m = r.metadata
-        rows[str(r.path)] = {
-            "label": m.get("label") or r.name,
-            "backend": r.backend,
-            "status": m.get("status"),
-            "eleg": m.get("eleg_version"),
-            "git revision": m.get("git_revision"),
-            "started (UTC)": m.get("started_utc"),
-            "ended (UTC)": m.get("ended_utc"),
-            "command": " ".join(map(str, m.get("command") or [])),
-        }
+    rows = {
+        str(r.path): _provenance_row(r.metadata, r.metadata.get("label") or r.name) for r in runs
+    }
     for path in sweeps:
         m = json.loads((path / "metadata.json").read_text())
-        rows[str(path)] = {
-            "label": m.get("name"),
-            "backend": "sweep",
-            "status": m.get("status"),
-            "eleg": m.get("eleg_version"),
-            "git revision": m.get("git_revision"),
-            "started (UTC)": m.get("started_utc"),
-            "ended (UTC)": m.get("ended_utc"),
-            "command": " ".join(map(str, m.get("command") or [])),
-        }
+        rows[str(path)] = _provenance_row(m, m.get("name"))
     text = (
         f"Generated {datetime.now(UTC).isoformat(timespec='seconds')} by eleg {__version__} "
         f"(git {git_revision()})."

@@ -6,15 +6,20 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.patches import Patch  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
 
-from eleg_cli import names
+from eleg_cli import names  # noqa: E402
+from eleg_cli.report.figures import TWO_COLUMN_IN  # noqa: E402  (and the print style)
 
 JOINT_COLOURS = {"ankle": "tab:green", "knee": "tab:red"}
 
 
 def torque_landscapes(q_rad, minus_gravity_Nm, esb_torque_Nm, title: str):
-    """ESB torque (coloured) against −G (grey) over the workspace, ankle and knee."""
-    fig = plt.figure(figsize=(11, 4.8))
+    """ESB torque (coloured) against −G (grey) over the workspace, ankle and knee (Fig. 10):
+    two columns wide, four ticks an axis so that labels never collide, panels lettered, one
+    legend under both."""
+    fig = plt.figure(figsize=(TWO_COLUMN_IN, 3.6))
     q1, q2 = np.degrees(q_rad[:, 0]), np.degrees(q_rad[:, 1])
     for i, joint in enumerate(names.ESB_SLOTS):
         ax = fig.add_subplot(1, 2, i + 1, projection="3d")
@@ -22,16 +27,23 @@ def torque_landscapes(q_rad, minus_gravity_Nm, esb_torque_Nm, title: str):
         ax.plot_trisurf(
             q1, q2, esb_torque_Nm[:, i], color=JOINT_COLOURS[joint], alpha=0.75, linewidth=0
         )
-        ax.set_xlabel("ankle q1 [deg]")
-        ax.set_ylabel("knee q2 [deg]")
-        ax.set_zlabel(f"{joint} torque [N m]")
-        ax.set_title(f"{joint}: ESB torque vs −G")
-        ax.plot([], [], color=JOINT_COLOURS[joint], lw=6, label="ESB torque τ_esb")
-        ax.plot([], [], color="0.6", lw=6, label="gravity load −G")
-        ax.legend(loc="upper left", fontsize=8)
+        for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
+            axis.set_major_locator(MaxNLocator(4))
+        ax.tick_params(pad=0)
+        ax.set_xlabel("ankle q1 [°]", labelpad=-2)
+        ax.set_ylabel("knee q2 [°]", labelpad=-2)
+        ax.set_zlabel(f"{joint} torque [N m]", labelpad=-1)
+        ax.set_title(f"({'ab'[i]}) {joint}: ESB torque against −G", pad=0)
         ax.view_init(elev=22, azim=-125)
-    fig.suptitle(title)
-    fig.tight_layout()
+        ax.set_box_aspect(None, zoom=0.88)  # room for the z label inside the panel
+    handles = [
+        Patch(color=JOINT_COLOURS["ankle"], label="ankle ESB torque τ_esb"),
+        Patch(color=JOINT_COLOURS["knee"], label="knee ESB torque τ_esb"),
+        Patch(color="0.6", label="gravity load −G"),
+    ]
+    fig.legend(handles=handles, loc="lower center", ncol=3, frameon=False)
+    fig.suptitle(title, y=0.98)
+    fig.subplots_adjust(left=0.0, right=0.97, bottom=0.1, top=0.9, wspace=0.08)
     return fig
 
 
