@@ -312,3 +312,18 @@ def test_a_report_says_where_its_numbers_come_from_and_a_single_run_stands_alone
     diff = page[page.index("configs differ") :]
     assert "control.pretension.gain" in diff and "3e-07" in diff and "1e-06" in diff
     assert "n/a" in page and ">None<" not in page  # the squat mean of a 1 s run
+
+
+def test_analysis_tables_carry_provenance_and_units(short_runs):
+    import pyarrow.parquet as pq
+
+    res = invoke("analyze", short_runs["sea"], short_runs["bi"])
+    assert res.exit_code == 0, res.output
+    schema = pq.read_schema(short_runs["bi"] / "analysis" / "energy.parquet")
+    kv = {k.decode(): v.decode() for k, v in schema.metadata.items()}
+    assert kv["eleg.run"] == str(short_runs["bi"]) and kv["eleg.baseline"] == "sea"
+    assert kv["eleg.git_revision"] and kv["eleg.eleg_version"] and kv["eleg.run_started_utc"]
+    assert schema.field("energy_consumed_J").metadata == {b"unit": b"J"}
+    torques = pq.read_schema(short_runs["bi"] / "analysis" / "torques.parquet")
+    assert torques.field("pb_peak_Nm").metadata == {b"unit": b"N m"}
+    assert torques.field("joint").metadata is None  # a label has no unit

@@ -61,6 +61,7 @@ ROS2_UNITS = {
     "_A": "_ampere",
     "_V": "_volt",
     "_W": "_watt",
+    "_J": "_joule",
     "_s": "_s",
 }
 

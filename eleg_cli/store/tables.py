@@ -138,5 +138,6 @@ def table_parquet(df: pd.DataFrame, metadata: dict[str, str]) -> bytes:
             fields.append(f)
     schema = pa.schema(fields, metadata={f"eleg.{k}": v for k, v in metadata.items()})
     sink = pa.BufferOutputStream()
-    pq.write_table(table.cast(schema), sink, compression="zstd", write_page_checksum=True)
+    table = pa.Table.from_arrays(table.columns, schema=schema)  # (cast drops field metadata)
+    pq.write_table(table, sink, compression="zstd", write_page_checksum=True)
     return sink.getvalue().to_pybytes()
