@@ -168,3 +168,21 @@ def test_eleg_msgs_field_names_keep_their_units(config_name):
     schema = ros2_schema(columns).decode().splitlines()
     assert schema[0] == "float64 t_s  # s"
     assert "float32 tau_net_knee_newton_metre  # N m" in schema
+
+
+def test_the_log_leaves_out_what_is_zero_for_the_whole_run(run_dir):
+    """In bi, the tendons' torques on joints they do not span would be four (here three)
+    always-zero fields in every plot picker: the log leaves them out, the Parquet keeps its
+    columns (the same for every config)."""
+    with (run_dir / "log.mcap").open("rb") as f:
+        summary = make_reader(f).get_summary()
+    fields = {
+        line.split()[1]
+        for s in summary.schemas.values()
+        if s.name.startswith("eleg_msgs/")
+        for line in s.data.decode().splitlines()
+    }
+    assert "tau_ankle_esb_on_knee_newton_metre" in fields  # the biarticular tendon spans it
+    for never in ("tau_ankle_esb_on_hip", "tau_knee_esb_on_ankle", "tau_knee_esb_on_hip"):
+        assert f"{never}_newton_metre" not in fields
+        assert (_samples(run_dir)[f"{never}_Nm"] == 0).all()

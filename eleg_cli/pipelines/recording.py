@@ -7,7 +7,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from eleg_cli import __version__
+from eleg_cli import __version__, names
 from eleg_cli.config.schema import Config, Profile
 from eleg_cli.control.profile import ReferenceStream
 from eleg_cli.model.params import leg_params
@@ -44,7 +44,7 @@ def recorder_kwargs(
     return dict(
         run_path=run.path,
         columns=columns,
-        groups=groups,
+        groups=log_groups(config, groups),
         started=run.started,
         file_metadata={
             **identity,
@@ -61,6 +61,19 @@ def recorder_kwargs(
         attachments=texts,
         robot=robot_of(config),
     )
+
+
+def log_groups(config: Config, groups: list[Group]) -> list[Group]:
+    """The signal groups as the log shows them: without the torque of a tendon on a joint it
+    does not span, which is zero for the whole run (it stays in the Parquet, whose columns are
+    the same for every config)."""
+    never = {
+        names.tau_esb_on(slot, joint)
+        for slot, esb in config.esb.items()
+        for joint, radius in zip(names.JOINTS, esb.topology_m_per_rad, strict=True)
+        if radius == 0.0
+    }
+    return [Group(g.name, g.kind, tuple(c for c in g.columns if c not in never)) for g in groups]
 
 
 def robot_of(config: Config) -> Robot:
