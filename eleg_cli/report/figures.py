@@ -57,7 +57,7 @@ def legend_below(fig, ax, ncol: int = 4) -> None:
 
 
 OTHER_COLOURS = ["tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan", "tab:red"]
-MAX_POINTS = 4000  # per plotted line: 1 kHz over 140 s would make heavy SVGs for no visible gain
+MAX_POINTS = 2000  # per plotted line: about one per pixel column of a 7.2 in panel row at 300 dpi
 
 
 def colours_for(labels: list[str], configs: list[str]) -> dict[str, str]:

@@ -22,6 +22,7 @@ def save_figure(fig, directory: Path, stem: str) -> list[str]:
     for ext in ("png", "svg", "pdf"):
         fig.savefig(directory / f"{stem}.{ext}", dpi=PNG_DPI)
         names.append(f"{stem}.{ext}")
+        fig.set_layout_engine("none")  # laid out once: the same layout in every format
     plt.close(fig)
     return names
 
