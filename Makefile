@@ -14,18 +14,24 @@ $(VENV)/.installed: pyproject.toml
 	$(PY) -m pip install -q -e '.[dev]'
 	touch $@
 
-# the main job: design the tendons, simulate the three configurations, compare them
+# the main job: design the tendons, simulate the three configurations, compare them; the
+# independent steps run side by side (one per core), their output printed in order
 DEMO := runs/demo-$(shell date -u +%Y%m%dT%H%M%S)
-RUN_DIR = | $(PY) -c "import json, sys; print(json.load(sys.stdin)['run_dir'])"
+RUN_DIR = $(PY) -c "import json, sys; print(json.load(sys.stdin)['run_dir'])"
 demo: install
-	$(ELEG) optimize --config mono --out $(DEMO)
-	$(ELEG) optimize --config bi --out $(DEMO)
-	$(ELEG) simulate --config sea --out $(DEMO) --json $(RUN_DIR) > $(DEMO).runs
-	$(ELEG) simulate --config mono --out $(DEMO) --json $(RUN_DIR) >> $(DEMO).runs
-	$(ELEG) simulate --config bi --out $(DEMO) --json $(RUN_DIR) >> $(DEMO).runs
+	@mkdir -p $(DEMO)
+	@set -e; \
+	$(ELEG) optimize --config mono --out $(DEMO) > $(DEMO)/.optimize-mono.log & a=$$!; \
+	$(ELEG) optimize --config bi --out $(DEMO) > $(DEMO)/.optimize-bi.log & b=$$!; \
+	wait $$a; wait $$b; cat $(DEMO)/.optimize-mono.log $(DEMO)/.optimize-bi.log
+	@set -e; \
+	for c in sea mono bi; do $(ELEG) simulate --config $$c --out $(DEMO) --json > $(DEMO)/.$$c.json & \
+	  eval "p_$$c=$$!"; done; \
+	wait $$p_sea; wait $$p_mono; wait $$p_bi; \
+	for c in sea mono bi; do $(RUN_DIR) < $(DEMO)/.$$c.json; done > $(DEMO).runs
 	$(ELEG) analyze $$(cat $(DEMO).runs)
 	$(ELEG) report $$(cat $(DEMO).runs) $(DEMO)/*_optimize --out $(DEMO)/report
-	@rm -f $(DEMO).runs
+	@rm -f $(DEMO).runs $(DEMO)/.*.log $(DEMO)/.*.json
 	@echo "report: $(DEMO)/report/report.html"
 
 test: install
