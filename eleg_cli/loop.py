@@ -130,22 +130,28 @@ def run_loop(
     n_columns: int,
     stop: Callable[[], bool] = lambda: False,
     fused: bool = True,
+    reuse_rows: bool = False,
 ) -> LoopOutcome:
     """Tick `backend` through `refs`; every chunk of rows (≤ CHUNK_TICKS) goes to `record`.
 
     References are computed a chunk at a time, so memory does not grow with the run. A faulty
     tick is recorded and ends the loop; `stop()` is asked between chunks (and every tick on the
-    generic path), so a signal ends the run with every tick before it recorded.
+    generic path), so a signal ends the run with every tick before it recorded. `reuse_rows`:
+    every chunk is written into the same array, for a `record` that is done with its rows when
+    it returns (fresh memory each chunk costs ~10 % of the loop).
     """
     k = 0
     outcome = LoopOutcome(0)
     use_chunks = fused and hasattr(backend, "run_chunk")
+    buffer = None
     while k < refs.n_ticks:
         if stop():
             outcome.stopped = True
             break
         chunk = refs.chunk(k, k + CHUNK_TICKS)
-        rows = np.empty((chunk.t_s.size, n_columns))
+        if not reuse_rows or buffer is None:
+            buffer = np.empty((CHUNK_TICKS, n_columns))
+        rows = buffer[: chunk.t_s.size]
         if use_chunks:
             done, code, index = backend.run_chunk(chunk, controller, rows)
         else:

@@ -115,6 +115,6 @@ def simulate_one(
     sim = Simulation(config, profile, duration_s)
     acc = new_accumulator(sim.esb_slots, sim.config.simulation.control_period_s)
     index = {c: i for i, c in enumerate(sim.columns)}
-    result = sim.run(lambda rows: acc.feed_rows(rows, index))
+    result = sim.run(lambda rows: acc.feed_rows(rows, index), reuse_rows=True)
     status, reason = end_of_run(sim, result.outcome, result.failure, StopRequest())
     return finite_or_none({**acc.summary(), "status": status}), reason

@@ -82,12 +82,21 @@ class Simulation:
         record: Callable[[np.ndarray], None] | None = None,
         stop: Callable[[], bool] = lambda: False,
         fused: bool = True,
+        reuse_rows: bool = False,
     ) -> SimResult:
-        """Run the loop; chunks of rows go to `record`, or are kept in the result if None."""
+        """Run the loop; chunks of rows go to `record`, or are kept in the result if None.
+        `reuse_rows`: `record` is done with each chunk when it returns (see run_loop)."""
         kept: list[np.ndarray] = []
         sink = record if record is not None else (lambda rows: kept.append(rows.copy()))
         outcome = run_loop(
-            self.backend, self.controller, self.refs, sink, len(self.columns), stop, fused
+            self.backend,
+            self.controller,
+            self.refs,
+            sink,
+            len(self.columns),
+            stop,
+            fused,
+            reuse_rows and record is not None,
         )
         data = np.concatenate(kept) if kept else self._rows(0)
         result = SimResult(self.columns, data, outcome)
