@@ -188,7 +188,7 @@ def _results(run_dir: Path) -> pd.DataFrame:
 def test_ctrl_c_keeps_finished_points_and_resume_finishes_the_rest(tmp_path):
     """SIGINT to the whole process group, as a terminal's Ctrl-C sends it: the sweep ends
     `aborted` with exit 130 and no worker traceback; --resume runs only the missing points."""
-    args = ["sweep", "--grid", f"{GAIN}=logspace(-8, -5, 12)", "--duration", "40"]
+    args = ["sweep", "--grid", f"{GAIN}=logspace(-8, -5, 16)", "--duration", "60"]
     proc = subprocess.Popen(
         [*ELEG, *args, "--out", str(tmp_path)],
         stdout=subprocess.PIPE,
@@ -208,7 +208,7 @@ def test_ctrl_c_keeps_finished_points_and_resume_finishes_the_rest(tmp_path):
     meta = json.loads((run_dir / "metadata.json").read_text())
     assert meta["status"] == "aborted" and "SIGINT" in meta["failure_reason"]
     kept = _results(run_dir)
-    assert 0 < len(kept) < 12, "the signal came too late to test anything"
+    assert 0 < len(kept) < 16, "the signal came too late to test anything"
     assert not list(run_dir.rglob("*.partial"))
 
     resumed = subprocess.run(
@@ -216,9 +216,9 @@ def test_ctrl_c_keeps_finished_points_and_resume_finishes_the_rest(tmp_path):
     )
     assert resumed.returncode == 0, resumed.stderr
     line = json.loads(resumed.stdout)
-    assert (line["status"], line["completed"]) == ("completed", 12)
+    assert (line["status"], line["completed"]) == ("completed", 16)
     df = _results(run_dir)
-    assert sorted(df["point"]) == list(range(12))  # each once: nothing lost, nothing twice
+    assert sorted(df["point"]) == list(range(16))  # each once: nothing lost, nothing twice
     kept_rows = df.set_index("point").loc[kept["point"]]
     assert (kept_rows["worker"].to_numpy() == kept["worker"].to_numpy()).all()  # not rerun
 
@@ -298,3 +298,45 @@ def test_report_heat_map_over_two_keys(tmp_path):
     )
     assert result.exit_code == 0, result.output
     assert "stiffness_N_per_m" in (tmp_path / "r" / "report.html").read_text()
+
+
+def test_a_scheduler_out_of_reach_is_one_line_and_leaves_nothing(tmp_path):
+    out = tmp_path / "runs"
+    result = CliRunner().invoke(
+        cli,
+        [
+            "sweep",
+            "--grid",
+            f"{GAIN}=[1e-7]",
+            "--duration",
+            "0.1",
+            "--scheduler",
+            "tcp://127.0.0.1:9",
+            "--out",
+            str(out),
+        ],
+    )
+    assert result.exit_code == 2, result.output
+    assert "--scheduler tcp://127.0.0.1:9: cannot connect" in result.output
+    assert len(result.output.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_a_corrupted_results_part_is_named_by_resume_and_report(cli_sweep, tmp_path):
+    import shutil
+
+    out, _ = cli_sweep
+    (source,) = (out / "runs").iterdir()
+    run = tmp_path / source.name
+    shutil.copytree(source, run)
+    part = sorted((run / S.RESULTS).glob("part-*.parquet"))[0]
+    data = bytearray(part.read_bytes())
+    data[len(data) // 3] ^= 0xFF
+    part.write_bytes(bytes(data))
+    for args in (
+        ["sweep", "--resume", str(run)],
+        ["report", str(run), "--out", str(tmp_path / "r")],
+    ):
+        result = CliRunner().invoke(cli, args)
+        assert result.exit_code == 2, result.output
+        assert str(part) in result.output and len(result.output.strip().splitlines()) == 1

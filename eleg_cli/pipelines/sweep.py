@@ -284,7 +284,22 @@ def read_results(sweep_dir: Path) -> pa.Table | None:
     parts = sorted((sweep_dir / RESULTS).glob(PART_GLOB))
     if not parts:
         return None
-    return pa.concat_tables([pq.read_table(p) for p in parts])
+    tables = []
+    for part in parts:
+        try:
+            tables.append(pq.read_table(part, page_checksum_verification=True))
+        except (pa.ArrowException, OSError) as e:
+            raise SweepError(
+                f"{part}: unreadable results ({e}): move the part away and --resume reruns "
+                "its points"
+            ) from None
+    for part, table in zip(parts[1:], tables[1:], strict=True):
+        if not table.schema.equals(tables[0].schema, check_metadata=False):
+            raise SweepError(
+                f"{part} and {parts[0]} have different columns: one is corrupted or from "
+                "another sweep (move it away and --resume reruns its points)"
+            )
+    return pa.concat_tables(tables)
 
 
 class ResultsWriter:
@@ -297,7 +312,7 @@ class ResultsWriter:
         self.next_part = int(existing[-1].stem.split("-")[1]) + 1 if existing else 0
         self.schema = schema
         self.rows: list[dict] = []
-        self.flushed_at = time.monotonic()
+        self.flushed_at = -float("inf")  # the first point is written at once
 
     def add(self, row: dict) -> None:
         self.rows.append(row)
@@ -384,40 +399,41 @@ def run_sweep(
     its own run directory under the sweep's `runs/` (on a cluster, a path the workers share)."""
     stop = stop if stop is not None else StopRequest()
     schema = results_schema(plan)
-    if resume is None:
-        run = RunDir.create(out_root, plan.name, "sweep", command)
-        _write_definition(run, plan)
-        done: set[int] = set()
-    else:
-        run = RunDir(resume, _read_metadata(resume))
+    done: set[int] = set()
+    if resume is not None:
+        metadata = _read_metadata(resume)
         previous = read_results(resume)
         done = set(previous.column("point").to_pylist()) if previous is not None else set()
-        run.metadata.update(status="running", ended_utc=None, failure_reason=None)
-        run.metadata.setdefault("resumed", []).append(command)
-        run.save_metadata()
-    writer = ResultsWriter(run.path / RESULTS, schema)
     todo = [p for p in plan.points if p.index not in done]
-    if on_start is not None:
-        on_start(run, len(todo))
-    status, reason = "completed", None
-    started = time.perf_counter()
-    if todo:
-        try:
-            client, cluster = open_client(scheduler, workers)
-        except BaseException as e:
-            run.finish("failed", str(e))
-            raise
-        try:
-            status, reason = _gather(client, plan, todo, writer, stop, on_result, keep_runs)
-        except BaseException as e:
-            writer.flush()
-            run.finish("failed", f"{type(e).__name__}: {e}")
-            raise
-        finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
+    # the cluster first: a scheduler out of reach leaves nothing behind
+    client, cluster = open_client(scheduler, workers) if todo else (None, None)
+    try:
+        if resume is None:
+            run = RunDir.create(out_root, plan.name, "sweep", command)
+            _write_definition(run, plan)
+        else:
+            run = RunDir(resume, metadata)
+            run.metadata.update(status="running", ended_utc=None, failure_reason=None)
+            run.metadata.setdefault("resumed", []).append(command)
+            run.save_metadata()
+        writer = ResultsWriter(run.path / RESULTS, schema)
+        if on_start is not None:
+            on_start(run, len(todo))
+        status, reason = "completed", None
+        started = time.perf_counter()
+        if todo:
+            try:
+                status, reason = _gather(client, plan, todo, writer, stop, on_result, keep_runs)
+            except BaseException as e:
+                writer.flush()
+                run.finish("failed", f"{type(e).__name__}: {e}")
+                raise
         writer.flush()
+    finally:
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
     table = read_results(run.path)
     statuses = table.column("status").to_pylist() if table is not None else []
     completed = statuses.count("completed")
