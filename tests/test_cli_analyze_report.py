@@ -323,6 +323,7 @@ def test_analysis_tables_carry_provenance_and_units(short_runs):
     kv = {k.decode(): v.decode() for k, v in schema.metadata.items()}
     assert kv["eleg.run"] == str(short_runs["bi"]) and kv["eleg.baseline"] == "sea"
     assert kv["eleg.git_revision"] and kv["eleg.eleg_version"] and kv["eleg.run_started_utc"]
+    assert 'name = "bi"' in kv["eleg.config.toml"]
     assert schema.field("energy_consumed_J").metadata == {b"unit": b"J"}
     torques = pq.read_schema(short_runs["bi"] / "analysis" / "torques.parquet")
     assert torques.field("pb_peak_Nm").metadata == {b"unit": b"N m"}

@@ -63,6 +63,20 @@ def test_rosbags_reads_every_message_of_every_channel(run_dir):
     assert decoded["/rosout"][-1].msg == "completed"
 
 
+def test_mcap_ros2_decodes_every_message_of_every_channel(run_dir):
+    counts: dict[str, int] = {}
+    with (run_dir / "log.mcap").open("rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for _, channel, _, decoded in reader.iter_decoded_messages():
+            assert decoded is not None
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+        summary = reader.get_summary()
+    stats = {
+        summary.channels[i].topic: n for i, n in summary.statistics.channel_message_counts.items()
+    }
+    assert counts == stats
+
+
 def test_foxglove_needs_a_summary_with_indexes_and_an_attached_urdf(run_dir):
     with (run_dir / "log.mcap").open("rb") as f:
         reader = make_reader(f)

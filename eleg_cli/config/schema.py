@@ -214,7 +214,7 @@ class Optimize(Strict):
     joint_weights: Pair  # ankle, knee
     area_element: Positive  # the 0.05 of E_j = Σ 0.05 e_j²
     starts: Annotated[int, Field(strict=True, ge=1, le=1000)]
-    seed: Annotated[int, Field(strict=True)]
+    seed: Annotated[int, Field(strict=True, ge=0, lt=2**63)]  # numpy default_rng takes ≥ 0
     tolerance: Positive
     max_iterations: Annotated[int, Field(strict=True, ge=1)]
     bounds: OptimizeBounds

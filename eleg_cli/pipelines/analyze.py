@@ -15,6 +15,7 @@ from eleg_cli.analysis.energy import (
 )
 from eleg_cli.analysis.power_flows import power_flow_table, tendon_power_flows
 from eleg_cli.analysis.torques import torque_table
+from eleg_cli.config.loader import dump_toml
 from eleg_cli.model.params import actuator_params, esb_slots
 from eleg_cli.store.layout import write_atomic
 from eleg_cli.store.rundir import git_revision
@@ -165,6 +166,7 @@ def write_analysis(r: RunAnalysis, baseline: str) -> None:
         "run_started_utc": str(r.run.metadata.get("started_utc")),
         "config": r.run.name,
         "baseline": baseline,
+        "config.toml": dump_toml(r.run.config),  # the resolved config the run ran with
     }
     for name, table in tables.items():
         write_atomic(out / f"{name}.parquet", table_parquet(table, metadata))

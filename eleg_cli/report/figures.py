@@ -81,7 +81,13 @@ def _thin(df: pd.DataFrame) -> pd.DataFrame:
 def profile_figure(df: pd.DataFrame, title: str):
     """Joint references over time and the hip path (Fig. 12)."""
     d = _thin(df)
-    fig, (ax, ax_hip) = plt.subplots(1, 2, figsize=(12, 4), gridspec_kw={"width_ratios": [2.2, 1]})
+    fig, (ax, ax_hip) = plt.subplots(
+        1,
+        2,
+        figsize=(TWO_COLUMN_IN, 2.6),
+        gridspec_kw={"width_ratios": [2.2, 1]},
+        layout="constrained",
+    )
     for j, c in zip(JOINTS, ("tab:green", "tab:red", "tab:blue"), strict=True):
         ax.plot(d[names.TIME], np.degrees(d[names.q_ref(j)]), color=c, label=f"{j} q_ref")
     ax.set_xlabel("time [s]")
@@ -99,7 +105,6 @@ def profile_figure(df: pd.DataFrame, title: str):
     ax_hip.legend()
     ax_hip.grid(alpha=0.3)
     fig.suptitle(title)
-    fig.tight_layout()
     return fig
 
 
@@ -262,7 +267,7 @@ def tendon_work_figure(
 ):
     """Work a tendon does on each spanned joint and its net work over time (Figs. 15/16)."""
     d = _thin(flows)
-    fig, ax = plt.subplots(figsize=(9, 4))
+    fig, ax = plt.subplots(figsize=(ONE_COLUMN_IN, 2.6), layout="constrained")
     for j, ls in zip(joints, ("-", "--"), strict=False):
         ax.plot(
             d[names.TIME], d[f"work_{tendon}_on_{j}_J"], color=colour, ls=ls, label=f"on the {j}"
@@ -270,10 +275,9 @@ def tendon_work_figure(
     ax.plot(d[names.TIME], d[f"work_{tendon}_net_J"], color="k", lw=2, label="net work")
     ax.set_xlabel("time [s]")
     ax.set_ylabel("cumulative work [J]")
-    ax.set_title(f"{label}: work of the {'-'.join(joints)} tendon")
+    ax.set_title(f"{title_of(label)}: work of the {'-'.join(joints)} tendon")
     ax.legend()
     ax.grid(alpha=0.3)
-    fig.tight_layout()
     return fig
 
 
@@ -304,7 +308,7 @@ def difference_figure(a: pd.DataFrame, b: pd.DataFrame, label_a: str, label_b: s
     a, b = a.iloc[:n].reset_index(drop=True), b.iloc[:n].reset_index(drop=True)
     step = max(1, n // MAX_POINTS)
     t = a[names.TIME].to_numpy()[::step]
-    fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
+    fig, axes = plt.subplots(3, 1, figsize=(TWO_COLUMN_IN, 5.4), sharex=True, layout="constrained")
     for j, c in zip(JOINTS, ("tab:green", "tab:red", "tab:blue"), strict=True):
         err_a = a[names.q_ref(j)] - a[names.q(j)]
         err_b = b[names.q_ref(j)] - b[names.q(j)]
@@ -327,7 +331,6 @@ def difference_figure(a: pd.DataFrame, b: pd.DataFrame, label_a: str, label_b: s
     for ax in axes:
         ax.legend(loc="upper right", fontsize=8)
         ax.grid(alpha=0.3)
-    fig.tight_layout()
     return fig
 
 
@@ -358,7 +361,14 @@ def sim_vs_experiment_figure(
     styles = ({"ls": "-", "lw": 0.8}, {"ls": "--", "lw": 0.8})
     slots = [e for e in names.ESB_SLOTS if names.pretension(e) in sim.columns]
     rows = 5 if slots else 4
-    fig, axes = plt.subplots(rows, 2, figsize=(12, 2.6 * rows), sharex=True, squeeze=False)
+    fig, axes = plt.subplots(
+        rows,
+        2,
+        figsize=(TWO_COLUMN_IN, 1.8 * rows),
+        sharex=True,
+        squeeze=False,
+        layout="constrained",
+    )
     for col, j in enumerate(("knee", "ankle")):
         for d, style, label in zip(runs, styles, labels, strict=True):
             t = d[names.TIME]
@@ -435,5 +445,4 @@ def sim_vs_experiment_figure(
     for ax in axes[-1]:
         ax.set_xlabel("time [s]")
     fig.suptitle(f"{title} (Fig. 17)")
-    fig.tight_layout()
     return fig
