@@ -58,9 +58,12 @@ class Timing(Strict):
     stale_ticks_max: Annotated[int, Field(strict=True, ge=1)]  # ticks without fresh feedback
     missed_deadlines_max: Annotated[int, Field(strict=True, ge=1)]  # consecutive late ticks
     spin_s: Annotated[Number, Field(ge=0, le=0.01)]  # busy-wait this long before each deadline
-    heartbeat_period_s: Positive  # host heartbeat, consumed by the drives (0x1016)
-    heartbeat_timeout_s: Positive  # drive heartbeat, consumed by the host
-    sync_watchdog_s: Positive  # a drive faults when SYNC stops this long
+    # CiA 301 keeps heartbeat times in 16-bit milliseconds, where 0 switches the heartbeat off:
+    # 1 ms to 65.535 s, so that no value silently disables a safety check or wraps around
+    heartbeat_period_s: Annotated[Number, Field(ge=0.001, le=65.535)]  # host heartbeat (0x1017)
+    heartbeat_timeout_s: Annotated[Number, Field(ge=0.001, le=65.535)]  # consumed (0x1016)
+    # 0x1006 is 32-bit microseconds (0 would switch the SYNC watchdog off)
+    sync_watchdog_s: Annotated[Number, Field(ge=1e-6, le=4294.967295)]
     commissioning_timeout_s: Positive  # SDO and state-machine answers
     # real time: the cyclic exchange runs this long, drives Switched On (no torque), before
     # operation is enabled; short, since an unpowered leg sags under gravity meanwhile
