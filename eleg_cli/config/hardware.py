@@ -32,8 +32,8 @@ class Node(Strict):
     bus: str
     node_id: NodeId
     eds: str  # relative to the hardware config
-    vendor_id: Annotated[int, Field(strict=True, ge=0)]
-    product_code: Annotated[int, Field(strict=True, ge=0)]
+    vendor_id: Annotated[int, Field(strict=True, ge=0, le=0xFFFFFFFF)]  # 0x1018:1, 32-bit
+    product_code: Annotated[int, Field(strict=True, ge=0, le=0xFFFFFFFF)]  # 0x1018:2
 
 
 class Scaling(Strict):

@@ -261,4 +261,25 @@ def load_hardware(name_or_path: str, search: Sequence[Path] = ()):
             if candidate.is_file():
                 path = candidate
                 break
-    return validate(Hardware, read_toml(path), str(path)), path
+    hw = validate(Hardware, read_toml(path), str(path))
+    check_eds_files(hw, path)
+    return hw, path
+
+
+def check_eds_files(hw, path: Path) -> None:
+    """Every node's EDS is a file canopen reads (refused here, naming the node's key, rather
+    than deep in commissioning)."""
+    import canopen  # only where a hardware config is loaded
+
+    from eleg_cli.config.hardware import eds_path
+
+    for i, node in enumerate(hw.nodes):
+        eds = eds_path(path, node)
+        key = f"nodes.{i}.eds"
+        if not eds.is_file():
+            raise ConfigError(str(path), f"{eds}: no such EDS file", key=key)
+        try:
+            canopen.import_od(str(eds))
+        except Exception as e:  # canopen's parsers raise many kinds
+            detail = " ".join(str(e).split())
+            raise ConfigError(str(path), f"{eds}: not a readable EDS ({detail})", key=key) from None
