@@ -133,8 +133,8 @@ def intact_run(tmp_path_factory):
 CORRUPTIONS = st.sampled_from(["truncate", "flip", "delete", "garbage", "empty"])
 
 
-def corrupt_and_analyze(tmp_path, intact, kind, pick, where, byte):
-    source, energy = intact
+def corrupted_copy(tmp_path, source, kind, pick, where, byte) -> tuple[Path, Path]:
+    """A copy of the run at `source` with one file corrupted: (run, the file)."""
     run = tmp_path / "run"
     shutil.rmtree(run, ignore_errors=True)
     shutil.copytree(source, run)
@@ -154,6 +154,12 @@ def corrupt_and_analyze(tmp_path, intact, kind, pick, where, byte):
         target.write_bytes(os.urandom(64))
     else:
         target.write_bytes(b"")
+    return run, target
+
+
+def corrupt_and_analyze(tmp_path, intact, kind, pick, where, byte):
+    source, energy = intact
+    run, target = corrupted_copy(tmp_path, source, kind, pick, where, byte)
     res = invoke("analyze", run, "--json")
     check_no_traceback(res)
     assert res.exit_code in (0, 2), res.output
@@ -300,27 +306,7 @@ def test_a_corrupted_run_is_reported_or_refused_in_one_line(
 ):
     """`eleg report` meets the same corruptions as analyze: a report, or one line and exit 2,
     and never a half-written report directory."""
-    source, _ = intact_run
-    run = tmp_path / "run"
-    shutil.rmtree(run, ignore_errors=True)
-    shutil.copytree(source, run)
-    files = sorted(p for p in run.rglob("*") if p.is_file())
-    target = files[pick % len(files)]
-    data = target.read_bytes()
-    at = int(where * len(data)) if data else 0
-    corrupted = {
-        "truncate": data[:at],
-        "flip": bytes(
-            b ^ ((byte or 1) if i == min(at, len(data) - 1) else 0) for i, b in enumerate(data)
-        ),
-        "delete": None,
-        "garbage": os.urandom(64),
-        "empty": b"",
-    }[kind]
-    if corrupted is None:
-        target.unlink()
-    else:
-        target.write_bytes(corrupted)
+    run, _ = corrupted_copy(tmp_path, intact_run[0], kind, pick, where, byte)
     out = tmp_path / "report"
     shutil.rmtree(out, ignore_errors=True)
     res = invoke("report", run, "--out", out)
@@ -332,4 +318,3 @@ def test_a_corrupted_run_is_reported_or_refused_in_one_line(
         assert not (out / "report.html").exists()
     else:
         assert (out / "report.html").stat().st_size > 10_000
-        shutil.rmtree(run / "analysis", ignore_errors=True)

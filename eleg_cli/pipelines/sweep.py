@@ -6,6 +6,7 @@ resolved bases), and `sweep.parquet/`, one Parquet part per batch of finished po
 as they arrive (at most every FLUSH_S seconds), so a crash or a Ctrl-C keeps what finished.
 """
 
+import json
 import logging
 import math
 import os
@@ -456,8 +457,6 @@ def run_sweep(
 
 
 def _read_metadata(path: Path, allow_running: bool = False) -> dict:
-    import json
-
     try:
         metadata = json.loads((path / layout.METADATA).read_text())
     except (OSError, ValueError) as e:
