@@ -56,6 +56,7 @@ class ControllerState(NamedTuple):
     slider_error_rate_filt: np.ndarray  # (n_esb) m/s
     pose: np.ndarray  # (6) scratch: the measured pose gravity compensation is evaluated at
     gravity: np.ndarray  # (3) scratch: the joint gravity torques at that pose
+    torque_error: np.ndarray  # (3) scratch: τ_pb,ref, what the SEAs must deliver
 
 
 def initial_controller_state(pretension_m: np.ndarray) -> ControllerState:
@@ -69,6 +70,14 @@ def initial_controller_state(pretension_m: np.ndarray) -> ControllerState:
         np.zeros(n),
         np.zeros(N_Q),
         np.zeros(N_JOINTS),
+        np.zeros(N_JOINTS),
+    )
+
+
+def new_control_output(n_esb: int) -> ControlOutput:
+    """Buffers that `control_tick_into` fills each tick."""
+    return ControlOutput(
+        np.zeros(N_JOINTS), np.zeros(n_esb), np.zeros(N_JOINTS), np.zeros(N_JOINTS)
     )
 
 
@@ -79,7 +88,8 @@ def measured_pose(meas, q):
     q[0] = 0.0
     q[1] = 0.0
     q[2] = meas.foot_pitch_rad
-    q[3:] = meas.q_rad
+    for j in range(N_JOINTS):
+        q[3 + j] = meas.q_rad[j]
     return q
 
 
@@ -87,16 +97,21 @@ def measured_pose(meas, q):
 def control_tick(meas, setpoint, cp, cs):
     """Motor current commands for one tick from `Measurements` and a `Setpoint` (SI).
 
-    Updates the controller state `cs` in place and returns a `ControlOutput`. Joint by joint
-    in scalars: the only arrays a tick allocates are the ones it returns.
+    Updates the controller state `cs` in place and returns a new `ControlOutput`.
     """
+    n_esb = meas.slider_m.shape[0]
+    out = ControlOutput(np.empty(N_JOINTS), np.empty(n_esb), np.empty(N_JOINTS), np.empty(N_JOINTS))
+    return control_tick_into(meas, setpoint, cp, cs, out)
+
+
+@njit(cache=True, inline="always")
+def control_tick_into(meas, setpoint, cp, cs, out):
+    """`control_tick` into the buffers of `out` (see `new_control_output`), which it returns:
+    the simulator's fused loop allocates nothing per tick. Joint by joint in scalars."""
     q, qd = meas.q_rad, meas.qd_radps
     n_esb = meas.slider_m.shape[0]
-    tau_ref = np.empty(N_JOINTS)
-    tau_esb = np.empty(N_JOINTS)
-    tau_pb_ref = np.empty(N_JOINTS)
-    i_pb = np.empty(N_JOINTS)
-    i_esb = np.empty(n_esb)
+    tau_ref, tau_esb, i_pb, i_esb = out.tau_ref_Nm, out.tau_esb_Nm, out.i_pb_A, out.i_esb_A
+    tau_pb_ref = cs.torque_error
     G_joints = joint_gravity_into(measured_pose(meas, cs.pose), cp.leg, cs.gravity)
     F = meas.tendon_force_N
     for j in range(N_JOINTS):
@@ -160,4 +175,4 @@ def control_tick(meas, setpoint, cp, cs):
             cp.period_s,
         )
         i_esb[e] = tau_m2 / cp.esb_torque_constant
-    return ControlOutput(i_pb, i_esb, tau_ref, tau_esb)
+    return out

@@ -3,7 +3,7 @@
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def update_pretension(
     p_ref,
     torque_err,

@@ -44,7 +44,7 @@ def tendon_elongations(p, pd, q_joints, qd_joints, topology):
     return p + mat_vec(topology, q_joints), pd + mat_vec(topology, qd_joints)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def tendon_elongation(p, t, q_joints):
     """Δ = p + t·q of one tendon (m), summed as `tendon_elongations` sums it."""
     s = 0.0

@@ -6,6 +6,8 @@ force vector and the Jacobian of the damping-like forces, which the semi-implici
 implicitly: (M + h D) Δv = h f (MODEL.md 7).
 """
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit
 
@@ -27,7 +29,27 @@ SCHEME_SEMI_IMPLICIT = 0
 SCHEME_RK4 = 1
 
 
-@njit(cache=True)
+class StepScratch(NamedTuple):
+    """Work arrays of one semi-implicit step, allocated once per run (`new_step_scratch`)."""
+
+    J: np.ndarray  # (12 × 6) link CoM Jacobian
+    bias: np.ndarray  # (12) J̇ q̇
+    A: np.ndarray  # (6 × 6) the leg's block of M + h D, then its Schur complement
+    b: np.ndarray  # (6) the leg's h f, then the Schur right-hand side, then Δv of the leg
+    act: np.ndarray  # (3 × (3 + n_esb)) per actuator: h f, diagonal of M + h D, h d_p
+
+
+def new_step_scratch(n_esb: int) -> StepScratch:
+    return StepScratch(
+        np.empty((12, N_Q)),
+        np.empty(12),
+        np.empty((N_Q, N_Q)),
+        np.empty(N_Q),
+        np.empty((3, N_JOINTS + n_esb)),
+    )
+
+
+@njit(cache=True, inline="always")
 def split_state(pos, vel):
     """Views (q, q̇, θ_m, θ̇_m, p, ṗ) of the generalized positions and velocities."""
     m, s = N_Q, N_Q + N_JOINTS
@@ -102,24 +124,24 @@ def plant_terms(pos, vel, i_pb, i_esb, lp, ap):
     return M, f, D
 
 
-@njit(cache=True)
-def step_semi_implicit(pos, vel, i_pb, i_esb, h, lp, ap):
+@njit(cache=True, inline="always")
+def step_semi_implicit(pos, vel, i_pb, i_esb, h, lp, ap, ws):
     """One semi-implicit Euler step in place: damping implicit, springs and gravity explicit,
     (M + h D) Δv = h f with the terms of `plant_terms`.
 
     Solved by eliminating the actuators: in M + h D each rotor and slider couples to the leg
     only (its own diagonal entry plus a column C into the joints), so with B that diagonal,
     (A − C B⁻¹ Cᵀ) Δv_leg = b_leg − C B⁻¹ b_act is a 6×6 solve and Δv_act = B⁻¹ (b_act − Cᵀ Δv_leg)
-    follows entry by entry. The same system as the full 11×11 one, at a fifth of the work."""
+    follows entry by entry. The same system as the full 11×11 one, at a fifth of the work.
+    `ws` is a `StepScratch`: the step allocates nothing."""
     n_esb = ap.topology.shape[0]
     q = pos[:N_Q]
     qd = vel[:N_Q]
     # the leg: A = M6 = Jᵀ Mc J and b = G − C q̇ = Jᵀ (Gc − Mc J̇q̇), summed row by row of J
-    J = np.empty((12, N_Q))
-    bias = np.empty(12)
+    J, bias, A, b = ws.J, ws.bias, ws.A, ws.b
     link_chain_into(q, qd, lp, J, bias)
-    A = np.zeros((N_Q, N_Q))  # becomes M6 + h D of the leg, then the Schur complement
-    b = np.zeros(N_Q)  # becomes h f of the leg, then the Schur right-hand side
+    A[:] = 0.0  # becomes M6 + h D of the leg, then the Schur complement
+    b[:] = 0.0  # becomes h f of the leg, then the Schur right-hand side
     for r in range(12):
         k, axis = r // 3, r % 3
         mc = lp.inertias[k] if axis == 2 else lp.masses[k]
@@ -162,7 +184,7 @@ def step_semi_implicit(pos, vel, i_pb, i_esb, h, lp, ap):
     rotor_inertia = ap.pb_rotor_inertia * r2
     rotor_damping = ap.pb_motor_damping * r2
     c_pb = h * ap.pb_damping
-    act = np.empty((3, N_JOINTS + n_esb))
+    act = ws.act
     b_act = act[0]  # h f of each actuator
     B_act = act[1]  # its diagonal entry of M + h D
     hd_esb = act[2, N_JOINTS:]  # h d_p of each taut tendon: its slider's coupling to the joints
@@ -243,15 +265,30 @@ def step_rk4(pos, vel, i_pb, i_esb, h, lp, ap):
     vel += h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
 
 
-@njit(cache=True)
-def advance(pos, vel, i_pb, i_esb, period, scheme, substeps, lp, ap):
-    """Advance the plant by one control period with the currents held, in `substeps` steps."""
+@njit(cache=True, inline="always")
+def advance_semi_implicit(pos, vel, i_pb, i_esb, period, substeps, lp, ap, ws):
+    """Advance the plant by one control period with the currents held, in `substeps`
+    semi-implicit steps (`ws`: their `StepScratch`). Allocates nothing."""
     h = period / substeps
     for _ in range(substeps):
-        if scheme == SCHEME_RK4:
-            step_rk4(pos, vel, i_pb, i_esb, h, lp, ap)
-        else:
-            step_semi_implicit(pos, vel, i_pb, i_esb, h, lp, ap)
+        step_semi_implicit(pos, vel, i_pb, i_esb, h, lp, ap, ws)
+
+
+@njit(cache=True, inline="always")
+def advance_rk4(pos, vel, i_pb, i_esb, period, substeps, lp, ap, ws):
+    """`advance_semi_implicit` with RK4 steps, the reference (`ws` unused)."""
+    h = period / substeps
+    for _ in range(substeps):
+        step_rk4(pos, vel, i_pb, i_esb, h, lp, ap)
+
+
+@njit(cache=True)
+def advance(pos, vel, i_pb, i_esb, period, scheme, substeps, lp, ap, ws):
+    """Advance the plant by one control period with either integrator (`scheme`)."""
+    if scheme == SCHEME_RK4:
+        advance_rk4(pos, vel, i_pb, i_esb, period, substeps, lp, ap, ws)
+    else:
+        advance_semi_implicit(pos, vel, i_pb, i_esb, period, substeps, lp, ap, ws)
 
 
 @njit(cache=True)

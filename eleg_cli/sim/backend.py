@@ -5,11 +5,13 @@ loop calls one by one through `SimBackend`, and what the fused fast path `run_ti
 both therefore compute the same samples.
 """
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit
 
 from eleg_cli.config.schema import Config
-from eleg_cli.control.controller import control_tick
+from eleg_cli.control.controller import control_tick_into, new_control_output
 from eleg_cli.control.records import Applied, ControlOutput, Measurements, Setpoint
 from eleg_cli.control.safety import BACKEND_FAULT, OK
 from eleg_cli.errors import ModelError
@@ -19,7 +21,16 @@ from eleg_cli.model.electrical import drive_output
 from eleg_cli.model.equilibrium import rest_state
 from eleg_cli.model.leg import N_JOINTS, N_Q, contact_force, contact_point
 from eleg_cli.model.params import actuator_params, leg_params
-from eleg_cli.model.plant import SCHEME_RK4, SCHEME_SEMI_IMPLICIT, advance, split_state
+from eleg_cli.model.plant import (
+    SCHEME_RK4,
+    SCHEME_SEMI_IMPLICIT,
+    StepScratch,
+    advance,
+    advance_rk4,
+    advance_semi_implicit,
+    new_step_scratch,
+    split_state,
+)
 
 DIVERGED = BACKEND_FAULT  # the plant's state became NaN or inf
 
@@ -27,9 +38,14 @@ DIVERGED = BACKEND_FAULT  # the plant's state became NaN or inf
 @njit(cache=True, inline="always")
 def sense(pos, vel, ap):
     """Ideal sensors: output encoders, motor encoders, sliders, tendon force gauges, an IMU."""
+    return sense_into(pos, vel, ap, np.empty(ap.topology.shape[0]))
+
+
+@njit(cache=True, inline="always")
+def sense_into(pos, vel, ap, force):
+    """`sense` with the tendon forces written into `force` (n_esb)."""
     q, qd, theta_m, thetad_m, p, pd = split_state(pos, vel)
     q_j, qd_j = q[3:], qd[3:]
-    force = np.empty(p.shape[0])
     for e in range(p.shape[0]):
         force[e] = tendon_force(
             e, p, pd, q_j, qd_j, ap.topology, ap.tendon_stiffness, ap.tendon_damping
@@ -40,6 +56,23 @@ def sense(pos, vel, ap):
 def new_applied(n_esb: int) -> Applied:
     """Buffers that `drives` fills each tick."""
     return Applied(np.zeros(N_JOINTS), np.zeros(N_JOINTS), np.zeros(n_esb), np.zeros(n_esb))
+
+
+class TickBuffers(NamedTuple):
+    """Everything one tick writes besides the state and its row, allocated once per run: the
+    fused loop allocates nothing per tick (each allocation costs about as much as a joint's
+    control law)."""
+
+    applied: Applied
+    out: ControlOutput
+    force: np.ndarray  # (n_esb) the measured tendon forces
+    step: StepScratch
+
+
+def new_tick_buffers(n_esb: int) -> TickBuffers:
+    return TickBuffers(
+        new_applied(n_esb), new_control_output(n_esb), np.empty(n_esb), new_step_scratch(n_esb)
+    )
 
 
 @njit(cache=True, inline="always")
@@ -96,19 +129,19 @@ def record_truth(row, pos, vel, lp):
     row[10] = moment / load if load > 0.0 else np.nan
 
 
-@njit(cache=True, nogil=True)
-def run_ticks(
-    k0, k1, t, hip, q_ref, qd_ref, pos, vel, scheme, substeps, lp, ap, ctl, applied, rows
-):
+@njit(cache=True, inline="always")
+def tick_loop(k0, k1, t, hip, q_ref, qd_ref, pos, vel, substeps, lp, ap, ctl, buffers, rows, step):
     """The fused fast path: ticks k0..k1−1 of observe → control → actuate → record → advance
-    in one compiled loop, rows[k − k0] per tick. Returns (next k, fault code, index)."""
+    in one compiled loop, rows[k − k0] per tick, into `buffers` (`TickBuffers`), the plant
+    advanced by `step` (an `advance_*` of model/plant.py). Returns (next k, fault code, index)."""
     cp, cs, limits, ap_log = ctl  # unpacked once: passing the whole tuple costs refcounts
+    applied, out, force, ws = buffers
     p_ref = cs.pretension_ref
     for k in range(k0, k1):
-        meas = sense(pos, vel, ap)
+        meas = sense_into(pos, vel, ap, force)
         code, index = plant_fault(pos, vel)
         sp = Setpoint(q_ref[k], qd_ref[k])
-        out = control_tick(meas, sp, cp, cs)
+        control_tick_into(meas, sp, cp, cs, out)
         drives(out, vel, ap, applied)
         row = rows[k - k0]
         c, trip, trip_index = check_and_record(
@@ -119,8 +152,43 @@ def run_ticks(
             code, index = trip, trip_index
         if code != OK:
             return k + 1, code, index
-        advance(pos, vel, applied.i_pb_A, applied.i_esb_A, cp.period_s, scheme, substeps, lp, ap)
+        step(pos, vel, applied.i_pb_A, applied.i_esb_A, cp.period_s, substeps, lp, ap, ws)
     return k1, OK, -1
+
+
+# The semi-implicit loop holds views of the arrays it is given and allocates nothing, so it is
+# compiled without numba's reference counting (`_nrt=False`): an atomic increment and
+# decrement for every view and tuple field it touches were two thirds of a tick. An allocation
+# slipping into it is a compile error, not a slowdown. Division by zero gives inf/NaN as in
+# NumPy, for the finiteness checks to report. The RK4 reference allocates, so keeps them.
+@njit(cache=True, nogil=True, error_model="numpy", _nrt=False)
+def run_ticks(k0, k1, t, hip, q_ref, qd_ref, pos, vel, substeps, lp, ap, ctl, buffers, rows):
+    """`tick_loop` with the semi-implicit integrator."""
+    return tick_loop(
+        k0,
+        k1,
+        t,
+        hip,
+        q_ref,
+        qd_ref,
+        pos,
+        vel,
+        substeps,
+        lp,
+        ap,
+        ctl,
+        buffers,
+        rows,
+        advance_semi_implicit,
+    )
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def run_ticks_rk4(k0, k1, t, hip, q_ref, qd_ref, pos, vel, substeps, lp, ap, ctl, buffers, rows):
+    """`tick_loop` with the RK4 reference integrator."""
+    return tick_loop(
+        k0, k1, t, hip, q_ref, qd_ref, pos, vel, substeps, lp, ap, ctl, buffers, rows, advance_rk4
+    )
 
 
 class SimBackend:
@@ -146,7 +214,8 @@ class SimBackend:
                 f"config {config.name}: leg: {detail} (look at the masses, lengths and the "
                 "contact model of this config)"
             ) from None
-        self._applied = new_applied(self.ap.topology.shape[0])
+        self._buffers = new_tick_buffers(self.ap.topology.shape[0])
+        self._applied = self._buffers.applied
 
     @property
     def pretension_m(self) -> np.ndarray:
@@ -181,6 +250,7 @@ class SimBackend:
             self.substeps,
             self.lp,
             self.ap,
+            self._buffers.step,
         )
 
     def warm_up(self) -> None:
@@ -195,7 +265,8 @@ class SimBackend:
 
     def run_chunk(self, refs, ctl, rows):
         """The ticks of one chunk of references on the fused compiled path."""
-        return run_ticks(
+        fused = run_ticks_rk4 if self.scheme == SCHEME_RK4 else run_ticks
+        return fused(
             0,
             refs.t_s.size,
             refs.t_s,
@@ -204,11 +275,10 @@ class SimBackend:
             refs.qd_ref_radps,
             self.pos,
             self.vel,
-            self.scheme,
             self.substeps,
             self.lp,
             self.ap,
             ctl,
-            self._applied,
+            self._buffers,
             rows,
         )
