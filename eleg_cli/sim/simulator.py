@@ -6,7 +6,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-import pandas as pd
 
 from eleg_cli import names
 from eleg_cli.config.schema import Config, Profile
@@ -34,8 +33,10 @@ class SimResult:
     def completed(self) -> bool:
         return self.outcome.code == OK and not self.outcome.stopped
 
-    def to_pandas(self) -> pd.DataFrame:
-        """The samples as a table with the Parquet column names."""
+    def to_pandas(self):
+        """The samples as a pandas DataFrame with the Parquet column names."""
+        import pandas as pd
+
         return pd.DataFrame(self.data, columns=self.columns)
 
 

@@ -154,6 +154,12 @@ def _write_error(path: Path, error: Exception) -> OSError:
     return OSError(code, os.strerror(code), str(path))
 
 
+def _raw_log(channel: Channel):
+    """`channel.log` without its Python wrapper, called (CDR bytes, log time ns, None): the
+    wrapper's type checks cost a third of writing a message (420 000 in a 140 s run)."""
+    return channel.base.log
+
+
 class McapLog:
     """An open log: `write_chunk` per chunk of rows, `add_events` any time, `close` once.
 
@@ -176,7 +182,11 @@ class McapLog:
         self.path = path
         self.start_ns = int(start.timestamp() * 1e9)
         self.context = foxglove.Context()
-        options = MCAPWriteOptions(profile="ros2", chunk_size=None)  # chunks end at flush()
+        # chunks end at flush(); zstd level 1 in the writer's thread: 20 % faster than the
+        # default level on several threads, the same size (float32 noise does not compress)
+        options = MCAPWriteOptions(
+            profile="ros2", chunk_size=None, compression_level=1, compression_threads=0
+        )
         self.writer = foxglove.open_mcap(path, context=self.context, writer_options=options)
         index = {c: i for i, c in enumerate(columns)}
         self.channels = []
@@ -267,7 +277,7 @@ class McapLog:
         joints = self.joint_states.encode(stamps, sub[:, self.joint_columns])
         tfs = self.tf.encode(stamps, values)
         return [
-            (int(k), [(self.joint_states_channel.log, js), (self.tf_channel.log, tf)])
+            (int(k), [(_raw_log(self.joint_states_channel), js), (_raw_log(self.tf_channel), tf)])
             for k, js, tf in zip(due, joints, tfs, strict=True)
         ]
 
@@ -300,7 +310,7 @@ class McapLog:
             return
         times_ns = self.start_ns + np.round(rows[:, 0] * 1e9).astype(np.int64)
         times = times_ns.tolist()
-        channels = [(ch.log, cdr_messages(rows[:, cols])) for ch, cols in self.channels]
+        channels = [(_raw_log(ch), cdr_messages(rows[:, cols])) for ch, cols in self.channels]
         robot = self._robot_messages(rows, times_ns) if self.robot is not None else []
         self.last_t = float(rows[-1, 0])
         next_robot = 0
@@ -308,10 +318,10 @@ class McapLog:
             if self.pending and self.pending[0][0] <= t:
                 self._write_events_until(t)
             for log, messages in channels:
-                log(messages[k], log_time=t)
+                log(messages[k], t, None)
             if next_robot < len(robot) and robot[next_robot][0] == k:
                 for log, message in robot[next_robot][1]:
-                    log(message, log_time=t)
+                    log(message, t, None)
                 next_robot += 1
         self._flush()
 

@@ -7,15 +7,18 @@ computes from its rows (summary.json, the controller) uses them in float64 befor
 stored; an analysis of the stored rows agrees with it to well under 1e-6 (tested)."""
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
 from eleg_cli import names
 from eleg_cli.errors import ElegError
 from eleg_cli.store.layout import PART_GLOB, part_name, write_atomic
+
+if TYPE_CHECKING:  # pandas is imported by what reads runs, not by a run that writes one
+    import pandas as pd
 
 # format 1 → 2: the ESB torque columns were renamed so that each name says what it is
 FORMAT_1_RENAMES = {f"tau_esb_{j}_Nm": names.tau_esb_total(j) for j in names.JOINTS} | {
@@ -60,13 +63,12 @@ def write_part(
             f"{schema.names[c + 1]} reached {by_column[c + 1, k]:.3g} at t = {rows[k, 0]:.3f} s, "
             f"beyond what the samples keep (float32, {FLOAT32_MAX:.2g}): the run diverged"
         )
-    arrays = [
-        pa.array(c.astype(field.type.to_pandas_dtype(), copy=False))
-        for c, field in zip(by_column, schema, strict=False)  # the rows' columns
-    ]
+    signals = by_column[1:].astype(np.float32)
     utc = start_ns + np.round(rows[:, 0] * 1e9).astype(np.int64)
-    arrays.append(pa.array(utc, type=schema.field(TIME_UTC).type))
-    table = pa.Table.from_arrays(arrays, schema=schema)
+    columns = [by_column[0], *signals, utc]
+    table = pa.Table.from_arrays(
+        [_arrow(c, field.type) for c, field in zip(columns, schema, strict=True)], schema=schema
+    )
     path = directory / part_name(index)
     sink = pa.BufferOutputStream()
     # dictionary encoding only costs time on continuous signals; byte-stream-split helps zstd
@@ -77,20 +79,31 @@ def write_part(
         use_dictionary=False,
         use_byte_stream_split=True,
         write_page_checksum=True,  # a flipped byte is found when it is read, not analysed
+        # min/max of the time columns let readers skip parts (a time window in DuckDB); of a
+        # signal they would cost 2 % of the file and 10 % of the writing, and help no query
+        write_statistics=[names.TIME, TIME_UTC],
     )
     write_atomic(path, sink.getvalue().to_pybytes())
     return path
 
 
+def _arrow(values: np.ndarray, type_: pa.DataType) -> pa.Array:
+    """A contiguous NumPy column as an Arrow array without a copy; `pa.array` would import
+    pandas (0.2 s, on the writer thread of every run) to check whether it was given a Series."""
+    return pa.Array.from_buffers(type_, len(values), [None, pa.py_buffer(values)])
+
+
 def read_samples(
     path: Path, columns: list[str] | None = None, expected: list[str] | None = None
-) -> pd.DataFrame:
+) -> "pd.DataFrame":
     """The samples of a run: the parts of a format-2 directory in time order, or a format-1
     file with its columns renamed to today's names."""
     path = Path(path)
     if path.is_dir():
         parts = sorted(path.glob(PART_GLOB))
         if not parts:
+            import pandas as pd
+
             return pd.DataFrame(columns=columns or expected or [names.TIME], dtype=float)
         for k, part in enumerate(parts):  # part-000000, part-000001, …: none missing between
             if part.name != part_name(k):
@@ -126,7 +139,7 @@ def _read_table(path: Path, columns: list[str] | None) -> pa.Table:
         raise SamplesCorrupted(f"{path}: unreadable samples ({e})") from None
 
 
-def table_parquet(df: pd.DataFrame, metadata: dict[str, str]) -> bytes:
+def table_parquet(df: "pd.DataFrame", metadata: dict[str, str]) -> bytes:
     """A table (analysis results) as Parquet bytes with `eleg.*` key-value metadata and each
     column's unit, where its name ends with one, as field metadata."""
     table = pa.Table.from_pandas(df, preserve_index=False)
