@@ -145,6 +145,12 @@ GRF = ("grf_heel_x_N", "grf_heel_y_N", "grf_toe_x_N", "grf_toe_y_N")
 COP = "cop_x_m"
 
 
+def present_esb_slots(esb_tables) -> tuple[str, ...]:
+    """The ESB slots a config's `[esb]` tables fill (named after the motor driving each), in a
+    fixed order."""
+    return tuple(name for name in ESB_SLOTS if name in esb_tables)
+
+
 def motors(esb_slots: tuple[str, ...]) -> list[tuple[str, str]]:
     """(branch, slot) of every motor present: three PBs, then one per ESB."""
     return [("pb", j) for j in JOINTS] + [("esb", e) for e in esb_slots]

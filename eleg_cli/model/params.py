@@ -3,15 +3,15 @@ the equations do not know the numbers; configs hold them)."""
 
 import numpy as np
 
+from eleg_cli import names
 from eleg_cli.config.schema import Config
 from eleg_cli.model.actuators import ActuatorParams
 from eleg_cli.model.leg import LegParams
-from eleg_cli.names import ESB_SLOTS
 
 
 def esb_slots(config: Config) -> tuple[str, ...]:
     """The config's ESB slots (named after the motor driving each) in a fixed order."""
-    return tuple(name for name in ESB_SLOTS if name in config.esb)
+    return names.present_esb_slots(config.esb)
 
 
 def leg_params(config: Config) -> LegParams:

@@ -14,13 +14,13 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
 from eleg_cli import names
+from eleg_cli.analysis.accumulate import RunAccumulator
 from eleg_cli.config.grid import Axis, parse_axis, plan_points
 from eleg_cli.config.loader import (
     dump_toml,
@@ -34,10 +34,11 @@ from eleg_cli.config.loader import (
 )
 from eleg_cli.config.schema import Config, Profile
 from eleg_cli.errors import ConfigError, ElegError
-from eleg_cli.model.params import esb_slots
-from eleg_cli.pipelines.simulate import new_accumulator, run_simulation, simulate_one
 from eleg_cli.stop import StopRequest
 from eleg_cli.store import layout
+
+if TYPE_CHECKING:  # the client plans and gathers; pandas is for reports, simulating for workers
+    import pandas as pd
 from eleg_cli.store.layout import PART_GLOB, part_name, write_atomic
 from eleg_cli.store.rundir import RunDir
 
@@ -123,6 +124,8 @@ def run_point(
     directory if it writes one into `runs_dir`. Metrics of a failed point are null (a run cut
     short by a fault would look cheap), except how far it got. Never raises for a bad point:
     one point must not stop a sweep."""
+    from eleg_cli.pipelines.simulate import run_simulation, simulate_one
+
     start = time.perf_counter()
     run_dir = None
     try:
@@ -257,6 +260,10 @@ def _arrow_type(values: tuple[Any, ...]) -> pa.DataType:
     )
 
 
+def _motors(config: Config) -> list[tuple[str, str]]:
+    return names.motors(names.present_esb_slots(config.esb))
+
+
 def results_schema(plan: SweepPlan) -> pa.Schema:
     """point, config, the swept keys, every summary metric (the union over the configs),
     status, failure_reason, wall_s, worker."""
@@ -265,7 +272,7 @@ def results_schema(plan: SweepPlan) -> pa.Schema:
         config = validate_config(plan.bases[name], plan.sources.get(name, name))
         period = config.simulation.control_period_s
         metrics.update(
-            dict.fromkeys(flatten_summary(new_accumulator(esb_slots(config), period).summary()))
+            dict.fromkeys(flatten_summary(RunAccumulator(_motors(config), period).summary()))
         )
     fields = [pa.field("point", pa.int64()), pa.field("config", pa.string())]
     fields += [pa.field(a.key, _arrow_type(a.values)) for a in (*plan.grid, *plan.zipped)]
@@ -534,7 +541,7 @@ def is_sweep(path: Path) -> bool:
     return (Path(path) / SWEEP).is_file()
 
 
-def sweep_table(path: Path) -> tuple[pd.DataFrame, list[str]]:
+def sweep_table(path: Path) -> tuple["pd.DataFrame", list[str]]:
     """The results of a sweep as a table, and its swept keys (for the report)."""
     _read_metadata(path, allow_running=True)  # a sweep's, in a format this eleg reads
     try:
