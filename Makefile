@@ -46,6 +46,7 @@ lint: install
 	$(VENV)/bin/lint-imports
 
 bench: install
+	$(PY) -m pip install -q -e '.[dev,bench]'
 	$(PY) benchmarks/bench_simulate.py
 	$(PY) benchmarks/bench_sweep.py
 

@@ -1,66 +1,174 @@
-"""Speed of `eleg simulate`, measured side by side in one run.
+"""Speed of `eleg simulate`, everything measured side by side in one run (issue 10).
 
-For each shipped config over the 140 s profile: the compiled loop (warm), the fine-step RK4
-reference the integrator is checked against, and the whole command (load, simulate, write
-Parquet + MCAP + summary while running) in a fresh process with its peak RSS. Targets (issue 2):
-loop ≤ 1 s, command ≤ 10 s.
+Per shipped config over the 140 s profile: the compiled loop (warm, rows handed to a recorder
+that drops them) and its cost per tick; the same leg in MuJoCo with eleg's controller, driven
+from Python per tick and in one compiled loop (benchmarks/mujoco_leg.py), with both consumed
+energies (they must agree to 1 % for the comparison to be fair); the fine-step RK4 reference;
+the whole command in a fresh process (load, simulate, write Parquet + MCAP + summary while
+running) with its peak RSS and the size of the run directory it writes. Then `--help`,
+`--version`, the writing cost per MCAP message and per Parquet row, and `make demo`.
+
+Medians with min–max over REPEATS runs. Targets (issue 10): loop ≤ 0.2 s and ≥ 8× MuJoCo,
+command ≤ 2 s, --help ≤ 0.3 s, peak RSS ≤ 300 MiB, run directory ≤ 25 MB, demo ≤ 30 s.
 """
 
+import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
 import time
+from datetime import UTC, datetime
 from pathlib import Path
 
 from eleg_cli.config.loader import load_config, load_profile, resolve_profile_path
 from eleg_cli.sim.simulator import Simulation
 
-REPEATS = 3
+REPEATS = 5
+ROOT = Path(__file__).resolve().parents[1]
+ELEG = Path(sys.executable).with_name("eleg")
+TICKS = 140_000
 
 
-def loop_seconds(name: str, overrides=()) -> float:
-    """Best of REPEATS wall times of the loop over the 140 s profile, rows handed to a recorder
-    that drops them (the command records on another thread); compilation excluded."""
-    config, path = load_config(name, overrides)
-    profile = load_profile(resolve_profile_path(config, path, None))
+def spread(values: list[float], fmt: str = ".2f") -> str:
+    """median (min–max)"""
+    return f"{statistics.median(values):{fmt}} ({min(values):{fmt}}–{max(values):{fmt}})"
+
+
+def config_and_profile(name: str, overrides=()):
+    config, path = load_config(name, list(overrides))
+    return config, load_profile(resolve_profile_path(config, path, None))
+
+
+def loop_times(name: str, overrides=(), repeats: int = REPEATS) -> tuple[list[float], float]:
+    """Wall times of the loop over the profile (compilation excluded) and its consumed energy."""
+    config, profile = config_and_profile(name, overrides)
     Simulation(config, profile, 0.01).run()  # load the compiled functions
-    best = float("inf")
-    for _ in range(REPEATS):
+    times = []
+    for _ in range(repeats):
         sim = Simulation(config, profile)
         t0 = time.perf_counter()
         sim.run(record=lambda rows: None)
-        best = min(best, time.perf_counter() - t0)
-    return best
+        times.append(time.perf_counter() - t0)
+    result = Simulation(config, profile).run()
+    energy = float(result.data[:, result.columns.index("power_positive_W")].sum())
+    return times, energy * config.simulation.control_period_s
 
 
-def command_seconds_and_rss(name: str) -> tuple[float, float]:
-    """Wall time (s) and peak RSS (MiB) of `eleg simulate` in a child that runs it once."""
-    eleg = Path(sys.executable).with_name("eleg")
+def mujoco_times(name: str, compiled: bool, repeats: int) -> tuple[list[float], float] | None:
+    try:
+        from mujoco_leg import run_mujoco
+    except ImportError:
+        return None
+    config, profile = config_and_profile(name)
+    runs = [run_mujoco(config, profile, compiled=compiled) for _ in range(repeats)]
+    return [r[0] for r in runs], runs[-1][1]
+
+
+def command(name: str) -> tuple[float, float, float]:
+    """Wall time (s) and peak RSS (MiB) of `eleg simulate` in a fresh process, and the size of
+    the run directory it wrote (MB)."""
+    with tempfile.TemporaryDirectory() as out:
+        return _command(name, Path(out))
+
+
+def _command(name: str, out: Path) -> tuple[float, float, float]:
     probe = (
         "import resource, subprocess, sys, time; t0 = time.perf_counter(); "
         "subprocess.run(sys.argv[1:], check=True, capture_output=True); "
         "print(time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)"
     )
-    with tempfile.TemporaryDirectory() as out:
-        cmd = [str(eleg), "simulate", "--config", name, "--out", out, "--json"]
-        res = subprocess.run([sys.executable, "-c", probe, *cmd], check=True, capture_output=True)
+    cmd = [str(ELEG), "simulate", "--config", name, "--out", str(out)]
+    res = subprocess.run([sys.executable, "-c", probe, *cmd], check=True, capture_output=True)
     seconds, rss_kib = res.stdout.split()
-    return float(seconds), int(rss_kib) / 1024
+    (run,) = [p for p in out.iterdir() if p.is_dir()]
+    size = sum(f.stat().st_size for f in run.rglob("*") if f.is_file())
+    return float(seconds), int(rss_kib) / 1024, size / 1e6
+
+
+def wall(cmd: list[str], **kwargs) -> float:
+    t0 = time.perf_counter()
+    subprocess.run(cmd, check=True, capture_output=True, **kwargs)
+    return time.perf_counter() - t0
+
+
+def writing_costs() -> tuple[float, float]:
+    """µs per MCAP message and per Parquet row, writing a 140 s mono run's rows alone."""
+    from eleg_cli.store.mcap_log import McapLog
+    from eleg_cli.store.tables import samples_schema, write_part
+
+    config, profile = config_and_profile("mono")
+    sim = Simulation(config, profile)
+    rows = sim.run().data
+    chunks = [rows[k : k + 2000] for k in range(0, len(rows), 2000)]
+    with tempfile.TemporaryDirectory() as tmp:
+        log = McapLog(Path(tmp) / "log.mcap", datetime.now(UTC), sim.columns, sim.groups, {}, {})
+        t0 = time.perf_counter()
+        for c in chunks:
+            log.write_chunk(c)
+        log.close()
+        mcap = time.perf_counter() - t0
+        schema = samples_schema(sim.columns, {})
+        t0 = time.perf_counter()
+        for i, c in enumerate(chunks):
+            write_part(Path(tmp), i, c, schema, 0)
+        parquet = time.perf_counter() - t0
+    messages = len(rows) * len(sim.groups)
+    return mcap / messages * 1e6, parquet / len(rows) * 1e6
 
 
 def main() -> None:
+    sys.path.insert(0, str(Path(__file__).parent))
     print(
-        f"{'config':<6} {'loop [s]':>9} {'x real time':>12} {'RK4 0.1 ms [s]':>15} "
-        f"{'RK4/loop':>9} {'command [s]':>12} {'peak RSS [MiB]':>15}"
+        "| config | tick [µs] | loop, 140 s [s] | × real time | MuJoCo, Python-driven [s] | "
+        "MuJoCo, compiled [s] | eleg faster (Python / compiled) | energy eleg / MuJoCo [J] | "
+        "RK4 0.1 ms [s] | command [s] | peak RSS [MiB] | run dir [MB] |"
     )
+    print("|" + "---|" * 12)
     for name in ("sea", "mono", "bi"):
-        fast = loop_seconds(name)
-        ref = loop_seconds(name, ["simulation.integrator=rk4", "simulation.substeps=10"])
-        cmd, rss = command_seconds_and_rss(name)
+        loop, energy = loop_times(name)
+        ref, _ = loop_times(name, ["simulation.integrator=rk4", "simulation.substeps=10"], 1)
+        py = mujoco_times(name, compiled=False, repeats=1)
+        cc = mujoco_times(name, compiled=True, repeats=3)
+        runs = [command(name) for _ in range(REPEATS)]
+        fast = statistics.median(loop)
+        if py is None or cc is None:
+            mj = "not installed (pip install -e '.[bench]') | | | "
+        else:
+            agree = abs(cc[1] - energy) / energy
+            check = "" if agree <= 0.01 else f" **differ by {agree:.1%}**"
+            mj = (
+                f"{spread(py[0])} | {spread(cc[0])} | "
+                f"{statistics.median(py[0]) / fast:.0f}× / {statistics.median(cc[0]) / fast:.1f}× "
+                f"| {energy:.1f} / {cc[1]:.1f}{check} | "
+            )
         print(
-            f"{name:<6} {fast:9.3f} {140 / fast:12.0f} {ref:15.2f} {ref / fast:9.1f} "
-            f"{cmd:12.2f} {rss:15.0f}"
+            f"| {name} | {fast / TICKS * 1e6:.2f} | {spread(loop, '.3f')} | {140 / fast:.0f} | "
+            f"{mj}{ref[0]:.1f} | {spread([r[0] for r in runs])} | "
+            f"{max(r[1] for r in runs):.0f} | {statistics.median(r[2] for r in runs):.1f} |"
         )
+    helps = [wall([str(ELEG), "--help"]) for _ in range(REPEATS)]
+    versions = [wall([str(ELEG), "--version"]) for _ in range(REPEATS)]
+    per_message, per_row = writing_costs()
+    print()
+    print("| `eleg --help` [s] | `eleg --version` [s] | MCAP [µs/message] | Parquet [µs/row] |")
+    print("|---|---|---|---|")
+    print(f"| {spread(helps)} | {spread(versions)} | {per_message:.2f} | {per_row:.2f} |")
+    print(f"\n`make demo` (warm): {demo_seconds():.1f} s")
+
+
+def demo_seconds() -> float:
+    """Wall time of `make demo` once every kernel it loads is cached (its second run); the
+    demo directories it writes under runs/ are removed."""
+    runs = ROOT / "runs"
+    before = set(runs.iterdir()) if runs.exists() else set()
+    make = ["make", "-s", "-C", str(ROOT), "demo"]
+    try:
+        wall(make)
+        return wall(make)
+    finally:
+        for path in set(runs.iterdir()) - before:
+            shutil.rmtree(path) if path.is_dir() else path.unlink()
 
 
 if __name__ == "__main__":

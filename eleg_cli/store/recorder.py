@@ -1,10 +1,12 @@
-"""The streaming recorder: chunks of samples rows go through a bounded queue to a writer thread
-that appends them to `samples.parquet/` (one part per chunk) and `log.mcap` (one chunk each).
+"""The streaming recorder: chunks of samples rows go through bounded queues to two writer
+threads, one appending them to `samples.parquet/` (one part per chunk, then the consumers), the
+other to `log.mcap` (one chunk each, with the events in time order).
 
-The loop never touches files and never waits on them unless the writer falls more than
+The loop never touches files and never waits on them unless a writer falls more than
 `max_queued` chunks behind, so memory stays flat in the run's length and writing overlaps
-running. A killed run loses at most the chunks still queued (≤ 2 s each); an error on the writer
-thread (a full disk) is raised to the loop at its next `write`, and by `close`.
+running; the two files are written side by side (pyarrow compresses without the GIL). A
+killed run loses at most the chunks still queued (≤ 2 s each); an error on a writer thread (a
+full disk) is raised to the loop at its next `write`, and by `close`.
 """
 
 import errno
@@ -69,52 +71,91 @@ class Recorder:
         self.parts = 0
         self.rows_written = 0
         self.error: BaseException | None = None
-        self._queue: queue.Queue = queue.Queue(maxsize=max_queued)
-        self._thread = threading.Thread(target=self._work, name="eleg-recorder", daemon=True)
-        self._thread.start()
+        self._closed = False
+        self._samples = _Writer("eleg-samples", max_queued, self._write_samples, self)
+        self._log = _Writer("eleg-log", max_queued, self._write_log, self)
 
     def write(self, rows: np.ndarray) -> None:
         """Queue one chunk of rows (the recorder keeps the array: do not reuse it)."""
         self._raise_error()
         if len(rows):
-            self._queue.put(("rows", rows))
+            self._samples.put("rows", rows)
+            self._log.put("rows", rows)
 
     def add_events(self, events: list[dict]) -> None:
         """Events {t_s, kind, message} for the log, in order with the rows queued so far."""
-        self._queue.put(("events", events))
+        self._log.put("events", events)
 
     def close(self) -> None:
         """Write everything queued, finish the log, and raise what went wrong on the way."""
-        self._queue.put(("close", None))
-        self._thread.join()
+        self._shut_down()
         self._raise_error()
+
+    def _shut_down(self) -> None:
+        """Let both writers finish what is queued (written, or dropped after an error) and end;
+        the log is closed, or abandoned after an error. Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        self._samples.close()
+        self._log.put("finish", None)
+        self._log.close()
 
     def _raise_error(self) -> None:
         if self.error is not None:
+            self._shut_down()  # nothing is written after the error is reported: counts hold
             raise RecorderError(
                 f"writing the run failed: {describe_os_error(self.error)}"
             ) from self.error
 
+    def _write_samples(self, kind: str, rows: np.ndarray) -> None:
+        # rows_written counts what the samples hold
+        write_part(self.samples_dir, self.parts, rows, self.schema, self.start_ns)
+        self.parts += 1
+        self.rows_written += len(rows)
+        for consume in self.consumers:
+            consume(rows)
+
+    def _write_log(self, kind: str, item) -> None:
+        if kind == "rows":
+            self.log.write_chunk(item)
+        elif kind == "events":
+            self.log.add_events(item)
+        elif self.error is None:  # finish
+            self.log.close()
+        else:
+            self.log.abandon()
+
+
+class _Writer:
+    """One writer thread fed by a bounded queue; its first error becomes the recorder's. After
+    an error of either writer it drains its queue without writing (but still finishes), so
+    that the loop never blocks on a dead writer."""
+
+    def __init__(self, name: str, max_queued: int, handle, recorder: Recorder) -> None:
+        self.handle = handle
+        self.recorder = recorder
+        self._queue: queue.Queue = queue.Queue(maxsize=max_queued)
+        self._thread = threading.Thread(target=self._work, name=name, daemon=True)
+        self._thread.start()
+
+    def put(self, kind: str, item) -> None:
+        self._queue.put((kind, item))
+
+    def close(self) -> None:
+        """Handle everything queued, then end the thread."""
+        self._queue.put(("close", None))
+        self._thread.join()
+
     def _work(self) -> None:
         while True:
             kind, item = self._queue.get()
-            if self.error is not None and kind != "close":
-                continue  # keep draining, so that the loop never blocks on a dead writer
+            if kind == "close":
+                return
+            if self.recorder.error is not None and kind != "finish":
+                continue
             try:
-                if kind == "rows":  # the samples first: rows_written counts what they hold
-                    write_part(self.samples_dir, self.parts, item, self.schema, self.start_ns)
-                    self.parts += 1
-                    self.rows_written += len(item)
-                    for consume in self.consumers:
-                        consume(item)
-                    self.log.write_chunk(item)
-                elif kind == "events":
-                    self.log.add_events(item)
-                else:
-                    if self.error is None:
-                        self.log.close()
-                    else:
-                        self.log.abandon()
-                    return
+                self.handle(kind, item)
             except BaseException as e:  # noqa: BLE001 - handed to the loop thread
-                self.error = e
+                if self.recorder.error is None:
+                    self.recorder.error = e
