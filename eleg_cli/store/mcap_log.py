@@ -113,7 +113,9 @@ def cdr_messages(values: np.ndarray) -> list[bytes]:
     buf = np.empty((n, width), dtype=np.uint8)
     buf[:, :4] = np.frombuffer(CDR_LE_HEADER, dtype=np.uint8)
     buf[:, 4:12] = np.ascontiguousarray(values[:, :1], dtype="<f8").view(np.uint8)
-    buf[:, 12:] = np.ascontiguousarray(values[:, 1:], dtype="<f4").view(np.uint8)
+    with np.errstate(over="ignore"):  # beyond float32 reads as inf: the run has diverged, and
+        # the samples writer fails it (OutOfRange) on the same rows
+        buf[:, 12:] = np.ascontiguousarray(values[:, 1:], dtype="<f4").view(np.uint8)
     blob = buf.tobytes()
     return [blob[i : i + width] for i in range(0, len(blob), width)]
 
