@@ -7,9 +7,13 @@ equilibrium, an overflow — the config); a run that starts ends `completed` or 
 cause, and `--json` prints exactly one JSON object; an analysis that succeeds on a corrupted
 run reports the energy of the intact run (never a silently wrong number).
 
+Every command that writes is confined: run from a working directory of its own beside a file
+that exists already, it writes nothing but its `--out` and changes no file that was there.
+
 The default suite tries 150 + 150 cases; `pytest -m slow tests/test_properties.py` 1 000 + 1 000.
 """
 
+import contextlib
 import json
 import os
 import re
@@ -17,10 +21,11 @@ import shutil
 import tomllib
 from pathlib import Path
 
+import pandas as pd
 import pytest
 import tomli_w
 from click.testing import CliRunner
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from eleg_cli.cli.main import cli
@@ -69,6 +74,32 @@ def check_no_traceback(res) -> None:
     assert "Traceback" not in res.output
 
 
+def snapshot(root: Path) -> dict[Path, tuple[int, int]]:
+    """Every file under root with its size and modification time (ns)."""
+    return {p: (p.stat().st_size, p.stat().st_mtime_ns) for p in root.rglob("*") if p.is_file()}
+
+
+@contextlib.contextmanager
+def confined(root: Path, out: Path):
+    """Run a command from a working directory of its own inside `root`, beside a file that
+    exists already; afterwards every new or changed file under root must be inside `out`."""
+    cwd = root / "cwd"
+    cwd.mkdir(exist_ok=True)
+    (root / "existing.txt").write_text("a user's file\n")
+    before = snapshot(root)
+    previous = os.getcwd()
+    os.chdir(cwd)
+    try:
+        yield
+    finally:
+        os.chdir(previous)
+    after = snapshot(root)
+    touched = [p for p, stamp in after.items() if before.get(p) != stamp]
+    outside = [p for p in touched if not p.is_relative_to(out)]
+    assert not outside, f"written outside --out: {outside}"
+    assert all(after.get(p) == stamp for p, stamp in before.items() if not p.is_relative_to(out))
+
+
 def abuse_settings(n: int):
     return settings(
         max_examples=n,
@@ -80,10 +111,11 @@ def abuse_settings(n: int):
 def set_values(tmp_path, key, value):
     out = tmp_path / "runs"
     shutil.rmtree(out, ignore_errors=True)
-    res = invoke(
-        "simulate", "--config", "mono", "--duration", "0.02", "--set",
-        f"{key}={toml_literal(value)}", "--out", out, "--json",
-    )  # fmt: skip
+    with confined(tmp_path, out):
+        res = invoke(
+            "simulate", "--config", "mono", "--duration", "0.02", "--set",
+            f"{key}={toml_literal(value)}", "--out", out, "--json",
+        )  # fmt: skip
     check_no_traceback(res)
     if res.exit_code == 2:  # refused: one line naming the file and the key
         lines = res.output.strip().splitlines()
@@ -268,8 +300,9 @@ OPTIMIZE_KEYS = sorted(k for k in KEYS if k.startswith(("optimize.", "esb.", "le
 def optimize_abuse(tmp_path, key, value):
     out = tmp_path / "runs"
     shutil.rmtree(out, ignore_errors=True)
-    res = invoke("optimize", "--config", "mono", "--set", f"{key}={toml_literal(value)}",
-                 "--out", out, "--json")  # fmt: skip
+    with confined(tmp_path, out):
+        res = invoke("optimize", "--config", "mono", "--set", f"{key}={toml_literal(value)}",
+                     "--out", out, "--json")  # fmt: skip
     check_no_traceback(res)
     if res.exit_code == 2:
         lines = res.output.strip().splitlines()
@@ -318,3 +351,59 @@ def test_a_corrupted_run_is_reported_or_refused_in_one_line(
         assert not (out / "report.html").exists()
     else:
         assert (out / "report.html").stat().st_size > 10_000
+
+
+# --- eleg sweep: any grid on any key ------------------------------------------------------------
+def grid_specs():
+    """Grid values as a user might type them: TOML lists, ranges, linspace/logspace, one value,
+    or anything at all. Well-formed ones span at most 3 points (each starts a cluster)."""
+    number = st.floats(allow_nan=True, allow_infinity=True) | st.integers(-(10**6), 10**6)
+    short = st.lists(VALUES, min_size=0, max_size=3)
+    return st.one_of(
+        short.map(toml_literal),
+        VALUES.map(toml_literal),
+        st.tuples(number, number, st.integers(-1, 3)).map(
+            lambda t: f"{t[0]}:{t[0] + t[2] * t[1] if isinstance(t[1], int) else t[1]}:{t[1]}"
+        ),
+        st.tuples(
+            st.sampled_from(["linspace", "logspace"]), number, number, st.integers(-1, 3)
+        ).map(lambda t: f"{t[0]}({t[1]},{t[2]},{t[3]})"),
+        st.text(max_size=20),
+    )
+
+
+def sweep_abuse(tmp_path, key, spec):
+    out = tmp_path / "runs"
+    shutil.rmtree(out, ignore_errors=True)
+    with confined(tmp_path, out):
+        res = invoke("sweep", "--config", "mono", "--grid", f"{key}={spec}", "--duration", "0.005",
+                     "--workers", "1", "--out", out, "--json")  # fmt: skip
+    event(f"exit {res.exit_code}")
+    check_no_traceback(res)
+    if res.exit_code == 2:  # refused before any point ran: one line, nothing written
+        lines = res.output.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("Error: "), res.output
+        assert not out.exists() or not any(out.iterdir())
+        return
+    assert res.exit_code in (0, 1), res.output
+    summary = json.loads(res.output.strip().splitlines()[-1])  # one JSON object, last
+    (run,) = out.iterdir()
+    meta = json.loads((run / "metadata.json").read_text())
+    assert meta["status"] == summary["status"] in ("completed", "failed")
+    results = pd.read_parquet(run / "sweep.parquet")
+    assert len(results) == summary["points"] and set(results["status"]) <= {"completed", "failed"}
+    failed = results[results["status"] == "failed"]
+    assert failed["failure_reason"].notna().all()  # a failed point says why
+
+
+@abuse_settings(12)  # a well-formed grid starts a cluster: seconds per example
+@given(key=st.sampled_from(KEYS), spec=grid_specs())
+def test_any_grid_on_any_key_is_swept_or_refused_in_one_line(tmp_path, key, spec):
+    sweep_abuse(tmp_path, key, spec)
+
+
+@pytest.mark.slow
+@abuse_settings(150)
+@given(key=st.sampled_from(KEYS), spec=grid_specs())
+def test_any_grid_on_any_key_large(tmp_path, key, spec):
+    sweep_abuse(tmp_path, key, spec)

@@ -36,6 +36,7 @@ GAIN = "control.pretension.gain"
         ("a.b = 'rk4'", ("rk4",)),
         ('a.b=["rk4", "semi-implicit"]', ("rk4", "semi-implicit")),
         ("a.b=7", (7,)),
+        ("a.b=0:1e19:1e19", (0.0, 1e19)),  # beyond 2^53 a range is floats (found by hypothesis)
     ],
 )
 def test_grid_specs(text, values):
@@ -107,6 +108,21 @@ def test_a_bad_sweep_is_refused_whole_before_any_point_runs(tmp_path, args, word
     for w in words:
         assert w in message[0]
     assert not out.exists()  # nothing written
+
+
+@pytest.mark.parametrize(
+    "grid", ["contact.coulomb_N=0:9.3e18:9.3e18", "leg.trunk.mass_kg=[20, 1180591620717411303424]"]
+)
+def test_swept_numbers_beyond_int64_are_stored_as_floats(tmp_path, grid):
+    """Found by the property suite: an integer beyond int64 crashed writing the results."""
+    out = tmp_path / "runs"
+    res = CliRunner().invoke(cli, ["sweep", "--grid", grid, "--duration", "0.005", "--workers",
+                                   "1", "--out", str(out), "--json"])  # fmt: skip
+    assert res.exit_code in (0, 1), res.output
+    assert res.exception is None or isinstance(res.exception, SystemExit), repr(res.exception)
+    (run,) = out.iterdir()
+    values = pd.read_parquet(run / "sweep.parquet")[grid.split("=")[0]]
+    assert values.dtype == "float64" and values.max() > 2**63
 
 
 def test_resume_takes_no_new_grid(tmp_path):

@@ -69,7 +69,8 @@ def _values(spec: str, source: str) -> tuple[Any, ...]:
         n = math.floor((stop - start) / step * (1 + 1e-12) + 1e-9) + 1
         if n > MAX_AXIS:
             raise ConfigError(source, f"'{spec}' has {n} values, more than {MAX_AXIS}")
-        if start == int(start) and step == int(step):
+        exact = max(abs(start), abs(stop)) <= 2**53  # beyond, floats skip integers
+        if exact and start == int(start) and step == int(step):
             return tuple(int(start) + i * int(step) for i in range(n))
         return tuple(float(f"{start + i * step:.12g}") for i in range(n))  # no 0.30000000000000004
     try:

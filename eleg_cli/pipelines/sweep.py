@@ -252,12 +252,12 @@ def load_plan(sweep_dir: Path) -> SweepPlan:
 
 # --- results ------------------------------------------------------------------------------------
 def _arrow_type(values: tuple[Any, ...]) -> pa.DataType:
-    kind = pa.array(list(values)).type
-    return (
-        pa.float64()
-        if pa.types.is_integer(kind) and any(isinstance(v, float) for v in values)
-        else kind
-    )
+    """int64 for integers that fit, float64 for any other numbers, else what Arrow infers."""
+    numbers = [v for v in values if isinstance(v, int | float) and not isinstance(v, bool)]
+    if len(numbers) == len(values):
+        fits = all(isinstance(v, int) and -(2**63) <= v < 2**63 for v in values)
+        return pa.int64() if fits else pa.float64()
+    return pa.array(list(values)).type
 
 
 def _motors(config: Config) -> list[tuple[str, str]]:
@@ -323,7 +323,8 @@ class ResultsWriter:
         self.flushed_at = -float("inf")  # the first point is written at once
 
     def add(self, row: dict) -> None:
-        self.rows.append(row)
+        floats = (f.name for f in self.schema if pa.types.is_floating(f.type))
+        self.rows.append(row | {k: float(row[k]) for k in floats if isinstance(row.get(k), int)})
         if time.monotonic() - self.flushed_at >= FLUSH_S:
             self.flush()
 
