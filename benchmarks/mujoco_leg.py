@@ -139,10 +139,10 @@ class _Layout:
         qadr = {model.joint(i).name: model.jnt_qposadr[i] for i in range(model.njnt)}
         vadr = {model.joint(i).name: model.jnt_dofadr[i] for i in range(model.njnt)}
         self.qadr = qadr
-        self.joints = np.array([qadr[j] for j in JOINTS])
-        self.joints_v = np.array([vadr[j] for j in JOINTS])
-        self.rotors = np.array([qadr[f"rotor_{j}"] for j in JOINTS])
-        self.rotors_v = np.array([vadr[f"rotor_{j}"] for j in JOINTS])
+        self.joints = np.array([qadr[j] for j in JOINTS], dtype=np.int64)
+        self.joints_v = np.array([vadr[j] for j in JOINTS], dtype=np.int64)
+        self.rotors = np.array([qadr[f"rotor_{j}"] for j in JOINTS], dtype=np.int64)
+        self.rotors_v = np.array([vadr[f"rotor_{j}"] for j in JOINTS], dtype=np.int64)
         self.sliders = np.array([qadr[f"slider_{e}"] for e in range(n_esb)], dtype=np.int64)
         self.sliders_v = np.array([vadr[f"slider_{e}"] for e in range(n_esb)], dtype=np.int64)
         self.pitch = qadr["base_pitch"]
@@ -182,12 +182,29 @@ def run_mujoco(config, profile, duration_s=None, compiled=False) -> tuple[float,
     return time.perf_counter() - start, energy, done
 
 
+@njit(cache=True)
+def apply_drives(out, qvel, rotors_v, sliders_v, ap, period_s, qfrc) -> float:
+    """What the drives deliver for the controller's current commands (eleg's `drive_output`,
+    back-EMF from the rotor and slider speeds), as motor forces into qfrc; returns the tick's
+    consumed energy Ts Σ max(v i, 0) (J)."""
+    energy = 0.0
+    motors = ((out.i_pb_A, rotors_v, ap.pb_torque_constant * ap.pb_gear_ratio, ap.pb_resistance,
+               ap.pb_current_max, ap.pb_voltage_max),
+              (out.i_esb_A, sliders_v, ap.esb_torque_constant * ap.esb_ratio, ap.esb_resistance,
+               ap.esb_current_max, ap.esb_voltage_max))  # fmt: skip
+    for commands, dofs, bemf, resistance, i_max, v_max in motors:
+        for k in range(dofs.shape[0]):
+            i, v = drive_output(commands[k], bemf * qvel[dofs[k]], resistance, i_max, v_max)
+            qfrc[dofs[k]] = bemf * i
+            energy += period_s * max(v * i, 0.0)
+    return energy
+
+
 def _python_ticks(model, data, at, refs, cp, state, ap) -> float:
     """One chunk of ticks driven from Python; returns its consumed energy (J)."""
     n_esb = at.sliders.size
-    pb_bemf = ap.pb_torque_constant * ap.pb_gear_ratio
-    esb_bemf = ap.esb_torque_constant * ap.esb_ratio
     force = np.zeros(n_esb)
+    qfrc = data.qfrc_applied
     energy = 0.0
     for k in range(refs.t_s.size):
         for e in range(n_esb):
@@ -208,26 +225,7 @@ def _python_ticks(model, data, at, refs, cp, state, ap) -> float:
             data.qpos[at.pitch],
         )
         out = control_tick(meas, Setpoint(refs.q_ref_rad[k], refs.qd_ref_radps[k]), cp, state)
-        for j in range(3):
-            i, v = drive_output(
-                out.i_pb_A[j],
-                pb_bemf * data.qvel[at.rotors_v[j]],
-                ap.pb_resistance,
-                ap.pb_current_max,
-                ap.pb_voltage_max,
-            )
-            data.qfrc_applied[at.rotors_v[j]] = pb_bemf * i
-            energy += cp.period_s * max(v * i, 0.0)
-        for e in range(n_esb):
-            i, v = drive_output(
-                out.i_esb_A[e],
-                esb_bemf * data.qvel[at.sliders_v[e]],
-                ap.esb_resistance,
-                ap.esb_current_max,
-                ap.esb_voltage_max,
-            )
-            data.qfrc_applied[at.sliders_v[e]] = esb_bemf * i
-            energy += cp.period_s * max(v * i, 0.0)
+        energy += apply_drives(out, data.qvel, at.rotors_v, at.sliders_v, ap, cp.period_s, qfrc)
         mujoco.mj_step(model, data)
     return energy
 
@@ -288,8 +286,6 @@ def _ticks_loop(
 ):
     """`_python_ticks` in one compiled loop, MuJoCo stepped through its C API."""
     energy = 0.0
-    pb_bemf = ap.pb_torque_constant * ap.pb_gear_ratio
-    esb_bemf = ap.esb_torque_constant * ap.esb_ratio
     for k in range(q_ref.shape[0]):
         for j in range(3):
             meas.q_rad[j] = qpos[jq[j]]
@@ -313,25 +309,6 @@ def _ticks_loop(
             qpos[pitch],
         )
         control_tick_into(m, Setpoint(q_ref[k], qd_ref[k]), cp, cs, out)
-        for j in range(3):
-            i, v = drive_output(
-                out.i_pb_A[j],
-                pb_bemf * qvel[rv[j]],
-                ap.pb_resistance,
-                ap.pb_current_max,
-                ap.pb_voltage_max,
-            )
-            qfrc[rv[j]] = pb_bemf * i
-            energy += cp.period_s * max(v * i, 0.0)
-        for e in range(sq.shape[0]):
-            i, v = drive_output(
-                out.i_esb_A[e],
-                esb_bemf * qvel[sv[e]],
-                ap.esb_resistance,
-                ap.esb_current_max,
-                ap.esb_voltage_max,
-            )
-            qfrc[sv[e]] = esb_bemf * i
-            energy += cp.period_s * max(v * i, 0.0)
+        energy += apply_drives(out, qvel, rv, sv, ap, cp.period_s, qfrc)
         mj_step_c(m_ptr, d_ptr)
     return energy
