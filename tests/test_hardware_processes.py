@@ -1,12 +1,15 @@
-"""run-hardware and emulate as two real processes over udp_multicast in a loopback-only network
+"""run-hardware and emulate as two real processes. Over udp_multicast in a loopback-only network
 namespace (root only; skipped with the reason otherwise): a real SIGINT to run-hardware gives
-the controlled stop, status aborted, exit 130, every sample kept."""
+the controlled stop, status aborted, exit 130, every sample kept. Over emulated SLCAN adapters
+on pseudo-terminals (anyone): commissioning and a short run."""
 
 import json
 import shutil
+import signal
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 import pandas as pd
@@ -67,3 +70,47 @@ def test_sigint_to_run_hardware_is_a_controlled_stop(tmp_path):
     assert meta["profile_ticks"] >= 2000
     assert abs(df[names.current("pb", "knee")].iloc[-1]) < 0.2  # ramped down
     assert not list(run.rglob("*.partial"))
+
+
+def test_run_hardware_over_emulated_slcan_adapters(tmp_path):
+    """No root needed: `eleg emulate` opens three emulated SLCAN adapters on pseudo-terminals,
+    `eleg run-hardware` reaches them through python-can's `slcan` interface, as it would a
+    CANable. A dry run commissions every drive; a short step-locked run completes with every
+    tick recorded; stopping the emulator removes the adapters' links."""
+    shipped = Path(__file__).resolve().parents[1] / "configs" / "hardware"
+    text = (shipped / "eleg-slcan.toml").read_text()
+    text = text.replace("/tmp/eleg-slcan-", f"{tmp_path}/slcan-")
+    hw = tmp_path / "eleg-slcan.toml"
+    hw.write_text(text)
+    shutil.copy(shipped / "eleg-drive.eds", tmp_path)
+    err = (tmp_path / "emu.err").open("w")
+    emu = subprocess.Popen(
+        [ELEG, "emulate", "--config", "mono", "--hardware", str(hw), "--step-locked"],
+        stdout=subprocess.DEVNULL,
+        stderr=err,
+    )
+    try:
+        for _ in range(1200):  # until it serves (a cold kernel cache compiles first)
+            if "emulating" in (tmp_path / "emu.err").read_text() or emu.poll() is not None:
+                break
+            time.sleep(0.1)
+        assert sorted(p.name for p in tmp_path.glob("slcan-*")) == ["slcan-a", "slcan-b", "slcan-c"]
+        host = [ELEG, "run-hardware", "--config", "mono", "--hardware", str(hw)]
+        dry = subprocess.run([*host, "--dry-run"], capture_output=True, text=True, timeout=120)
+        assert dry.returncode == 0 and "every drive found, checked and configured" in dry.stdout
+        out = tmp_path / "runs"
+        run = subprocess.run(
+            [*host, "--yes", "--step-locked", "--duration", "0.3", "--out", str(out), "--json"],
+            capture_output=True, text=True, timeout=300,
+        )  # fmt: skip
+        assert run.returncode == 0, run.stderr
+        summary = json.loads(run.stdout)
+        assert summary["status"] == "completed" and summary["energy_consumed_J"] > 0
+        meta = json.loads((Path(summary["run_dir"]) / "metadata.json").read_text())
+        df = pd.read_parquet(Path(summary["run_dir"]) / "samples.parquet")
+        assert len(df) == meta["ticks"] >= 300 and df[names.q("knee")].notna().all()
+    finally:
+        emu.send_signal(signal.SIGINT)
+        emu.wait(timeout=30)
+        err.close()
+    assert not list(tmp_path.glob("slcan-*"))  # the links went with the adapters

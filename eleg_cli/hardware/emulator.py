@@ -33,6 +33,7 @@ from eleg_cli.errors import ElegError
 from eleg_cli.hardware import cia402, protocol
 from eleg_cli.hardware.cia402 import State
 from eleg_cli.hardware.realtime import check_cpu, pin_thread, without_gc_pauses
+from eleg_cli.hardware.slcan_adapter import AdapterError, SlcanAdapter
 from eleg_cli.names import JOINTS
 
 EMCY_GENERIC = 0x1000
@@ -47,13 +48,20 @@ class BusError(ElegError):
     exit_code = 2
 
 
-def open_buses(hw: Hardware, hw_file: Path) -> dict[str, can.BusABC]:
-    """Every bus of the config, opened with python-can; BusError naming the one that fails."""
+def open_buses(
+    hw: Hardware, hw_file: Path, ports: dict[str, str] | None = None
+) -> dict[str, can.BusABC]:
+    """Every bus of the config, opened with python-can; BusError naming the one that fails.
+    `ports`: bus name → the channel to open instead (the emulator's side of an adapter)."""
+    ports = ports or {}
     buses = {}
     for b in hw.buses:
+        channel, options = b.channel, dict(b.options)
+        if b.name in ports:  # the device side of an emulated adapter: opened at once
+            channel, options = ports[b.name], options | {"sleep_after_open": 0.0}
         try:
             buses[b.name] = can.Bus(
-                interface=b.interface, channel=b.channel, bitrate=b.bitrate_bps, **b.options
+                interface=b.interface, channel=channel, bitrate=b.bitrate_bps, **options
             )
         except (can.CanError, OSError, ValueError, ImportError) as e:
             for bus in buses.values():
@@ -179,7 +187,21 @@ class Emulator:
         self.period_s = 1.0 / hw.timing.rate_Hz
         check_cpu(hw.timing.emulator_cpu, f"{hw_file}: timing.emulator_cpu")
         self.own_buses = buses is None
-        self.buses = buses or open_buses(hw, hw_file)
+        # an slcan bus is an emulated adapter on a pty: the host opens its link, we the other end
+        slcan = [b for b in hw.buses if b.interface == "slcan"] if buses is None else []
+        self.adapters = []
+        for b in slcan:
+            try:
+                self.adapters.append(SlcanAdapter(Path(b.channel)))
+            except AdapterError as e:
+                self._close_adapters()
+                raise AdapterError(f"{hw_file}: bus {b.name}: channel: {e}") from None
+        ports = {b.name: a.port for b, a in zip(slcan, self.adapters, strict=True)}
+        try:
+            self.buses = buses or open_buses(hw, hw_file, ports)
+        except BaseException:
+            self._close_adapters()
+            raise
         self.networks = {}
         for name, bus in self.buses.items():
             network = canopen.Network(bus)  # no notifier: this class reads the bus itself
@@ -273,6 +295,12 @@ class Emulator:
         if self.own_buses:
             for bus in self.buses.values():
                 bus.shutdown()
+        self._close_adapters()
+
+    def _close_adapters(self) -> None:
+        for adapter in self.adapters:
+            adapter.close()
+        self.adapters = []
 
     def _dispatch(self, bus: str, msg: can.Message) -> None:
         cob = msg.arbitration_id
