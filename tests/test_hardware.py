@@ -83,7 +83,7 @@ def run(leg, tmp_path, duration_s, **kw):
 
 
 def test_the_shipped_configs_fit_their_buses_and_six_drives_on_one_bus_do_not():
-    for name in ("eleg-can", "eleg-udp", "eleg-virtual"):
+    for name in ("eleg-can", "eleg-udp", "eleg-slcan", "eleg-virtual"):
         hw, path = load_hardware(name)
         assert max(b.load for b in check_budget(hw, str(path))) <= 0.8
     hw, path = load_hardware("eleg-can")
@@ -192,6 +192,7 @@ def test_an_emulated_run_directory_reads_like_a_simulated_one(emulated_run, tmp_
         (Faults(drive_fault={"hip_pb": 300}), EXIT_DRIVE, "EMCY 0x1000 from hip_pb"),
         (Faults(silent={"ankle_pb": 300}), EXIT_COMMUNICATION, "no fresh feedback from ankle_pb"),
         (Faults(no_heartbeat={"knee_pb": 300}), EXIT_COMMUNICATION, "heartbeat of knee_pb lost"),
+        (Faults(bus_off={"b": 300}), EXIT_COMMUNICATION, "bus-off on bus b"),
         (Faults(spike={"knee_pb": (300, 0.3)}), EXIT_SAFETY, "knee SEA deflection 0.3"),
         (Faults(spike={"knee_esb": (300, 0.1)}), EXIT_SAFETY, "knee ESB pretension"),
     ],
@@ -229,6 +230,15 @@ def test_a_stop_request_is_a_controlled_stop_and_the_run_is_aborted(tmp_path):
     # every tick checks the stop request: it comes within a tick, then the 0.5 s stop ramp
     assert 500 < len(df) < 20_000
     assert np.allclose(np.diff(df[names.TIME].to_numpy()), 1e-3)
+
+
+@pytest.mark.skipif(bool(REAL), reason="needs the emulator")
+def test_an_error_warning_is_counted_not_tripped(tmp_path):
+    """HARDWARE.md trips on bus-off and error-passive; an error counter above the warning level
+    is something the bus recovers from, so the run goes on."""
+    with emulated_leg("mono", faults=Faults(error_warning={"a": 200})) as leg:
+        outcome = run(leg, tmp_path, 0.5)
+    assert outcome.status == "completed", outcome.failure
 
 
 @pytest.mark.skipif(bool(REAL), reason="needs the emulator")
@@ -297,6 +307,7 @@ def test_a_real_interface_asks_before_enabling(tmp_path):
         ("bogus:x", "expected one of silent"),
         ("emcy:nosuch@5", "'nosuch' is not a drive"),
         ("silent:knee_pb@abc", "cannot read the number"),
+        ("bus-off:z@5", "bus-off: 'z' is not a bus of"),
     ],
 )
 def test_a_bad_fault_spec_is_a_one_line_error(spec, words):

@@ -27,6 +27,8 @@ FAULT_KINDS = (
     "drive-fault",
     "spike",
     "bus-silent",
+    "bus-off",
+    "error-warning",
     "drop-every",
     "late",
     "reject-mapping",
@@ -186,7 +188,9 @@ def parse_fault(text: str, faults) -> None:
             f"expected one of {', '.join(FAULT_KINDS)} as kind:target[@tick][=value], got {text!r}",
         )
     target = rest.partition("@")[0].partition("=")[0]
-    if kind not in ("drop-every", "late", "bus-silent") and target not in ROLES:
+    if kind not in ("drop-every", "late", "bus-silent", "bus-off", "error-warning") and (
+        target not in ROLES
+    ):
         raise ConfigError(
             "--fault", f"{target!r} is not a drive; expected one of {', '.join(ROLES)}"
         )
@@ -211,6 +215,8 @@ def parse_fault(text: str, faults) -> None:
                 "silent": faults.silent,
                 "emcy": faults.emcy,
                 "bus-silent": faults.bus_silent,
+                "bus-off": faults.bus_off,
+                "error-warning": faults.error_warning,
                 "no-heartbeat": faults.no_heartbeat,
                 "drive-fault": faults.drive_fault,
                 "spike": faults.spike,

@@ -99,6 +99,7 @@ class CanopenBackend:
         self.networks: dict[str, canopen.Network] = {}
         self.counter = 0
         self.fault_code, self.fault_index, self.fault_detail = OK, -1, ""
+        self.bus_errors: dict[str, int] = {}  # error frames the bus recovered from, per bus
         self.meas: Measurements | None = None
         self.applied: Applied | None = None
         self.deadline: float | None = None
@@ -322,8 +323,12 @@ class CanopenBackend:
             self._handle(name, msg, by_id, waiting)
 
     def _handle(self, name: str, msg: can.Message, by_id: dict, waiting: dict) -> None:
-        if msg.is_error_frame:
-            self._trip(BUS_ERROR, -1, f"error frame on bus {name}")
+        if msg.is_error_frame:  # bus-off and error-passive trip; the rest the bus recovers from
+            fault = protocol.error_frame_fault(msg.arbitration_id, bytes(msg.data))
+            if fault is not None:
+                self._trip(BUS_ERROR, -1, f"{fault} on bus {name}")
+            else:
+                self.bus_errors[name] = self.bus_errors.get(name, 0) + 1
             return
         cob, data = msg.arbitration_id, bytes(msg.data)
         kind, d = cob & 0x780, by_id.get(cob & 0x7F)

@@ -29,7 +29,7 @@ from canopen.sdo import SdoAbortedError
 
 from eleg_cli.config.hardware import Hardware, Node, eds_path
 from eleg_cli.control.records import Applied, ControlOutput, Measurements
-from eleg_cli.errors import ElegError
+from eleg_cli.errors import ConfigError, ElegError
 from eleg_cli.hardware import cia402, protocol
 from eleg_cli.hardware.cia402 import State
 from eleg_cli.hardware.realtime import check_cpu, pin_thread, without_gc_pauses
@@ -93,6 +93,8 @@ class Faults:
     drive_fault: dict[str, int] = field(default_factory=dict)  # role → tick it enters FAULT
     spike: dict[str, tuple[int, float]] = field(default_factory=dict)  # role → (tick, rad or m)
     bus_silent: dict[str, int] = field(default_factory=dict)  # bus → tick it goes quiet
+    bus_off: dict[str, int] = field(default_factory=dict)  # bus → tick its controller reports
+    error_warning: dict[str, int] = field(default_factory=dict)  # bus → tick of an error warning
     no_heartbeat: dict[str, int] = field(default_factory=dict)  # role → tick its heartbeat stops
     reject_mapping: set[str] = field(default_factory=set)  # roles whose PDO mapping is refused
     stuck_in_fault: set[str] = field(default_factory=set)  # roles that start in FAULT for good
@@ -184,6 +186,19 @@ class Emulator:
         self.esb_slots = esb_slots
         self.step_locked = step_locked
         self.faults = faults or Faults()
+        names = [b.name for b in hw.buses]
+        f = self.faults
+        by_bus = {
+            "bus-silent": f.bus_silent,
+            "bus-off": f.bus_off,
+            "error-warning": f.error_warning,
+        }
+        for kind, target in by_bus.items():
+            for bus in target:
+                if bus not in names:
+                    raise ConfigError(
+                        "--fault", f"{kind}: {bus!r} is not a bus of {hw_file}: {', '.join(names)}"
+                    )
         self.period_s = 1.0 / hw.timing.rate_Hz
         check_cpu(hw.timing.emulator_cpu, f"{hw_file}: timing.emulator_cpu")
         self.own_buses = buses is None
@@ -390,6 +405,14 @@ class Emulator:
                 for d in self.drives.values():
                     if d.bus == bus:
                         d.local.nmt.stop_heartbeat()
+        for errors, error_id, data in (
+            (f.bus_off, protocol.ERR_BUSOFF, b""),
+            (f.error_warning, protocol.ERR_CRTL, b"\x00\x0c"),  # rx and tx warning level
+        ):
+            for bus, tick in errors.items():
+                if tick == k:  # as SocketCAN reports its controller's state
+                    frame = can.Message(arbitration_id=error_id, data=data, is_error_frame=True)
+                    self.buses[bus].send(frame)
         for role, tick in f.emcy.items():
             if tick == k:
                 self.drives[role].local.emcy.send(EMCY_GENERIC, 0x01)

@@ -45,6 +45,23 @@ RPDO1_MAP = (0x60400010, 0x60710010)
 FRAME_OVERHEAD_BITS = 44 + 3  # + interframe space
 
 
+# error frames, as SocketCAN reports them (linux/can/error.h): the class in the id, details in data
+ERR_CRTL = 0x004  # controller problem, data[1] says which
+ERR_BUSOFF = 0x040
+ERR_CRTL_PASSIVE = 0x10 | 0x20  # data[1]: receive or transmit error counter above 127
+
+
+def error_frame_fault(arbitration_id: int, data: bytes) -> str | None:
+    """What an error frame means for the run: "bus-off" or "error-passive" (HARDWARE.md: both
+    stop the leg), or None for what the bus recovers from by itself (a corrupted frame, an
+    error counter above the warning level, a controller back to error-active)."""
+    if arbitration_id & ERR_BUSOFF:
+        return "bus-off"
+    if arbitration_id & ERR_CRTL and len(data) > 1 and data[1] & ERR_CRTL_PASSIVE:
+        return "error-passive"
+    return None
+
+
 def frame_bits(data_bytes: int) -> int:
     """Worst-case bits on a classical CAN bus of one 11-bit-id frame with `data_bytes` bytes."""
     stuffable = 34 + 8 * data_bytes
