@@ -239,6 +239,9 @@ def test_an_error_warning_is_counted_not_tripped(tmp_path):
     with emulated_leg("mono", faults=Faults(error_warning={"a": 200})) as leg:
         outcome = run(leg, tmp_path, 0.5)
     assert outcome.status == "completed", outcome.failure
+    meta = json.loads((outcome.run.path / "metadata.json").read_text())
+    assert meta["bus_errors"] == {"a": 1}
+    assert json.loads((outcome.run.path / "summary.json").read_text())["bus_errors"] == {"a": 1}
 
 
 @pytest.mark.skipif(bool(REAL), reason="needs the emulator")

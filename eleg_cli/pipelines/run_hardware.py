@@ -254,6 +254,7 @@ def _run(
             "status": status,
             "failure_reason": reason,
             "timing": results["timing"],
+            "bus_errors": dict(backend.bus_errors),  # error frames recovered from, per bus
         }
     )
     run.release_reserve()  # the summary and the final metadata fit even on a full disk
@@ -262,6 +263,7 @@ def _run(
     except OSError as e:
         status, reason = "failed", f"writing {layout.SUMMARY} failed: {describe_os_error(e)}"
     run.metadata["timing"] = summary["timing"]
+    run.metadata["bus_errors"] = summary["bus_errors"]
     # profile_ticks: the ticks of the profile proper; the controlled stop follows them
     run.finish(
         status,
