@@ -98,6 +98,23 @@ def test_report_never_writes_into_a_directory_that_has_files(short_runs, tmp_pat
     assert (out / "figures" / "tracking.png").read_bytes() == b"my own figure"
 
 
+def test_report_only_reads_its_runs_even_read_only_ones(tmp_path):
+    """Found by the property suite: report wrote each run's analysis/ tables, outside --out."""
+    res = invoke("simulate", "--config", "mono", "--duration", "2", "--out", tmp_path, "--json")
+    run = Path(json.loads(res.output)["run_dir"])
+    before = {p: p.read_bytes() for p in run.rglob("*") if p.is_file()}
+    for p in [run, *run.rglob("*")]:
+        p.chmod(0o555 if p.is_dir() else 0o444)
+    try:
+        res = invoke("report", run, "--out", tmp_path / "report")
+    finally:
+        for p in [run, *run.rglob("*")]:
+            p.chmod(0o755 if p.is_dir() else 0o644)
+    assert res.exit_code == 0, res.output
+    assert {p: p.read_bytes() for p in run.rglob("*") if p.is_file()} == before
+    assert not (run / "analysis").exists()
+
+
 def test_run_names_reach_the_report_escaped(tmp_path):
     name = "bi'><img src=x onerror=alert(1)>"
     res = invoke("simulate", "--config", "bi", "--set", f'name="{name}"', "--out", tmp_path)

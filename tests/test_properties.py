@@ -8,7 +8,8 @@ cause, and `--json` prints exactly one JSON object; an analysis that succeeds on
 run reports the energy of the intact run (never a silently wrong number).
 
 Every command that writes is confined: run from a working directory of its own beside a file
-that exists already, it writes nothing but its `--out` and changes no file that was there.
+that exists already, it writes nothing but its `--out` (analyze: the run's `analysis/`) and
+changes no file that was there.
 
 The default suite tries 150 + 150 cases; `pytest -m slow tests/test_properties.py` 1 000 + 1 000.
 """
@@ -192,7 +193,8 @@ def corrupted_copy(tmp_path, source, kind, pick, where, byte) -> tuple[Path, Pat
 def corrupt_and_analyze(tmp_path, intact, kind, pick, where, byte):
     source, energy = intact
     run, target = corrupted_copy(tmp_path, source, kind, pick, where, byte)
-    res = invoke("analyze", run, "--json")
+    with confined(tmp_path, run / "analysis"):  # analyze writes its tables there, nowhere else
+        res = invoke("analyze", run, "--json")
     check_no_traceback(res)
     assert res.exit_code in (0, 2), res.output
     if res.exit_code == 2:
@@ -342,7 +344,8 @@ def test_a_corrupted_run_is_reported_or_refused_in_one_line(
     run, _ = corrupted_copy(tmp_path, intact_run[0], kind, pick, where, byte)
     out = tmp_path / "report"
     shutil.rmtree(out, ignore_errors=True)
-    res = invoke("report", run, "--out", out)
+    with confined(tmp_path, out):
+        res = invoke("report", run, "--out", out)
     check_no_traceback(res)
     assert res.exit_code in (0, 2), res.output
     if res.exit_code == 2:

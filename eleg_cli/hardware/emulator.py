@@ -212,19 +212,18 @@ class Emulator:
                 self._close_adapters()
                 raise AdapterError(f"{hw_file}: bus {b.name}: channel: {e}") from None
         ports = {b.name: a.port for b, a in zip(slcan, self.adapters, strict=True)}
+        self.buses: dict[str, can.BusABC] = {}
         try:
             self.buses = buses or open_buses(hw, hw_file, ports)
-        except BaseException:
-            self._close_adapters()
+            # no notifier: this class reads the buses itself
+            self.networks = {name: canopen.Network(bus) for name, bus in self.buses.items()}
+            self.drives = {
+                n.role: EmulatedDrive(n, eds_path(hw_file, n), self.networks[n.bus], self.faults)
+                for n in hw.nodes
+            }
+        except BaseException:  # what was opened is closed: no bus or adapter outlives a refusal
+            self._close_buses()
             raise
-        self.networks = {}
-        for name, bus in self.buses.items():
-            network = canopen.Network(bus)  # no notifier: this class reads the bus itself
-            self.networks[name] = network
-        self.drives = {
-            n.role: EmulatedDrive(n, eds_path(hw_file, n), self.networks[n.bus], self.faults)
-            for n in hw.nodes
-        }
         self.by_id = {(d.bus, d.node_id): d for d in self.drives.values()}
         self.inbox: queue.Queue = queue.Queue()
         self.sync_seen: dict[str, int | None] = {name: None for name in self.buses}
@@ -307,9 +306,13 @@ class Emulator:
         for r in self._readers:
             if r.is_alive():
                 r.join(timeout=1.0)
+        self._close_buses()
+
+    def _close_buses(self) -> None:
         if self.own_buses:
             for bus in self.buses.values():
                 bus.shutdown()
+            self.buses = {}
         self._close_adapters()
 
     def _close_adapters(self) -> None:

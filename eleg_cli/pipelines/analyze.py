@@ -95,9 +95,13 @@ def run_tendons(run: Run) -> dict[str, tuple]:
 
 
 def analyze_runs(
-    paths: list[Path], baseline: Path | None, squat_window_s: tuple[float, float]
+    paths: list[Path],
+    baseline: Path | None,
+    squat_window_s: tuple[float, float],
+    write_tables: bool = True,
 ) -> tuple[list[RunAnalysis], str]:
-    """Analyse each run, write its analysis/*.parquet, and compute reductions vs the baseline."""
+    """Analyse each run and compute reductions vs the baseline; `write_tables`: also write each
+    run's analysis/*.parquet (what `eleg analyze` is for; a report only reads its runs)."""
     seen: dict[Path, Path] = {}
     for p in paths:
         key = Path(p).resolve()
@@ -130,6 +134,8 @@ def analyze_runs(
     red = reductions({r.label: r.energy for r in results}, base)
     for r in results:
         r.reduction = red[r.label]
+        if not write_tables:
+            continue
         try:
             write_analysis(r, base)
         except OSError as e:

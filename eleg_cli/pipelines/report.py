@@ -71,7 +71,7 @@ def build_report(paths: list[Path], out_dir: Path) -> ReportOutcome:
         return Figure(stem, caption)
 
     if sim_paths:
-        results, baseline = analyze_runs(sim_paths, None, (80.0, 120.0))
+        results, baseline = analyze_runs(sim_paths, None, (80.0, 120.0), write_tables=False)
         sections += _run_sections(results, baseline, add)
     for path in sweeps:
         sections += _sweep_sections(path, add)
