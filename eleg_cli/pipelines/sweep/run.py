@@ -1,0 +1,231 @@
+"""Running a sweep on Dask distributed: one simulation per point (`run_point`, what a worker
+runs), on a LocalCluster of single-threaded worker processes or an existing scheduler, the
+results gathered as they finish."""
+
+import logging
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from eleg_cli.config.schema import Config, Profile
+from eleg_cli.errors import ElegError
+from eleg_cli.pipelines.sweep.plan import SweepError, SweepPlan, read_metadata, write_definition
+from eleg_cli.pipelines.sweep.results import (
+    OBJECTIVE,
+    RESULTS,
+    ResultsWriter,
+    best_rows,
+    flatten_summary,
+    read_results,
+    results_schema,
+)
+from eleg_cli.stop import StopRequest
+from eleg_cli.store.rundir import RunDir
+
+KEPT_RUNS = "runs"  # --keep-runs: one run directory per point
+
+
+def _worker_name() -> str:
+    try:
+        from distributed import get_worker
+
+        return get_worker().address
+    except (ImportError, ValueError):  # not on a Dask worker (a test running points in turn)
+        return f"local:{os.getpid()}"
+
+
+def run_point(
+    config: Config, profile: Profile, duration_s: float | None, runs_dir: str | None = None
+) -> dict[str, Any]:
+    """One point: its summary metrics, status and reason, wall time and worker, and its run
+    directory if it writes one into `runs_dir`. Metrics of a failed point are null (a run cut
+    short by a fault would look cheap), except how far it got. Never raises for a bad point:
+    one point must not stop a sweep."""
+    from eleg_cli.pipelines.simulate import run_simulation, simulate_one
+
+    start = time.perf_counter()
+    run_dir = None
+    try:
+        if runs_dir is None:
+            summary, reason = simulate_one(config, profile, duration_s)
+        else:
+            outcome = run_simulation(config, profile, Path(runs_dir), ["eleg sweep"], duration_s)
+            summary, reason, run_dir = outcome.summary, outcome.failure, str(outcome.run.path)
+        status = summary["status"]
+        metrics = flatten_summary(summary)
+    except ElegError as e:
+        status, reason, metrics = "failed", " ".join(str(e).split()), {}
+    except Exception as e:  # a bug must cost one point, and say what it was
+        status, reason, metrics = "failed", f"{type(e).__name__}: {e}", {}
+    if status != "completed":
+        metrics = {"duration_s": metrics.get("duration_s")}
+    return {
+        **metrics,
+        "status": status,
+        "failure_reason": reason,
+        "wall_s": time.perf_counter() - start,
+        "worker": _worker_name(),
+        "run_dir": run_dir,
+    }
+
+
+def default_workers() -> int:
+    return len(os.sched_getaffinity(0))
+
+
+def open_client(scheduler: str | None, workers: int | None):
+    """A Dask client: of the scheduler at `scheduler`, or of a new LocalCluster with one
+    single-threaded worker process per core (the compiled loop is CPU-bound)."""
+    from distributed import Client, LocalCluster
+
+    if scheduler is not None:
+        try:
+            return Client(scheduler, timeout="10s"), None
+        except (OSError, TimeoutError) as e:
+            raise SweepError(f"--scheduler {scheduler}: cannot connect ({e})") from None
+    cluster = LocalCluster(
+        n_workers=workers or default_workers(),
+        threads_per_worker=1,
+        processes=True,
+        dashboard_address=None,
+        silence_logs=logging.ERROR,
+        preload=["eleg_cli.pipelines.sweep_worker"],
+    )
+    return Client(cluster), cluster
+
+
+@dataclass
+class SweepOutcome:
+    run: RunDir
+    total: int
+    completed: int
+    failed: int
+    status: str
+    best: dict[str, dict]  # config name → its best row
+    reason: str | None = None
+
+
+def run_sweep(
+    plan: SweepPlan,
+    out_root: Path | None,
+    command: list[str],
+    scheduler: str | None = None,
+    workers: int | None = None,
+    stop: StopRequest | None = None,
+    resume: Path | None = None,
+    on_start: Callable[[RunDir, int], None] | None = None,
+    on_result: Callable[[dict], None] | None = None,
+    keep_runs: bool = False,
+) -> SweepOutcome:
+    """Run every point not yet in the results (all of them, unless resuming) and gather the
+    results into the sweep run directory as they arrive. `keep_runs`: every point also writes
+    its own run directory under the sweep's `runs/` (on a cluster, a path the workers share)."""
+    stop = stop if stop is not None else StopRequest()
+    schema = results_schema(plan)
+    done: set[int] = set()
+    if resume is not None:
+        metadata = read_metadata(resume)
+        previous = read_results(resume)
+        done = set(previous.column("point").to_pylist()) if previous is not None else set()
+    todo = [p for p in plan.points if p.index not in done]
+    # the cluster first: a scheduler out of reach leaves nothing behind
+    client, cluster = open_client(scheduler, workers) if todo else (None, None)
+    try:
+        if resume is None:
+            run = RunDir.create(out_root, plan.name, "sweep", command)
+            write_definition(run, plan)
+        else:
+            run = RunDir(resume, metadata)
+            run.metadata.update(status="running", ended_utc=None, failure_reason=None)
+            run.metadata.setdefault("resumed", []).append(command)
+            run.save_metadata()
+        writer = ResultsWriter(run.path / RESULTS, schema)
+        if on_start is not None:
+            on_start(run, len(todo))
+        status, reason = "completed", None
+        started = time.perf_counter()
+        if todo:
+            try:
+                status, reason = _gather(client, plan, todo, writer, stop, on_result, keep_runs)
+            except BaseException as e:
+                writer.flush()
+                run.finish("failed", f"{type(e).__name__}: {e}")
+                raise
+        writer.flush()
+    finally:
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
+    table = read_results(run.path)
+    statuses = table.column("status").to_pylist() if table is not None else []
+    completed = statuses.count("completed")
+    best = best_rows(table)
+    run.finish(
+        status,
+        reason,
+        points=len(plan.points),
+        points_completed=completed,
+        points_failed=len(statuses) - completed,
+        wall_s=time.perf_counter() - started,
+        best={
+            name: {k: row[k] for k in ("point", *plan.keys, OBJECTIVE)}
+            for name, row in best.items()
+        },
+    )
+    return SweepOutcome(
+        run, len(plan.points), completed, len(statuses) - completed, status, best, reason
+    )
+
+
+def _gather(client, plan, todo, writer, stop, on_result, keep_runs) -> tuple[str, str | None]:
+    """Submit the points, write each result as it arrives; (status, reason) at the end."""
+    from distributed import as_completed
+    from distributed.scheduler import KilledWorker
+
+    profiles = {n: client.scatter(p, broadcast=True) for n, p in plan.profiles.items()}
+    runs_dir = str(writer.directory.parent.resolve() / KEPT_RUNS) if keep_runs else None
+    prefix = writer.directory.parent.name
+    futures = {}
+    for p in todo:
+        f = client.submit(
+            run_point,
+            p.config,
+            profiles[p.config_name],
+            plan.duration_s,
+            runs_dir,
+            key=f"{prefix}-point-{p.index}",
+            pure=False,
+        )
+        futures[f.key] = (f, p)
+    # results are gathered by as_completed itself, on the client's loop (errors as values)
+    pending = as_completed([f for f, _ in futures.values()], with_results=True, raise_errors=False)
+    finished = 0
+    while not pending.is_empty():
+        if stop():
+            client.cancel([f for f, _ in futures.values()])
+            return "aborted", (
+                f"interrupted by {stop.reason} after {finished} of {len(todo)} points"
+            )
+        if not pending.has_ready():
+            time.sleep(0.05)
+            continue
+        for f, result in pending.next_batch(block=False):
+            _, point = futures.pop(f.key)
+            if isinstance(result, KilledWorker):
+                result = _lost(f"the workers running it died ({result})")
+            elif isinstance(result, BaseException):  # a failure of Dask's, not of the point
+                result = _lost(f"{type(result).__name__}: {result}")
+            row = {"point": point.index, "config": point.config_name, **point.values, **result}
+            writer.add(row)
+            finished += 1
+            if on_result is not None:
+                on_result(row)
+    return "completed", None
+
+
+def _lost(reason: str) -> dict:
+    return {"status": "failed", "failure_reason": reason}
