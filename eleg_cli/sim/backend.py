@@ -164,23 +164,8 @@ def tick_loop(k0, k1, t, hip, q_ref, qd_ref, pos, vel, substeps, lp, ap, ctl, bu
 @njit(cache=True, nogil=True, error_model="numpy", _nrt=False)
 def run_ticks(k0, k1, t, hip, q_ref, qd_ref, pos, vel, substeps, lp, ap, ctl, buffers, rows):
     """`tick_loop` with the semi-implicit integrator."""
-    return tick_loop(
-        k0,
-        k1,
-        t,
-        hip,
-        q_ref,
-        qd_ref,
-        pos,
-        vel,
-        substeps,
-        lp,
-        ap,
-        ctl,
-        buffers,
-        rows,
-        advance_semi_implicit,
-    )
+    return tick_loop(k0, k1, t, hip, q_ref, qd_ref, pos, vel, substeps, lp, ap, ctl, buffers,
+                     rows, advance_semi_implicit)  # fmt: skip
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
