@@ -3,7 +3,8 @@ at 20 random moments, from start-up to the last write (seeded, so a failure repr
 outcome is one of: nothing written (a signal before the run directory exists); `completed`
 with every tick; `aborted` with every tick before the signal, a summary and nothing partial;
 or, after SIGKILL, `running` — visibly incomplete — with every written sample readable from
-t = 0 without a gap, and the log's whole chunks readable. Never anything else.
+t = 0 without a gap, and the log's whole chunks readable (no log and no sample when killed
+while the run directory was being set up). Never anything else.
 
 `pytest -m slow tests/test_signal_storm.py -s` prints the tally."""
 
@@ -49,6 +50,9 @@ def outcome_of(out: Path, proc: subprocess.Popen, signum: int) -> str:
         return "completed"
     if signum == signal.SIGKILL:
         assert meta["status"] == "running"  # visibly incomplete
+        if not (run / "log.mcap").exists():  # killed while the directory was being set up
+            assert not len(t)  # (found by CI: the faster start-up moved a moment into it)
+            return "killed: incomplete"
         logged = sum(1 for _, c, _ in read_messages(run / "log.mcap") if c.topic == "/eleg/joints")
         assert logged <= TICKS
         return "killed: incomplete"
