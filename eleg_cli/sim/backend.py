@@ -200,7 +200,6 @@ class SimBackend:
                 "contact model of this config)"
             ) from None
         self._buffers = new_tick_buffers(self.ap.topology.shape[0])
-        self._applied = self._buffers.applied
 
     @property
     def pretension_m(self) -> np.ndarray:
@@ -213,7 +212,7 @@ class SimBackend:
         return plant_fault(self.pos, self.vel)
 
     def actuate(self, out) -> Applied:
-        return drives(out, self.vel, self.ap, self._applied)
+        return drives(out, self.vel, self.ap, self._buffers.applied)
 
     def record_truth(self, row: np.ndarray) -> None:
         record_truth(row, self.pos, self.vel, self.lp)
@@ -224,7 +223,7 @@ class SimBackend:
         raise ValueError(f"not a simulation backend fault: {code}")
 
     def advance(self) -> None:
-        a = self._applied
+        a = self._buffers.applied
         advance(
             self.pos,
             self.vel,
