@@ -98,14 +98,15 @@ def test_simulate_writes_a_complete_run_directory(tmp_path, name, motors):
         topics = {c.topic: c for c in summary_rec.channels.values()}
         assert {"/eleg/joints", "/eleg/base", "/eleg/actuators", "/rosout"} <= set(topics)
         counts = summary_rec.statistics.channel_message_counts
-        assert counts[topics["/eleg/joints"].id] == 3000
+        assert counts[topics["/eleg/joints"].id] == 300  # every 10th tick: 100 Hz by default
         schema = summary_rec.schemas[topics["/eleg/joints"].schema_id]
         assert schema.encoding == "ros2msg" and topics["/eleg/joints"].message_encoding == "cdr"
         for *_, decoded in reader.iter_decoded_messages(topics=["/eleg/joints"]):
             k = round(decoded.t_s * 1000)
+            assert k % 10 == 0
             assert decoded.q_knee_rad == df["q_knee_rad"].iloc[k]
             assert decoded.tau_net_knee_newton_metre == df["tau_net_knee_Nm"].iloc[k]
-            if k > 5:
+            if k > 50:
                 break
     with (run_dir / "log.mcap").open("rb") as f:
         reader = make_reader(f)
@@ -199,3 +200,34 @@ def test_profile_out_of_the_joint_limits_is_refused(tmp_path):
     res = run(["--config", "sea", "--set", "leg.joint_limits_deg.knee=[-1.3, 60.0]"], tmp_path)
     assert res.exit_code == 2
     assert "knee reference" in res.output
+
+
+def _message_counts(run_dir: Path) -> dict[str, int]:
+    with (run_dir / "log.mcap").open("rb") as f:
+        summary = make_reader(f).get_summary()
+    counts = summary.statistics.channel_message_counts
+    return {c.topic: counts.get(c.id, 0) for c in summary.channels.values()}
+
+
+@pytest.mark.parametrize(("rate", "expected"), [("tick", 500), ("250", 125), ("33", 17)])
+def test_log_rate_sets_how_many_rows_the_log_carries_and_the_samples_keep_every_tick(
+    tmp_path, rate, expected
+):
+    res = run(["--config", "sea", "--duration", "0.5", "--log-rate", rate, "--json"], tmp_path)
+    assert res.exit_code == 0, res.output
+    run_dir = only_run_dir(tmp_path)
+    counts = _message_counts(run_dir)
+    assert counts["/eleg/joints"] == counts["/eleg/actuators"] == expected
+    assert counts["/joint_states"] == 50  # 100 Hz whatever the signals' rate
+    assert len(pd.read_parquet(run_dir / "samples.parquet")) == 500
+    with (run_dir / "log.mcap").open("rb") as f:
+        meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
+    assert meta["eleg"]["signals_rate_Hz"] == ("every tick" if rate == "tick" else rate)
+
+
+@pytest.mark.parametrize("rate", ["0", "-5", "nan", "inf", "fast", ""])
+def test_a_bad_log_rate_is_refused_before_anything_is_written(tmp_path, rate):
+    res = run(["--config", "sea", "--duration", "0.5", "--log-rate", rate], tmp_path)
+    assert res.exit_code == 2
+    assert "--log-rate" in res.output and "expected a rate in Hz > 0 or `tick`" in res.output
+    assert not tmp_path.exists() or not any(tmp_path.iterdir())

@@ -13,6 +13,7 @@ import pandas as pd
 from eleg_cli import names
 from eleg_cli.store.mcap_log import read_messages
 from eleg_cli.store.recorder_process import RecorderProcess
+from eleg_cli.store.resolution import quanta, quantize
 
 SLOTS = ("ankle", "knee")
 
@@ -36,9 +37,10 @@ def rows(n, start=0):
 
 
 def stored(values):
-    """What the samples keep of rows: the time in float64, the signals in float32."""
+    """What the samples keep of rows: the time in float64, the signals on their quanta in
+    float32 (store/resolution.py)."""
     out = values.copy()
-    out[:, 1:] = out[:, 1:].astype(np.float32)
+    out[:, 1:] = quantize(values[:, 1:], quanta(names.columns(SLOTS, with_truth=False)[1:]))
     return out
 
 

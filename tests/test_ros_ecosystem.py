@@ -27,7 +27,10 @@ DURATION_S = 2.0
 def run_dir(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("runs")
     result = CliRunner().invoke(
-        cli, ["simulate", "--config", "bi", "--duration", str(DURATION_S), "--out", str(out)]
+        cli,
+        # every tick in the log too (--log-rate tick): the largest log third-party readers meet
+        ["simulate", "--config", "bi", "--duration", str(DURATION_S), "--log-rate", "tick"]
+        + ["--out", str(out)],
     )
     assert result.exit_code == 0, result.output
     (path,) = out.iterdir()

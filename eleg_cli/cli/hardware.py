@@ -14,6 +14,7 @@ from eleg_cli.cli.options import (
     config_options,
     duration_option,
     label_option,
+    log_rate_option,
     output_options,
 )
 from eleg_cli.cli.signals import signal_stop
@@ -78,6 +79,7 @@ def profile_option(f):
 )
 @output_options("Print one JSON object instead of text.")
 @label_option
+@log_rate_option
 def run_hardware_command(
     config_name,
     config_dirs,
@@ -91,6 +93,7 @@ def run_hardware_command(
     out_root,
     as_json,
     label,
+    log_rate_hz,
 ):
     """Run the profile on the leg with the same controllers as `eleg simulate`; writes the same
     run directory (`runs/<time>_<name>_hw/` or `_emulated/`).
@@ -141,6 +144,7 @@ def run_hardware_command(
                 step_locked=step_locked,
                 on_start=lambda run, n: stop.arm(),
                 label=label,
+                log_rate_hz=log_rate_hz,
             )
         except ElegError as e:
             raise CliError(e) from None

@@ -133,3 +133,32 @@ def label_option(f):
         help="Name the run in analyze's tables and report's figures (default: the config's "
         "name, or the directory name where two runs share it).",
     )(f)
+
+
+def log_rate(ctx, param, value):
+    """--log-rate: a finite rate > 0 in Hz, or `tick` (every control tick: inf)."""
+    if value.strip().lower() == "tick":
+        return math.inf
+    try:
+        rate = float(value)
+    except ValueError:
+        rate = math.nan
+    if not (math.isfinite(rate) and rate > 0):
+        raise click.BadParameter(f"expected a rate in Hz > 0 or `tick`, got {value!r}")
+    return rate
+
+
+def log_rate_option(f):
+    """--log-rate: how often the MCAP log's /eleg/* topics carry a row."""
+    from eleg_cli.store.layout import SIGNALS_RATE_HZ
+
+    return click.option(
+        "--log-rate",
+        "log_rate_hz",
+        default=f"{SIGNALS_RATE_HZ:g}",
+        show_default=True,
+        metavar="HZ|tick",
+        callback=log_rate,
+        help="Rate of log.mcap's /eleg/* topics (every n-th tick; `tick`: every tick, a 140 s "
+        "log 3.5× larger). samples.parquet always holds every tick.",
+    )(f)

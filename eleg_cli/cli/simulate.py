@@ -14,6 +14,7 @@ from eleg_cli.cli.options import (
     config_options,
     duration_option,
     label_option,
+    log_rate_option,
     output_options,
 )
 from eleg_cli.cli.signals import signal_stop
@@ -40,8 +41,18 @@ from eleg_cli.errors import ElegError
 @duration_option("Simulate only the first DURATION seconds of the profile.")
 @output_options("Print one JSON object instead of text.")
 @label_option
+@log_rate_option
 def simulate(
-    config_name, config_dirs, overrides, profile, esb_file, duration, out_root, as_json, label
+    config_name,
+    config_dirs,
+    overrides,
+    profile,
+    esb_file,
+    duration,
+    out_root,
+    as_json,
+    label,
+    log_rate_hz,
 ):
     """Simulate a configuration and write a run directory (MCAP log, Parquet samples, summary).
 
@@ -90,6 +101,7 @@ def simulate(
                 on_start,
                 on_progress,
                 label,
+                log_rate_hz,
             )
         except ElegError as e:
             raise CliError(e) from None

@@ -14,6 +14,7 @@ from eleg_cli.model.params import leg_params
 from eleg_cli.model.urdf import leg_urdf
 from eleg_cli.names import Group
 from eleg_cli.store import layout
+from eleg_cli.store.layout import SIGNALS_RATE_HZ
 from eleg_cli.store.mcap_log import Robot
 from eleg_cli.store.recorder import Recorder
 from eleg_cli.store.recorder_process import RecorderProcess
@@ -37,9 +38,11 @@ def recorder_kwargs(
     columns: list[str],
     groups: list[Group],
     texts: dict[str, str],
+    log_rate_hz: float = SIGNALS_RATE_HZ,
 ) -> dict:
     """The arguments of a run's `Recorder` but its consumers; `texts` (file name → TOML) go
-    into the log as metadata and attachments, and the run's identity into every Parquet part."""
+    into the log as metadata and attachments, and the run's identity into every Parquet part;
+    `log_rate_hz`: the rate of the log's /eleg/* topics (inf: every tick)."""
     identity = {"config": config.name, "profile": profile.name, "backend": backend_name}
     return dict(
         run_path=run.path,
@@ -55,11 +58,17 @@ def recorder_kwargs(
             "config.toml": texts["config.toml"],  # the resolved config, every value
         },
         log_metadata={
-            "eleg": {"config_name": config.name, "eleg_version": __version__, **identity},
+            "eleg": {
+                "config_name": config.name,
+                "eleg_version": __version__,
+                **identity,
+                "signals_rate_Hz": "every tick" if math.isinf(log_rate_hz) else f"{log_rate_hz:g}",
+            },
             "config": texts,
         },
         attachments=texts,
         robot=robot_of(config),
+        signals_rate_hz=log_rate_hz,
     )
 
 

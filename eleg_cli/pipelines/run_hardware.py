@@ -37,6 +37,7 @@ from eleg_cli.model.params import actuator_params, esb_slots
 from eleg_cli.pipelines.recording import chunk_recorder, recorder_kwargs
 from eleg_cli.pipelines.simulate import finite_or_none, new_accumulator
 from eleg_cli.store import layout
+from eleg_cli.store.layout import SIGNALS_RATE_HZ
 from eleg_cli.store.recorder import RecorderError, describe_os_error
 from eleg_cli.store.recorder_process import RecorderProcess
 from eleg_cli.store.rundir import RunDir
@@ -94,9 +95,10 @@ def run_hardware(
     buses: dict | None = None,
     on_start: Callable[[RunDir, int], None] | None = None,
     label: str | None = None,
+    log_rate_hz: float = SIGNALS_RATE_HZ,
 ) -> HardwareOutcome:
     """Commission, check, run the profile, stop under control, and write the run directory
-    (`label`: how tables and figures name it)."""
+    (`label`: how tables and figures name it; `log_rate_hz`: of the log's /eleg/* topics)."""
     stop = stop if stop is not None else StopRequest()
     slots = esb_slots(config)
     refs = references_for(config, profile, duration_s)
@@ -128,6 +130,7 @@ def run_hardware(
                 report,
                 confirm,
                 label,
+                log_rate_hz,
             )
     finally:
         backend.close()
@@ -155,7 +158,19 @@ def _start_check(
 
 
 def _run(
-    config, profile, hw, backend, refs, out_root, command, stop, on_start, report, confirm, label
+    config,
+    profile,
+    hw,
+    backend,
+    refs,
+    out_root,
+    command,
+    stop,
+    on_start,
+    report,
+    confirm,
+    label,
+    log_rate_hz,
 ):
     slots = backend.esb_slots
     groups = names.signal_groups(slots, with_truth=False)
@@ -171,7 +186,9 @@ def _run(
     run.save_metadata()
     texts = {"config.toml": config_toml, "profile.toml": profile_toml, "hardware.toml": hw_toml}
     # the writer runs in a process of its own: its GIL is not the loop's (recorder_process.py)
-    kwargs = recorder_kwargs(run, config, profile, backend.name, columns, groups, texts)
+    kwargs = recorder_kwargs(
+        run, config, profile, backend.name, columns, groups, texts, log_rate_hz
+    )
     run.write(layout.URDF, kwargs["robot"].urdf)
     recorder = RecorderProcess(
         CHUNK_TICKS,

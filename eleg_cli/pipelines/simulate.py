@@ -15,6 +15,7 @@ from eleg_cli.loop import LoopOutcome, StopRequest
 from eleg_cli.pipelines.recording import chunk_recorder, recorder_kwargs
 from eleg_cli.sim.simulator import Simulation
 from eleg_cli.store import layout
+from eleg_cli.store.layout import SIGNALS_RATE_HZ
 from eleg_cli.store.recorder import Recorder, RecorderError, describe_os_error
 from eleg_cli.store.rundir import RunDir
 
@@ -65,8 +66,10 @@ def run_simulation(
     on_start: Callable[[RunDir, int], None] | None = None,
     on_progress: Callable[[int], None] | None = None,
     label: str | None = None,
+    log_rate_hz: float = SIGNALS_RATE_HZ,
 ) -> SimulationOutcome:
-    """Set up (fails before any directory exists on bad input), run, record while running."""
+    """Set up (fails before any directory exists on bad input), run, record while running
+    (`log_rate_hz`: of the log's /eleg/* topics; inf: every tick)."""
     stop = stop if stop is not None else StopRequest()
     sim = Simulation(config, profile, duration_s)
     run = RunDir.create(out_root, config.name, sim.backend.name, command, label)
@@ -77,7 +80,9 @@ def run_simulation(
     index = {c: i for i, c in enumerate(sim.columns)}
     texts = {"config.toml": config_toml, "profile.toml": profile_toml}
     consumers = (lambda rows: acc.feed_rows(rows, index),)
-    kwargs = recorder_kwargs(run, config, profile, sim.backend.name, sim.columns, sim.groups, texts)
+    kwargs = recorder_kwargs(
+        run, config, profile, sim.backend.name, sim.columns, sim.groups, texts, log_rate_hz
+    )
     run.write(layout.URDF, kwargs["robot"].urdf)
     recorder = Recorder(**kwargs, consumers=consumers)
     if on_start is not None:

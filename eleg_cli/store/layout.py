@@ -24,6 +24,9 @@ LOG = "log.mcap"
 SUMMARY = "summary.json"
 URDF = "robot.urdf"  # the configured leg, for ROS tools, Foxglove and Pinocchio
 PART_GLOB = "part-*.parquet"
+# the log's /eleg/* topics: every 10th tick of 1 kHz unless --log-rate says otherwise, like
+# /joint_states and /tf (a 140 s log of 6 MB instead of 33 MB); samples.parquet holds every tick
+SIGNALS_RATE_HZ = 100.0
 
 
 class FormatError(ElegError):

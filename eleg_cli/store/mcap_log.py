@@ -20,6 +20,7 @@ import bisect
 import contextlib
 import errno
 import logging
+import math
 import os
 import re
 import resource
@@ -40,6 +41,8 @@ from eleg_cli import names
 from eleg_cli.errors import ElegError
 from eleg_cli.names import Group
 from eleg_cli.store import ros2
+from eleg_cli.store.layout import SIGNALS_RATE_HZ
+from eleg_cli.store.resolution import quanta, quantize
 
 MAGIC = b"\x89MCAP0\r\n"  # opens and closes every MCAP file
 FULL_MARGIN_BYTES = 1 << 20  # a write failed this close to a limit: that limit is the cause
@@ -47,7 +50,7 @@ CDR_LE_HEADER = b"\x00\x01\x00\x00"
 SCHEMA_PACKAGE = "eleg_msgs"
 EVENTS_TOPIC = "/rosout"
 LEVELS = {"fault": ros2.ERROR, "failed": ros2.ERROR, "aborted": ros2.WARN}  # else INFO
-ROBOT_RATE_HZ = 100.0  # /joint_states and /tf: enough to watch; every tick is in /eleg/*
+ROBOT_RATE_HZ = 100.0  # /joint_states and /tf: enough to watch
 WORLD = "world"
 # ROS 2 field names are lowercase: each unit suffix spelled out so that none reads as another
 # (`_Nm` lowercased would be nanometres)
@@ -106,16 +109,17 @@ def ros2_schema(columns: list[str]) -> bytes:
     return "\n".join(lines).encode()
 
 
-def cdr_messages(values: np.ndarray) -> list[bytes]:
+def cdr_messages(values: np.ndarray, quantum: np.ndarray) -> list[bytes]:
     """CDR payloads per row of `values` (ticks, fields): the time as float64 at offset 0, then
-    float32 signals at 8, 12, …; every field is at its natural alignment, so no padding."""
+    float32 signals at 8, 12, … rounded to their `quantum` as in the Parquet (resolution.py);
+    every field is at its natural alignment, so no padding."""
     n, width = values.shape[0], 4 + 8 + 4 * (values.shape[1] - 1)
     buf = np.empty((n, width), dtype=np.uint8)
     buf[:, :4] = np.frombuffer(CDR_LE_HEADER, dtype=np.uint8)
     buf[:, 4:12] = np.ascontiguousarray(values[:, :1], dtype="<f8").view(np.uint8)
-    with np.errstate(over="ignore"):  # beyond float32 reads as inf: the run has diverged, and
-        # the samples writer fails it (OutOfRange) on the same rows
-        buf[:, 12:] = np.ascontiguousarray(values[:, 1:], dtype="<f4").view(np.uint8)
+    # beyond float32 reads as inf: the run has diverged, and the samples writer fails it
+    # (OutOfRange) on the same rows
+    buf[:, 12:] = quantize(values[:, 1:], quantum).view(np.uint8)
     blob = buf.tobytes()
     return [blob[i : i + width] for i in range(0, len(blob), width)]
 
@@ -180,8 +184,10 @@ class McapLog:
         metadata: dict[str, dict[str, str]],
         attachments: dict[str, str],
         robot: Robot | None = None,
+        signals_rate_hz: float = SIGNALS_RATE_HZ,
     ):
         self.path = path
+        self.signals_rate_hz = signals_rate_hz
         self.start_ns = int(start.timestamp() * 1e9)
         self.context = foxglove.Context()
         # chunks end at flush(); zstd level 1 in the writer's thread: 20 % faster than the
@@ -191,6 +197,7 @@ class McapLog:
         )
         self.writer = foxglove.open_mcap(path, context=self.context, writer_options=options)
         index = {c: i for i, c in enumerate(columns)}
+        self.signal_quanta = quanta(columns[1:])
         self.channels = []
         for g in groups:
             fields = [names.TIME, *g.columns]
@@ -200,7 +207,7 @@ class McapLog:
             channel = Channel(
                 f"/eleg/{g.name}", schema=schema, message_encoding="cdr", context=self.context
             )
-            self.channels.append((channel, [index[c] for c in fields]))
+            self.channels.append((channel, [index[c] for c in fields], quanta(g.columns)))
         self.events_channel = self._channel(EVENTS_TOPIC, ros2.LOG_TYPE, ros2.LOG)
         self.robot = robot
         if robot is not None:
@@ -252,17 +259,21 @@ class McapLog:
         )
         self.tf_channel = self._channel("/tf", ros2.TF_TYPE, ros2.TF)
 
-    def _robot_messages(self, rows: np.ndarray, times: np.ndarray) -> list[tuple[int, list]]:
-        """(row index, [(log, message), ...]) of the rows due for /joint_states and /tf."""
-        t = rows[:, 0]
-        due = np.flatnonzero(
-            np.floor(t * ROBOT_RATE_HZ + 1e-6)
-            > np.floor(np.r_[self.last_t, t[:-1]] * ROBOT_RATE_HZ + 1e-6)
-        )
+    def _due(self, t: np.ndarray, rate_hz: float) -> np.ndarray:
+        """Indexes of the rows `t` (s) that start a new period of `rate_hz` (every row at
+        infinity), counting on from the last row written."""
+        if math.isinf(rate_hz):
+            return np.arange(len(t))
+        periods = np.floor(np.r_[self.last_t, t] * rate_hz + 1e-6)
+        return np.flatnonzero(periods[1:] > periods[:-1])
+
+    def _robot_messages(self, rows: np.ndarray, due: np.ndarray, times: np.ndarray) -> list:
+        """[(log, message), ...] of /joint_states and /tf for each row in `due`."""
         if due.size == 0:
             return []
         r = self.robot
         sub = rows[due]
+        sub[:, 1:] = quantize(sub[:, 1:], self.signal_quanta)  # the values the samples keep
         if self.base_columns is not None:
             x, z, pitch = (sub[:, c] for c in self.base_columns)
         else:
@@ -275,12 +286,13 @@ class McapLog:
             values[:, 7 * i + 2] = oz
             values[:, 7 * i + 4] = -np.sin(a / 2)  # about −y: the model's counter-clockwise
             values[:, 7 * i + 6] = np.cos(a / 2)
+        values = values.astype(np.float32).astype(np.float64)  # float32's digits, as the samples
         stamps = times[due]
         joints = self.joint_states.encode(stamps, sub[:, self.joint_columns])
         tfs = self.tf.encode(stamps, values)
         return [
-            (int(k), [(_raw_log(self.joint_states_channel), js), (_raw_log(self.tf_channel), tf)])
-            for k, js, tf in zip(due, joints, tfs, strict=True)
+            [(_raw_log(self.joint_states_channel), js), (_raw_log(self.tf_channel), tf)]
+            for js, tf in zip(joints, tfs, strict=True)
         ]
 
     def _time_ns(self, t_s: float) -> int:
@@ -307,24 +319,31 @@ class McapLog:
             self.events_channel.log(message, log_time=t)
 
     def write_chunk(self, rows: np.ndarray) -> None:
-        """The messages of every group for these rows, closed as one chunk and flushed."""
+        """The messages due in these rows (each group at the signals' rate, /joint_states and
+        /tf at ROBOT_RATE_HZ), closed as one chunk and flushed."""
         if len(rows) == 0:
             return
-        times_ns = self.start_ns + np.round(rows[:, 0] * 1e9).astype(np.int64)
-        times = times_ns.tolist()
-        channels = [(_raw_log(ch), cdr_messages(rows[:, cols])) for ch, cols in self.channels]
-        robot = self._robot_messages(rows, times_ns) if self.robot is not None else []
-        self.last_t = float(rows[-1, 0])
-        next_robot = 0
-        for k, t in enumerate(times):
-            if self.pending and self.pending[0][0] <= t:
-                self._write_events_until(t)
-            for log, messages in channels:
-                log(messages[k], t, None)
-            if next_robot < len(robot) and robot[next_robot][0] == k:
-                for log, message in robot[next_robot][1]:
-                    log(message, t, None)
-                next_robot += 1
+        t = rows[:, 0]
+        times_ns = self.start_ns + np.round(t * 1e9).astype(np.int64)
+        due = self._due(t, self.signals_rate_hz)
+        sub = rows[due]
+        messages = [[] for _ in range(len(rows))]  # (log, message) per row, in writing order
+        for channel, cols, quantum in self.channels:
+            log = _raw_log(channel)
+            for k, m in zip(due.tolist(), cdr_messages(sub[:, cols], quantum), strict=True):
+                messages[k].append((log, m))
+        if self.robot is not None:
+            robot_due = self._due(t, ROBOT_RATE_HZ)
+            robot = self._robot_messages(rows, robot_due, times_ns)
+            for k, ms in zip(robot_due.tolist(), robot, strict=True):
+                messages[k].extend(ms)
+        self.last_t = float(t[-1])
+        for time_ns, row in zip(times_ns.tolist(), messages, strict=True):
+            if row:
+                if self.pending and self.pending[0][0] <= time_ns:
+                    self._write_events_until(time_ns)
+                for log, message in row:
+                    log(message, time_ns, None)
         self._flush()
 
     def close(self) -> None:

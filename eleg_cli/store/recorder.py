@@ -21,6 +21,7 @@ import numpy as np
 from eleg_cli.errors import ElegError
 from eleg_cli.names import Group
 from eleg_cli.store import layout
+from eleg_cli.store.layout import SIGNALS_RATE_HZ
 from eleg_cli.store.mcap_log import McapLog, Robot
 from eleg_cli.store.tables import OutOfRange, samples_schema, write_part
 
@@ -59,13 +60,21 @@ class Recorder:
         consumers: tuple[Callable[[np.ndarray], None], ...] = (),
         max_queued: int = 4,
         robot: Robot | None = None,
+        signals_rate_hz: float = SIGNALS_RATE_HZ,
     ):
         self.samples_dir = run_path / layout.SAMPLES
         self.samples_dir.mkdir()
         self.schema = samples_schema(columns, file_metadata)
         self.start_ns = int(started.timestamp() * 1e9)
         self.log = McapLog(
-            run_path / layout.LOG, started, columns, groups, log_metadata, attachments, robot
+            run_path / layout.LOG,
+            started,
+            columns,
+            groups,
+            log_metadata,
+            attachments,
+            robot,
+            signals_rate_hz,
         )
         self.consumers = consumers
         self.parts = 0

@@ -16,6 +16,7 @@ import pyarrow.parquet as pq
 from eleg_cli import names
 from eleg_cli.errors import ElegError
 from eleg_cli.store.layout import PART_GLOB, part_name, write_atomic
+from eleg_cli.store.resolution import quanta, quantize
 
 if TYPE_CHECKING:  # pandas is imported by what reads runs, not by a run that writes one
     import pandas as pd
@@ -63,7 +64,7 @@ def write_part(
             f"{schema.names[c + 1]} reached {by_column[c + 1, k]:.3g} at t = {rows[k, 0]:.3f} s, "
             f"beyond what the samples keep (float32, {FLOAT32_MAX:.2g}): the run diverged"
         )
-    signals = by_column[1:].astype(np.float32)
+    signals = quantize(by_column[1:], quanta(schema.names[1:-1])[:, None])
     utc = start_ns + np.round(rows[:, 0] * 1e9).astype(np.int64)
     columns = [by_column[0], *signals, utc]
     table = pa.Table.from_arrays(
