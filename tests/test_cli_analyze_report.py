@@ -272,6 +272,20 @@ def test_a_byte_flipped_samples_page_is_found(short_runs, tmp_path):
     assert "Traceback" not in res.output
 
 
+def test_a_column_name_that_is_no_longer_utf8_is_an_error_not_a_traceback(short_runs, tmp_path):
+    """The footer has no checksum: the property suite found a flipped byte in a column's name
+    there (`thetad_m\xdfknee_radps`) crashing pyarrow's schema."""
+    run = tmp_path / "run"
+    shutil.copytree(short_runs["mono"], run)
+    part = sorted((run / "samples.parquet").glob("part-*.parquet"))[0]
+    data = bytearray(part.read_bytes())
+    data[data.find(b"thetad_m_knee_radps") + 8] ^= 0x80
+    part.write_bytes(bytes(data))
+    res = invoke("analyze", run)
+    assert res.exit_code == 2, res.output
+    assert part.name in res.output and "unreadable samples" in res.output
+
+
 def test_a_log_chunk_that_fails_its_crc_is_an_error_not_a_shorter_log(short_runs, tmp_path):
     import io
 

@@ -30,6 +30,7 @@ QUANTA: dict[str, tuple[float, float]] = {
     "s": (2.0**-34, 1e-9),  # 5.8e-11 s; a tick's period and lateness come from a ns clock
 }
 
+
 def quanta(signals: list[str]) -> np.ndarray:
     """The quantum of each signal column (not `t_s`, which is stored exactly)."""
     return np.array([QUANTA[names.unit_of(c)][0] for c in signals])

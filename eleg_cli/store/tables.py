@@ -135,8 +135,10 @@ class SamplesCorrupted(ElegError):
 def _read_table(path: Path, columns: list[str] | None) -> pa.Table:
     """One Parquet file, its page checksums verified (files written without them still read)."""
     try:
-        return pq.read_table(path, columns=columns, page_checksum_verification=True)
-    except (pa.ArrowException, OSError) as e:
+        table = pq.read_table(path, columns=columns, page_checksum_verification=True)
+        table.schema.names  # noqa: B018 - the footer has no checksum: a name may not be UTF-8
+        return table
+    except (pa.ArrowException, OSError, UnicodeDecodeError) as e:
         raise SamplesCorrupted(f"{path}: unreadable samples ({e})") from None
 
 
