@@ -16,11 +16,14 @@ import pandas as pd
 import pytest
 from click.testing import CliRunner
 from conftest import config_and_profile
+from pydantic import ValidationError
 
 from eleg_cli import names
 from eleg_cli.cli.main import cli
+from eleg_cli.config.hardware import Hardware
 from eleg_cli.config.loader import load_hardware
-from eleg_cli.hardware.budget import BusBudgetError, check_budget
+from eleg_cli.errors import ConfigError
+from eleg_cli.hardware.budget import BusBudgetError, bits_per_tick, check_budget
 from eleg_cli.hardware.canopen_backend import ENABLE_TICKS_MAX, CommissioningError
 from eleg_cli.hardware.emulator import Faults
 from eleg_cli.loop import StopRequest
@@ -308,7 +311,7 @@ def test_a_real_interface_asks_before_enabling(tmp_path):
     "spec, words",
     [
         ("bogus:x", "expected one of silent"),
-        ("emcy:nosuch@5", "'nosuch' is not a drive"),
+        ("emcy:nosuch@5", "'nosuch' is not a node"),
         ("silent:knee_pb@abc", "cannot read the number"),
         ("bus-off:z@5", "bus-off: 'z' is not a bus of"),
     ],
@@ -362,3 +365,65 @@ def test_a_drive_that_does_not_enable_trips_within_a_few_ticks(tmp_path):
     assert "knee_pb is SWITCHED_ON, not OPERATION_ENABLED" in outcome.failure
     df = pd.read_parquet(outcome.run.path / "samples.parquet")
     assert len(df) - 500 == ENABLE_TICKS_MAX + 1  # then the controlled stop
+
+
+IMU_NODE = {
+    "role": "imu",
+    "bus": "c",
+    "node_id": 6,
+    "eds": "eleg-imu.eds",
+    "vendor_id": 0x00E1E600,
+    "product_code": 0x00000410,
+}
+
+
+def with_imu(hw, node=IMU_NODE, source="imu"):
+    """The config with the foot's IMU on the hip's bus, validated as a file of it would be."""
+    data = hw.model_dump() | {"foot_pitch": {"source": source}}
+    data["nodes"] = [*data["nodes"], node] if node else data["nodes"]
+    return Hardware.model_validate(data)
+
+
+@pytest.mark.skipif(bool(REAL), reason="compares the emulated foot with the simulation")
+def test_the_foot_imu_gives_the_controller_the_foot_pitch(tmp_path):
+    """With foot_pitch.source = "imu" the controller takes the pitch the IMU reports (in µrad
+    counts), not 0: the emulated plant's foot tilts by about a milliradian under the leg,
+    and the logged pitch is the simulated foot's, to the IMU's resolution and the small drift
+    the protocol's other quantisations add over 3 s."""
+    hw = with_imu(virtual_hardware()[0])
+    assert [b.drives for b in check_budget(hw, "t")] == [2, 2, 1]
+    assert check_budget(hw, "t")[2].bits_per_tick == bits_per_tick(1, 1)
+    with emulated_leg("mono", hw=hw) as leg:
+        outcome = run(leg, tmp_path, 3.0)
+    assert outcome.status == "completed", outcome.failure
+    assert {"role": "imu", "bus": "c", "node_id": 6} in outcome.report["nodes"]
+    pitch = pd.read_parquet(outcome.run.path / "samples.parquet")[names.FOOT_PITCH].to_numpy()
+    from conftest import simulate
+
+    truth = simulate("mono", 3.0)[2]["base_pitch_rad"].to_numpy()
+    assert np.abs(truth).max() > 2e-4  # the foot does tilt: a flat foot would log 0
+    assert np.abs(pitch[:3000] - truth).max() < 1e-4
+
+
+@pytest.mark.skipif(bool(REAL), reason="the emulator's faults need the emulator")
+def test_a_silent_imu_trips_like_a_silent_drive(tmp_path):
+    hw = with_imu(virtual_hardware()[0])
+    with emulated_leg("mono", Faults(silent={"imu": 300}), hw=hw) as leg:
+        outcome = run(leg, tmp_path, 1.0)
+    assert outcome.status == "failed" and outcome.exit_code == EXIT_COMMUNICATION
+    assert "no fresh feedback from imu" in outcome.failure
+
+
+def test_the_imu_and_the_foot_pitch_source_must_agree():
+    hw = virtual_hardware()[0]
+    with pytest.raises(ValidationError, match=r"needs the IMU in \[\[nodes\]\] \(role = 'imu'"):
+        with_imu(hw, node=None)
+    with pytest.raises(ValidationError, match=r"role = 'imu' but foot_pitch.source = 'flat'"):
+        with_imu(hw, source="flat")
+    with pytest.raises(ConfigError, match=r"silent: 'imu' is not a node of"):
+        build_emulator(
+            *config_and_profile("mono"),
+            hw,
+            Path("eleg-virtual.toml"),
+            faults=Faults(silent={"imu": 3}),
+        )

@@ -18,7 +18,7 @@ from eleg_cli.cli.options import (
     output_options,
 )
 from eleg_cli.cli.signals import signal_stop
-from eleg_cli.config.hardware import ROLES
+from eleg_cli.config.hardware import IMU, ROLES
 from eleg_cli.config.loader import load_config, load_hardware, load_profile, resolve_profile_path
 from eleg_cli.errors import ConfigError, ElegError
 
@@ -193,10 +193,10 @@ def parse_fault(text: str, faults) -> None:
         )
     target = rest.partition("@")[0].partition("=")[0]
     if kind not in ("drop-every", "late", "bus-silent", "bus-off", "error-warning") and (
-        target not in ROLES
+        target not in (*ROLES, IMU)
     ):
         raise ConfigError(
-            "--fault", f"{target!r} is not a drive; expected one of {', '.join(ROLES)}"
+            "--fault", f"{target!r} is not a node; expected one of {', '.join((*ROLES, IMU))}"
         )
     try:
         if kind == "drop-every":

@@ -8,7 +8,8 @@ from pydantic import Field, model_validator
 
 from eleg_cli.config.schema import Name, Number, Positive, Strict
 
-ROLES = ("ankle_pb", "knee_pb", "hip_pb", "ankle_esb", "knee_esb")
+ROLES = ("ankle_pb", "knee_pb", "hip_pb", "ankle_esb", "knee_esb")  # the drives
+IMU = "imu"  # the foot's inclinometer node, when foot_pitch.source = "imu"
 NodeId = Annotated[int, Field(strict=True, ge=1, le=127)]
 
 
@@ -26,9 +27,10 @@ class Bus(Strict):
 
 
 class Node(Strict):
-    """A drive: its role (the motor it drives), bus, node id, EDS and expected identity."""
+    """A drive (its role: the motor it drives) or the foot's IMU: bus, node id, EDS and
+    expected identity."""
 
-    role: Literal["ankle_pb", "knee_pb", "hip_pb", "ankle_esb", "knee_esb"]
+    role: Literal["ankle_pb", "knee_pb", "hip_pb", "ankle_esb", "knee_esb", "imu"]
     bus: str
     node_id: NodeId
     eds: str  # relative to the hardware config
@@ -50,6 +52,7 @@ class Scaling(Strict):
     # one ‰ commands one thousandth of the rated current
     pb_rated_current_A: Positive
     esb_rated_current_A: Positive
+    imu_counts_per_rad: Positive = 1.0e6  # foot pitch 0x2100 of the IMU, int32 (µrad)
 
 
 class Timing(Strict):
@@ -87,8 +90,10 @@ class Safety(Strict):
 
 
 class FootPitch(Strict):
+    """How the controller knows the foot's pitch: "flat" (it rests on level ground: 0), or
+    "imu" (the [[nodes]] entry with role = "imu" reports it every tick)."""
+
     source: Literal["flat", "imu"]
-    imu_node_id: NodeId | None = None
 
 
 class Hardware(Strict):
@@ -117,8 +122,17 @@ class Hardware(Strict):
         ids = [(n.bus, n.node_id) for n in self.nodes]
         if len(set(ids)) != len(ids):
             raise ValueError("two nodes share a node id on one bus")
-        if self.foot_pitch.source == "imu":
-            raise ValueError("foot_pitch.source = 'imu' is not supported yet; use 'flat'")
+        has_imu = IMU in roles
+        if self.foot_pitch.source == "imu" and not has_imu:
+            raise ValueError(
+                "foot_pitch.source = 'imu' needs the IMU in [[nodes]] (role = 'imu', its bus, "
+                "node_id, eds = 'eleg-imu.eds', vendor_id, product_code)"
+            )
+        if self.foot_pitch.source == "flat" and has_imu:
+            raise ValueError(
+                "a node has role = 'imu' but foot_pitch.source = 'flat': set source = 'imu' to "
+                "use it, or remove the node"
+            )
         return self
 
     def node(self, role: str) -> Node | None:

@@ -3,7 +3,7 @@ from classical CAN framing, against the configured limit (HARDWARE.md, "Bus budg
 
 from dataclasses import dataclass
 
-from eleg_cli.config.hardware import Hardware
+from eleg_cli.config.hardware import IMU, Hardware
 from eleg_cli.errors import ElegError
 from eleg_cli.hardware import protocol
 
@@ -22,17 +22,21 @@ class BusLoad:
     load: float  # fraction of the bitrate
 
 
-def bits_per_tick(drives: int) -> int:
-    """SYNC (1 byte) + per drive TPDO1 (8) + TPDO2 (8) + RPDO1 (4)."""
-    per_drive = 2 * protocol.frame_bits(8) + protocol.frame_bits(protocol.RPDO1_LAYOUT.size)
-    return protocol.frame_bits(1) + drives * per_drive
+DRIVE_BITS = 2 * protocol.frame_bits(8) + protocol.frame_bits(protocol.RPDO1_LAYOUT.size)
+IMU_BITS = protocol.frame_bits(protocol.IMU_TPDO1_LAYOUT.size)
+
+
+def bits_per_tick(drives: int, imus: int = 0) -> int:
+    """SYNC (1 byte) + per drive TPDO1 (8) + TPDO2 (8) + RPDO1 (4) + per IMU its TPDO1 (5)."""
+    return protocol.frame_bits(1) + drives * DRIVE_BITS + imus * IMU_BITS
 
 
 def bus_loads(hw: Hardware) -> list[BusLoad]:
     out = []
     for bus in hw.buses:
-        n = sum(1 for node in hw.nodes if node.bus == bus.name)
-        bits = bits_per_tick(n)
+        roles = [node.role for node in hw.nodes if node.bus == bus.name]
+        n = sum(1 for r in roles if r != IMU)
+        bits = bits_per_tick(n, len(roles) - n)
         rate = bus.data_bitrate_bps if bus.fd and bus.data_bitrate_bps else bus.bitrate_bps
         out.append(BusLoad(bus.name, n, bits, bits * hw.timing.rate_Hz / rate))
     return out
@@ -45,9 +49,9 @@ def check_budget(hw: Hardware, source: str) -> list[BusLoad]:
     over = [b for b in loads if b.load > limit]
     if over:
         worst = max(over, key=lambda b: b.load)
-        per_drive = (worst.bits_per_tick - protocol.frame_bits(1)) / max(worst.drives, 1)
-        room = limit * _rate(hw, worst.bus) / hw.timing.rate_Hz - protocol.frame_bits(1)
-        fits = max(int(room // per_drive), 0)
+        imu_bits = worst.bits_per_tick - bits_per_tick(worst.drives)
+        room = limit * _rate(hw, worst.bus) / hw.timing.rate_Hz - bits_per_tick(0) - imu_bits
+        fits = max(int(room // DRIVE_BITS), 0)
         detail = ", ".join(f"{b.bus} {100 * b.load:.0f}% ({b.drives} drives)" for b in over)
         raise BusBudgetError(
             f"{source}: bus load above {100 * limit:.0f}% at {hw.timing.rate_Hz:g} Hz: {detail}. "

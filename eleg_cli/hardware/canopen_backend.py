@@ -20,7 +20,7 @@ import canopen
 import numpy as np
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
-from eleg_cli.config.hardware import Hardware, eds_path
+from eleg_cli.config.hardware import IMU, Hardware, eds_path
 from eleg_cli.config.schema import Config
 from eleg_cli.control.records import Applied, ControlOutput, Measurements
 from eleg_cli.control.safety import BACKEND_FAULT, OK
@@ -49,8 +49,8 @@ class CommissioningError(ElegError):
 @dataclass
 class Drive:
     role: str
-    branch: str  # pb | esb
-    slot: str  # joint (pb) or ESB slot (esb)
+    branch: str  # pb | esb | imu (the foot's IMU: it only reports)
+    slot: str  # joint (pb), ESB slot (esb) or "foot" (imu)
     index: int  # into the joint or ESB arrays
     bus: str
     node_id: int
@@ -94,6 +94,8 @@ class CanopenBackend:
             self.drives.append(self._drive(f"{joint}_pb", "pb", joint, j))
         for e, slot in enumerate(esb_slots):
             self.drives.append(self._drive(f"{slot}_esb", "esb", slot, e))
+        if hw.foot_pitch.source == "imu":  # read like a drive, commanded never
+            self.drives.append(self._drive(IMU, IMU, "foot", 0))
         self.own_buses = buses is None
         self.buses = buses or {}
         self.networks: dict[str, canopen.Network] = {}
@@ -159,9 +161,13 @@ class CanopenBackend:
                     f"{where} is vendor 0x{vendor:08X} product 0x{product:08X}, the hardware "
                     f"config expects 0x{node.vendor_id:08X} / 0x{node.product_code:08X}"
                 )
-            self._configure(d, where)
+            if d.branch == IMU:
+                self._configure_imu(d, where)
+            else:
+                self._configure(d, where)
         for d in self.drives:
-            self._walk(d, cia402.State.SWITCHED_ON)
+            if d.branch != IMU:
+                self._walk(d, cia402.State.SWITCHED_ON)
         for network in self.networks.values():
             network.nmt.send_command(0x01)  # start every node: PDOs flow
 
@@ -209,13 +215,7 @@ class CanopenBackend:
             (0x1800, 0x1A00, tpdo1, protocol.TPDO1),
             (0x1801, 0x1A01, tpdo2, protocol.TPDO2),
         ):
-            self._write(d, comm, 1, "<I", 0x80000000 | (cob + d.node_id), where)  # disable
-            self._write(d, comm, 2, "<B", 1, where)  # synchronous, every SYNC
-            self._write(d, mapping, 0, "<B", 0, where)
-            for i, entry in enumerate(entries, start=1):
-                self._write(d, mapping, i, "<I", entry, where)
-            self._write(d, mapping, 0, "<B", len(entries), where)
-            self._write(d, comm, 1, "<I", cob + d.node_id, where)  # enable
+            self._map(d, comm, mapping, entries, cob, where)
         self._write(d, 0x1006, 0, "<I", int(t.sync_watchdog_s * 1e6), where)
         beat_ms = int(t.heartbeat_timeout_s * 1e3)
         self._write(d, 0x1016, 1, "<I", (HOST_NODE_ID << 16) | beat_ms, where)
@@ -224,6 +224,21 @@ class CanopenBackend:
         mode = int.from_bytes(d.remote.sdo.upload(0x6061, 0), "little", signed=True)
         if mode != cia402.MODE_CST:
             raise CommissioningError(f"{where} reports mode {mode}, not {cia402.MODE_CST} (CST)")
+
+    def _map(self, d: Drive, comm: int, mapping: int, entries, cob: int, where: str) -> None:
+        """One PDO: disabled, synchronous (every SYNC), mapped to `entries`, enabled."""
+        self._write(d, comm, 1, "<I", 0x80000000 | (cob + d.node_id), where)  # disable
+        self._write(d, comm, 2, "<B", 1, where)  # synchronous, every SYNC
+        self._write(d, mapping, 0, "<B", 0, where)
+        for i, entry in enumerate(entries, start=1):
+            self._write(d, mapping, i, "<I", entry, where)
+        self._write(d, mapping, 0, "<B", len(entries), where)
+        self._write(d, comm, 1, "<I", cob + d.node_id, where)  # enable
+
+    def _configure_imu(self, d: Drive, where: str) -> None:
+        """The IMU's one TPDO (foot pitch and SYNC echo, every SYNC) and its heartbeat."""
+        self._map(d, 0x1800, 0x1A00, protocol.IMU_TPDO1_MAP, protocol.TPDO1, where)
+        self._write(d, 0x1017, 0, "<H", int(self.hw.timing.heartbeat_period_s * 1e3), where)
 
     def _status(self, d: Drive) -> int:
         return int.from_bytes(d.remote.sdo.upload(0x6041, 0), "little")
@@ -288,6 +303,8 @@ class CanopenBackend:
         )
         for name, bus in self.buses.items():
             self._receive(name, bus, start + timeout)
+        for name, bus in self.buses.items():  # what came in while a later bus was waited for
+            self._receive(name, bus, 0.0)
         self.timing[2] = time.perf_counter() - start
         self.meas = self._measurements()
         return self.meas
@@ -309,7 +326,11 @@ class CanopenBackend:
         queued (heartbeats, EMCYs), so that nothing waits a tick to be seen."""
         # a drive already given up on is not waited for (a controlled stop must not stall)
         max_stale = self.hw.timing.stale_ticks_max
-        waiting = {d.node_id: d for d in self.drives if d.bus == name and d.stale_ticks < max_stale}
+        waiting = {
+            d.node_id: d
+            for d in self.drives
+            if d.bus == name and d.stale_ticks < max_stale and not d.fresh
+        }
         by_id = {d.node_id: d for d in self.drives if d.bus == name}
         while waiting:
             left = deadline - time.perf_counter()
@@ -339,6 +360,13 @@ class CanopenBackend:
             self._trip(EMCY, self.drives.index(d), f"EMCY 0x{code:04X} from {d.role}")
         elif kind == protocol.HEARTBEAT:
             d.last_heartbeat = time.perf_counter()
+        elif kind == protocol.TPDO1 and d.branch == IMU:
+            if len(data) == protocol.IMU_TPDO1_LAYOUT.size:
+                pitch, echo = protocol.IMU_TPDO1_LAYOUT.unpack(data)
+                if echo == self.counter and d.node_id in waiting:
+                    d.tp1 = (pitch,)
+                    d.fresh = True
+                    del waiting[d.node_id]
         elif kind == protocol.TPDO1 and len(data) == 8:
             d.tp1 = protocol.TPDO1_LAYOUT.unpack(data)
         elif kind == protocol.TPDO2 and len(data) == 8:
@@ -353,6 +381,7 @@ class CanopenBackend:
         n = len(self.esb_slots)
         prev = self.meas or Measurements(*(np.zeros(k) for k in (3, 3, 3, 3, n, n, n)), 0.0)
         q, qd, m, md, p, pd, force = (a.copy() for a in prev[:7])  # stale drives keep these
+        pitch = prev.foot_pitch_rad
         current = {"pb": np.zeros(3), "esb": np.zeros(n)}
         if self.applied is not None:
             current = {"pb": self.applied.i_pb_A.copy(), "esb": self.applied.i_esb_A.copy()}
@@ -365,6 +394,9 @@ class CanopenBackend:
                     )
                 continue
             d.stale_ticks = 0
+            if d.branch == IMU:
+                pitch = d.tp1[0] / s.imu_counts_per_rad
+                continue
             a, b = d.tp1
             rate, rate2, amps, status, _ = d.tp2
             i = d.index
@@ -393,7 +425,7 @@ class CanopenBackend:
         if self.enabled:
             self.enabling_ticks += 1
         self._measured_current = current
-        return Measurements(q, qd, m, md, p, pd, force, 0.0)
+        return Measurements(q, qd, m, md, p, pd, force, pitch)
 
     def fault(self) -> tuple[int, int]:
         meas = self.meas
@@ -439,6 +471,8 @@ class CanopenBackend:
         cmd = {"pb": out.i_pb_A.tolist(), "esb": out.i_esb_A.tolist()}
         pack = protocol.RPDO1_LAYOUT.pack
         for d in self.drives:
+            if d.branch == IMU:
+                continue
             i, limit = cmd[d.branch][d.index], self.i_max[d.branch]
             i = 0.0 if i != i else max(-limit, min(limit, i))  # a NaN command is no torque
             data = pack(controlword, protocol.int16(i * self.permille_per_A[d.branch]))

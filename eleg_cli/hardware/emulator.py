@@ -27,7 +27,7 @@ import canopen
 import numpy as np
 from canopen.sdo import SdoAbortedError
 
-from eleg_cli.config.hardware import Hardware, Node, eds_path
+from eleg_cli.config.hardware import IMU, Hardware, Node, eds_path
 from eleg_cli.control.records import Applied, ControlOutput, Measurements
 from eleg_cli.errors import ConfigError, ElegError
 from eleg_cli.hardware import cia402, protocol
@@ -199,6 +199,20 @@ class Emulator:
                     raise ConfigError(
                         "--fault", f"{kind}: {bus!r} is not a bus of {hw_file}: {', '.join(names)}"
                     )
+        roles = [n.role for n in hw.nodes]
+        by_role = {
+            "silent": f.silent,
+            "emcy": f.emcy,
+            "drive-fault": f.drive_fault,
+            "spike": f.spike,
+            "no-heartbeat": f.no_heartbeat,
+        }
+        for kind, target in by_role.items():
+            for role in target:
+                if role not in roles:
+                    known = ", ".join(roles)
+                    message = f"{kind}: {role!r} is not a node of {hw_file}: {known}"
+                    raise ConfigError("--fault", message)
         self.period_s = 1.0 / hw.timing.rate_Hz
         check_cpu(hw.timing.emulator_cpu, f"{hw_file}: timing.emulator_cpu")
         self.own_buses = buses is None
@@ -429,9 +443,12 @@ class Emulator:
         s, f, k = self.hw.scaling, self.faults, self.ticks
         out = {}
         for d in self.drives.values():
-            slot, branch = d.role.split("_")
             spike_tick, spike = f.spike.get(d.role, (-1, 0.0))
             offset = spike if spike_tick == k else 0.0
+            if d.role == IMU:  # the foot's pitch, as the plant's foot has it
+                out[d.role] = protocol.int32((meas.foot_pitch_rad + offset) * s.imu_counts_per_rad)
+                continue
+            slot, branch = d.role.split("_")
             if branch == "pb":
                 j = JOINTS.index(slot)
                 tp1 = protocol.TPDO1_LAYOUT.pack(
@@ -465,9 +482,14 @@ class Emulator:
             return
         if d.local.nmt.state != "OPERATIONAL" or d.role not in readings:
             return
+        bus = self.buses[d.bus]
+        if d.role == IMU:
+            pitch = protocol.IMU_TPDO1_LAYOUT.pack(readings[d.role], counter)
+            cob = protocol.TPDO1 + d.node_id
+            bus.send(can.Message(arbitration_id=cob, data=pitch, is_extended_id=False))
+            return
         tp1, (a, b, c) = readings[d.role]
         tp2 = protocol.TPDO2_LAYOUT.pack(a, b, c, int(d.state) & 0xFF, counter)
-        bus = self.buses[d.bus]
         bus.send(
             can.Message(arbitration_id=protocol.TPDO1 + d.node_id, data=tp1, is_extended_id=False)
         )

@@ -13,6 +13,7 @@ PB drive  TPDO1 <ii>    output encoder 0x2000, motor position after the gear 0x6
 ESB drive TPDO1 <ii>    slider position 0x6064, tendon force 0x2010
           TPDO2 <hhhBB> slider rate 0x2002, current 0x2003, reserved 0x2004, status, echo
 RPDO1     <Hh>          controlword 0x6040, target torque 0x6071
+IMU       TPDO1 <iB>    foot pitch 0x2100, SYNC echo 0x2006 (no RPDO: it only reports)
 """
 
 import struct
@@ -32,6 +33,7 @@ TPDO1_LAYOUT = struct.Struct("<ii")
 TPDO2_LAYOUT = struct.Struct("<hhhBB")
 RPDO1_LAYOUT = struct.Struct("<Hh")
 SYNC_LAYOUT = struct.Struct("<B")
+IMU_TPDO1_LAYOUT = struct.Struct("<iB")
 
 # PDO mapping entries (index << 16 | subindex << 8 | bits) written at commissioning
 PB_TPDO1_MAP = (0x20000020, 0x60640020)
@@ -39,6 +41,7 @@ ESB_TPDO1_MAP = (0x60640020, 0x20100020)
 PB_TPDO2_MAP = (0x20010010, 0x20020010, 0x20030010, 0x20050008, 0x20060008)
 ESB_TPDO2_MAP = (0x20020010, 0x20030010, 0x20040010, 0x20050008, 0x20060008)
 RPDO1_MAP = (0x60400010, 0x60710010)
+IMU_TPDO1_MAP = (0x21000020, 0x20060008)
 
 # bits on the wire of a classical CAN data frame with an 11-bit id: 44 fixed + 8 per data byte,
 # plus the worst case of bit stuffing (one stuff bit per 4 bits of the 34 + 8n stuffable bits)
