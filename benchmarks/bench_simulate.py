@@ -12,6 +12,7 @@ Medians with min–max over REPEATS runs. Targets (issue 10): loop ≤ 0.2 s and
 command ≤ 2 s, --help ≤ 0.3 s, peak RSS ≤ 300 MiB, run directory ≤ 25 MB, demo ≤ 30 s.
 """
 
+import math
 import shutil
 import statistics
 import subprocess
@@ -102,7 +103,15 @@ def writing_costs() -> tuple[float, float]:
     rows = sim.run().data
     chunks = [rows[k : k + 2000] for k in range(0, len(rows), 2000)]
     with tempfile.TemporaryDirectory() as tmp:
-        log = McapLog(Path(tmp) / "log.mcap", datetime.now(UTC), sim.columns, sim.groups, {}, {})
+        log = McapLog(  # every tick, to cost one message of each group per row
+            Path(tmp) / "log.mcap",
+            datetime.now(UTC),
+            sim.columns,
+            sim.groups,
+            {},
+            {},
+            signals_rate_hz=math.inf,
+        )
         t0 = time.perf_counter()
         for c in chunks:
             log.write_chunk(c)
