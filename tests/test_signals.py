@@ -116,7 +116,7 @@ def test_sigkill_loses_at_most_the_chunks_not_yet_written(tmp_path):
     logged = [
         m.log_time for _, c, m in read_messages(run / "log.mcap") if c.topic == "/eleg/joints"
     ]
-    assert len(logged) >= 66_000
+    assert len(logged) >= 6_600  # the log's 100 Hz: every 10th tick
     assert (logged[-1] - logged[0]) / 1e9 >= 66.0 - 1e-3
 
 
