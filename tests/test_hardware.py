@@ -11,9 +11,11 @@ import uuid
 from contextlib import contextmanager
 from pathlib import Path
 
+import can
 import numpy as np
 import pandas as pd
 import pytest
+from can.interfaces.virtual import VirtualBus
 from click.testing import CliRunner
 from conftest import config_and_profile
 from pydantic import ValidationError
@@ -427,3 +429,36 @@ def test_the_imu_and_the_foot_pitch_source_must_agree():
             Path("eleg-virtual.toml"),
             faults=Faults(silent={"imu": 3}),
         )
+
+
+class ReportingBus(VirtualBus):
+    """python-can's virtual bus, with the controller state a test sets (as PCAN reports it)."""
+
+    reported = can.BusState.ACTIVE
+
+    @property
+    def state(self):
+        return self.reported
+
+
+@pytest.mark.skipif(bool(REAL), reason="the bus state is set by the test")
+@pytest.mark.parametrize(
+    "state, words", [(can.BusState.PASSIVE, "error-passive"), (can.BusState.ERROR, "bus-off")]
+)
+def test_a_bus_state_without_error_frames_trips_too(tmp_path, state, words):
+    """Interfaces such as PCAN report error-passive and bus-off as `bus.state`, not as error
+    frames: the host polls it at the heartbeat period and trips as on the error frame."""
+    with emulated_leg("mono") as leg:
+        config, profile, hw, path = leg
+        buses = {b.name: ReportingBus(channel=b.channel) for b in hw.buses}
+
+        def on_start(run, n):
+            threading.Timer(0.3, setattr, args=(buses["a"], "reported", state)).start()
+
+        try:
+            outcome = run(leg, tmp_path, 20.0, buses=buses, on_start=on_start)
+        finally:
+            for bus in buses.values():
+                bus.shutdown()
+    assert outcome.status == "failed" and outcome.exit_code == EXIT_COMMUNICATION
+    assert f"{words} on bus a (its controller's state)" in outcome.failure

@@ -159,6 +159,6 @@ def log_rate_option(f):
         show_default=True,
         metavar="HZ|tick",
         callback=log_rate,
-        help="Rate of log.mcap's /eleg/* topics (every n-th tick; `tick`: every tick, a 140 s "
-        "log 3.5× larger). samples.parquet always holds every tick.",
+        help="Rate of log.mcap's /eleg/* topics (the row that starts each period; `tick`: every "
+        "tick, a 140 s log of 33 MB instead of 6 MB). samples.parquet always holds every tick.",
     )(f)

@@ -316,10 +316,20 @@ class CanopenBackend:
             self._trip(BUS_ERROR, -1, f"sending 0x{cob:03X} failed: {e}")
 
     def _beat(self, now: float) -> None:
+        """The host's heartbeat, and at the same period each bus's controller state: some
+        interfaces (PCAN, Kvaser) report error-passive and bus-off as python-can's
+        `BusState`, not as error frames."""
         if now >= self.heartbeat_due:
             self.heartbeat_due = now + self.hw.timing.heartbeat_period_s
-            for bus in self.buses.values():
+            for name, bus in self.buses.items():
                 self._send(bus, protocol.HEARTBEAT + HOST_NODE_ID, b"\x05")
+                try:
+                    state = bus.state
+                except (can.CanError, NotImplementedError):  # a dead bus: its sends say so
+                    continue
+                if state != can.BusState.ACTIVE:
+                    fault = "bus-off" if state == can.BusState.ERROR else "error-passive"
+                    self._trip(BUS_ERROR, -1, f"{fault} on bus {name} (its controller's state)")
 
     def _receive(self, name: str, bus: can.BusABC, deadline: float) -> None:
         """This tick's TPDOs of the bus's drives (until `deadline`), then whatever else is
