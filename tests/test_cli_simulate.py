@@ -209,7 +209,9 @@ def _message_counts(run_dir: Path) -> dict[str, int]:
     return {c.topic: counts.get(c.id, 0) for c in summary.channels.values()}
 
 
-@pytest.mark.parametrize(("rate", "expected"), [("tick", 500), ("250", 125), ("33", 17)])
+@pytest.mark.parametrize(
+    ("rate", "expected"), [("tick", 500), ("250", 125), ("33", 17), ("1e300", 500)]
+)
 def test_log_rate_sets_how_many_rows_the_log_carries_and_the_samples_keep_every_tick(
     tmp_path, rate, expected
 ):
@@ -222,7 +224,9 @@ def test_log_rate_sets_how_many_rows_the_log_carries_and_the_samples_keep_every_
     assert len(pd.read_parquet(run_dir / "samples.parquet")) == 500
     with (run_dir / "log.mcap").open("rb") as f:
         meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
-    assert meta["eleg"]["signals_rate_Hz"] == ("every tick" if rate == "tick" else rate)
+    assert meta["eleg"]["signals_rate_Hz"] == (
+        "every tick" if rate == "tick" else f"{float(rate):g}"
+    )
 
 
 @pytest.mark.parametrize("rate", ["0", "-5", "nan", "inf", "fast", ""])

@@ -20,7 +20,6 @@ import bisect
 import contextlib
 import errno
 import logging
-import math
 import os
 import re
 import resource
@@ -260,9 +259,9 @@ class McapLog:
         self.tf_channel = self._channel("/tf", ros2.TF_TYPE, ros2.TF)
 
     def _due(self, t: np.ndarray, rate_hz: float) -> np.ndarray:
-        """Indexes of the rows `t` (s) that start a new period of `rate_hz` (every row at
-        infinity), counting on from the last row written."""
-        if math.isinf(rate_hz):
+        """Indexes of the rows `t` (s) that start a new period of `rate_hz` (every row above
+        1 GHz, the log times' ns), counting on from the last row written."""
+        if rate_hz > 1e9:
             return np.arange(len(t))
         periods = np.floor(np.r_[self.last_t, t] * rate_hz + 1e-6)
         return np.flatnonzero(periods[1:] > periods[:-1])
