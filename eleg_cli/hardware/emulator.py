@@ -102,6 +102,16 @@ class Faults:
     identity: dict[str, int] = field(default_factory=dict)  # role → wrong product code
 
 
+def _refuse_unknown(targets: dict[str, dict], known: list[str], what: str, hw_file: Path) -> None:
+    """A ConfigError for a fault aimed at a bus or node the hardware config does not have."""
+    for kind, target in targets.items():
+        for name in target:
+            if name not in known:
+                raise ConfigError(
+                    "--fault", f"{kind}: {name!r} is not a {what} of {hw_file}: {', '.join(known)}"
+                )
+
+
 class EmulatedDrive:
     """One drive: its LocalNode (SDO, NMT, EMCY), CiA 402 state and the latched command."""
 
@@ -186,33 +196,17 @@ class Emulator:
         self.esb_slots = esb_slots
         self.step_locked = step_locked
         self.faults = faults or Faults()
-        names = [b.name for b in hw.buses]
         f = self.faults
-        by_bus = {
-            "bus-silent": f.bus_silent,
-            "bus-off": f.bus_off,
-            "error-warning": f.error_warning,
-        }
-        for kind, target in by_bus.items():
-            for bus in target:
-                if bus not in names:
-                    raise ConfigError(
-                        "--fault", f"{kind}: {bus!r} is not a bus of {hw_file}: {', '.join(names)}"
-                    )
-        roles = [n.role for n in hw.nodes]
-        by_role = {
+        buses = {"bus-silent": f.bus_silent, "bus-off": f.bus_off, "error-warning": f.error_warning}
+        _refuse_unknown(buses, [b.name for b in hw.buses], "bus", hw_file)
+        roles = {
             "silent": f.silent,
             "emcy": f.emcy,
             "drive-fault": f.drive_fault,
             "spike": f.spike,
             "no-heartbeat": f.no_heartbeat,
         }
-        for kind, target in by_role.items():
-            for role in target:
-                if role not in roles:
-                    known = ", ".join(roles)
-                    message = f"{kind}: {role!r} is not a node of {hw_file}: {known}"
-                    raise ConfigError("--fault", message)
+        _refuse_unknown(roles, [n.role for n in hw.nodes], "node", hw_file)
         self.period_s = 1.0 / hw.timing.rate_Hz
         check_cpu(hw.timing.emulator_cpu, f"{hw_file}: timing.emulator_cpu")
         self.own_buses = buses is None
