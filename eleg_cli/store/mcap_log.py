@@ -2,8 +2,9 @@
 per chunk of samples (≤ 2 s), flushed to the OS at once so a killed run loses at most the chunk
 being filled.
 
-* `/eleg/<group>` (`eleg_msgs/msg/<Group>`): each signal group, every tick, a flat list of
-  fields named like the Parquet columns with the unit spelled out in lowercase, as ROS 2 field
+* `/eleg/<group>` (`eleg_msgs/msg/<Group>`): each signal group at SIGNALS_RATE_HZ (every n-th
+  row, exactly as the Parquet keeps it; every tick if asked), a flat list of fields named like
+  the Parquet columns with the unit spelled out in lowercase, as ROS 2 field
   names must be lowercase (`tau_net_knee_Nm` → `tau_net_knee_newton_metre`; the unit is also
   in the `.msg` comment): `float64 t_s` first, then float32 signals (as in the Parquet). That
   layout needs no padding, so a message is the 4-byte CDR header followed by the row's bytes:
