@@ -303,8 +303,8 @@ class CanopenBackend:
         )
         for name, bus in self.buses.items():
             self._receive(name, bus, start + timeout)
-        for name, bus in self.buses.items():  # what came in while a later bus was waited for
-            self._receive(name, bus, 0.0)
+        for name, bus in list(self.buses.items())[:-1]:  # what came in while a later bus was
+            self._receive(name, bus, 0.0)  # waited for (the last one was just drained)
         self.timing[2] = time.perf_counter() - start
         self.meas = self._measurements()
         return self.meas

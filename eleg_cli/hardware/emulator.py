@@ -197,16 +197,20 @@ class Emulator:
         self.step_locked = step_locked
         self.faults = faults or Faults()
         f = self.faults
-        buses = {"bus-silent": f.bus_silent, "bus-off": f.bus_off, "error-warning": f.error_warning}
-        _refuse_unknown(buses, [b.name for b in hw.buses], "bus", hw_file)
-        roles = {
+        by_bus = {
+            "bus-silent": f.bus_silent,
+            "bus-off": f.bus_off,
+            "error-warning": f.error_warning,
+        }
+        _refuse_unknown(by_bus, [b.name for b in hw.buses], "bus", hw_file)
+        by_role = {
             "silent": f.silent,
             "emcy": f.emcy,
             "drive-fault": f.drive_fault,
             "spike": f.spike,
             "no-heartbeat": f.no_heartbeat,
         }
-        _refuse_unknown(roles, [n.role for n in hw.nodes], "node", hw_file)
+        _refuse_unknown(by_role, [n.role for n in hw.nodes], "node", hw_file)
         self.period_s = 1.0 / hw.timing.rate_Hz
         check_cpu(hw.timing.emulator_cpu, f"{hw_file}: timing.emulator_cpu")
         self.own_buses = buses is None
