@@ -63,7 +63,7 @@ def check_interrupted_run(run: Path, proc: subprocess.Popen, signum: int) -> dic
     assert_contiguous_from_zero(df[names.TIME].to_numpy())
     with (run / "log.mcap").open("rb") as f:
         stats = make_reader(f).get_summary().statistics  # a finished log: summary section
-    assert stats.message_count >= 3 * meta["ticks"]
+    assert stats.message_count >= 3 * (meta["ticks"] // 10)  # three groups at the log's 100 Hz
     if meta["status"] == "aborted":
         assert signal.Signals(signum).name in meta["failure_reason"]
         assert meta["ticks"] < TICKS_140_S
