@@ -23,27 +23,20 @@ from canopen.sdo import SdoAbortedError, SdoCommunicationError
 from eleg_cli.config.hardware import IMU, Hardware, eds_path
 from eleg_cli.config.schema import Config
 from eleg_cli.control.records import Applied, ControlOutput, Measurements
-from eleg_cli.control.safety import BACKEND_FAULT, OK
-from eleg_cli.errors import ElegError
 from eleg_cli.hardware import cia402, protocol
 from eleg_cli.hardware.budget import check_budget
 from eleg_cli.hardware.cia402 import State
+from eleg_cli.hardware.cyclic import (
+    BUS_ERROR,
+    EMCY,
+    HEARTBEAT_LOST,
+    STALE,
+    CommissioningError,
+    CyclicBackend,
+)
 from eleg_cli.hardware.emulator import HOST_NODE_ID, open_buses
 from eleg_cli.hardware.realtime import check_cpu, pin_thread, tight_timer_slack
 from eleg_cli.names import JOINTS
-
-STALE, EMCY, DRIVE_FAULT, HEARTBEAT_LOST, BUS_ERROR, DEADLINES, CURRENT, DEFLECTION = range(
-    BACKEND_FAULT, BACKEND_FAULT + 8
-)
-ENABLE_TICKS_MAX = 3  # ticks a drive may take to show Operation Enabled once commanded
-COMMUNICATION_FAULTS = (STALE, HEARTBEAT_LOST, BUS_ERROR, DEADLINES)
-DRIVE_FAULTS = (EMCY, DRIVE_FAULT)
-
-
-class CommissioningError(ElegError):
-    """The leg cannot be started safely; nothing was enabled."""
-
-    exit_code = 2
 
 
 @dataclass
@@ -62,10 +55,8 @@ class Drive:
     last_heartbeat: float | None = None  # perf_counter time of its last heartbeat
 
 
-class CanopenBackend:
+class CanopenBackend(CyclicBackend):
     """A leg of five CiA 402 drives on one or more CAN buses (real, or `eleg emulate`)."""
-
-    with_truth = False
 
     def __init__(
         self,
@@ -76,19 +67,9 @@ class CanopenBackend:
         step_locked: bool = False,
         buses: dict[str, can.BusABC] | None = None,
     ):
-        self.hw, self.hw_file, self.config = hw, hw_file, config
-        self.name = "emulated" if hw.emulated else "hw"
-        self.step_locked = step_locked
-        self.esb_slots = esb_slots
+        super().__init__(hw, hw_file, config, esb_slots, step_locked)
         self.loads = check_budget(hw, str(hw_file))
         check_cpu(hw.timing.loop_cpu, f"{hw_file}: timing.loop_cpu")
-        self.period_s = 1.0 / hw.timing.rate_Hz
-        if abs(self.period_s - config.simulation.control_period_s) > 1e-12:
-            raise CommissioningError(
-                f"{hw_file}: timing.rate_Hz = {hw.timing.rate_Hz:g} does not match the "
-                f"controller's period simulation.control_period_s = "
-                f"{config.simulation.control_period_s:g} s of {config.name}"
-            )
         self.drives: list[Drive] = []
         for j, joint in enumerate(JOINTS):
             self.drives.append(self._drive(f"{joint}_pb", "pb", joint, j))
@@ -100,27 +81,7 @@ class CanopenBackend:
         self.buses = buses or {}
         self.networks: dict[str, canopen.Network] = {}
         self.counter = 0
-        self.fault_code, self.fault_index, self.fault_detail = OK, -1, ""
-        self.bus_errors: dict[str, int] = {}  # error frames the bus recovered from, per bus
-        self.meas: Measurements | None = None
-        self.applied: Applied | None = None
-        self.deadline: float | None = None
-        self.last_tick_start: float | None = None
-        self.late_ticks = 0
-        self.timing = np.zeros(3)  # period, lateness, round trip (s) of the last tick
         self.heartbeat_due = 0.0
-        self.enabled = False
-        self.enabling_ticks = 0  # ticks since operation was commanded
-        self._measured_current = {"pb": np.zeros(3), "esb": np.zeros(len(esb_slots))}
-        pb, em = config.power_branch, config.esb_motor
-        self.i_max = {"pb": pb.current_max_A, "esb": em.current_max_A}
-        self.resistance = {"pb": pb.resistance_ohm, "esb": em.resistance_ohm}
-        self.bemf = {
-            "pb": pb.torque_constant_Nm_per_A * pb.gear_ratio,
-            "esb": em.torque_constant_Nm_per_A * em.ratio_rad_per_m,
-        }
-        rated = {"pb": hw.scaling.pb_rated_current_A, "esb": hw.scaling.esb_rated_current_A}
-        self.permille_per_A = {branch: 1000.0 / amps for branch, amps in rated.items()}
 
     def _drive(self, role, branch, slot, index) -> Drive:
         node = self.hw.node(role)
@@ -186,7 +147,7 @@ class CanopenBackend:
             network.notifier = None
         for d in self.drives:  # heartbeats are watched from here on
             d.last_heartbeat = time.perf_counter()
-        zero = ControlOutput(np.zeros(3), np.zeros(len(self.esb_slots)), np.zeros(3), np.zeros(3))
+        zero = self.zero_output()
         preroll = 0 if self.step_locked else round(self.hw.timing.preroll_s / self.period_s)
         for _ in range(preroll):
             self.observe()
@@ -260,34 +221,11 @@ class CanopenBackend:
         if state != target:
             raise CommissioningError(f"{where} is in {state} after the walk to {target.name}")
 
-    def first_feedback(self) -> np.ndarray:
-        """The joint angles of the first exchange in which every drive answered (within the
-        commissioning timeout); CommissioningError naming the drives that never did."""
-        give_up = time.perf_counter() + self.hw.timing.commissioning_timeout_s
-        while True:
-            for d in self.drives:
-                d.stale_ticks = 0  # wait for every drive each time, however long it was silent
-            meas = self.observe(self.hw.timing.commissioning_timeout_s)
-            silent = [d.role for d in self.drives if not d.fresh]
-            if not silent:
-                break
-            if time.perf_counter() > give_up:
-                raise CommissioningError(f"no cyclic feedback (TPDO) from {', '.join(silent)}")
-        for d in self.drives:
-            d.stale_ticks = 0
-        self.fault_code, self.fault_index, self.fault_detail = OK, -1, ""
-        self.last_tick_start = self.deadline = None  # the loop's schedule starts afresh
-        self.late_ticks = 0
-        return meas.q_rad.copy()
-
     # --- the cyclic exchange ----------------------------------------------------------------
     def observe(self, timeout_s: float | None = None) -> Measurements:
         """SYNC on every bus, then each drive's TPDOs of this SYNC (until the feedback
         timeout); drives that did not answer keep their last values and count as stale."""
-        start = time.perf_counter()
-        if self.last_tick_start is not None:
-            self.timing[0] = start - self.last_tick_start
-        self.last_tick_start = start
+        start = self._start_tick()
         self.counter = self.counter % 240 + 1
         sync = protocol.SYNC_LAYOUT.pack(self.counter)
         for bus in self.buses.values():
@@ -419,61 +357,18 @@ class CanopenBackend:
                 pd[i] = rate / s.slider_velocity_counts_per_mps
                 amps = rate2  # ESB TPDO2: rate, current, reserved
             current[d.branch][i] = amps / s.current_counts_per_A
-            state = cia402.state_of(status)
-            if self.enabled and state == State.FAULT:
-                self._trip(DRIVE_FAULT, k, f"{d.role} reports FAULT")
-            elif (
-                self.enabled
-                and state != State.OPERATION_ENABLED
-                and self.enabling_ticks > ENABLE_TICKS_MAX
-            ):
-                self._trip(
-                    DRIVE_FAULT,
-                    k,
-                    f"{d.role} is {state.name if state else hex(status)}, not OPERATION_ENABLED",
-                )
+            self._check_state(k, d.role, cia402.state_of(status), status)
         if self.enabled:
             self.enabling_ticks += 1
         self._measured_current = current
         return Measurements(q, qd, m, md, p, pd, force, pitch)
 
-    def fault(self) -> tuple[int, int]:
-        meas = self.meas
-        t = self.hw.safety
-        if self.enabled and self.fault_code == OK:
-            now = time.perf_counter()
-            for k, d in enumerate(self.drives):
-                silent = now - (d.last_heartbeat or now)
-                if silent > self.hw.timing.heartbeat_timeout_s:
-                    self._trip(HEARTBEAT_LOST, k, f"heartbeat of {d.role} lost ({silent:.2f} s)")
-        if meas is not None and self.fault_code == OK:
-            defl = np.abs(meas.motor_rad - meas.q_rad)
-            if defl.max() > t.sea_deflection_max_rad:
-                j = int(defl.argmax())
-                self._trip(
-                    DEFLECTION,
-                    j,
-                    f"{JOINTS[j]} SEA deflection {defl[j]:.4f} rad "
-                    f"beyond {t.sea_deflection_max_rad} rad",
-                )
-            for branch, amps in self._measured_current.items():
-                over = np.abs(amps) > t.current_margin * self.i_max[branch]
-                if over.any():
-                    k = int(np.argmax(over))
-                    self._trip(
-                        CURRENT,
-                        k,
-                        f"{branch} current {amps[k]:.2f} A above "
-                        f"{t.current_margin} × {self.i_max[branch]} A",
-                    )
-        return self.fault_code, self.fault_index
-
-    def _trip(self, code: int, index: int, detail: str) -> None:
-        if self.fault_code == OK:  # the first trip latches
-            self.fault_code, self.fault_index, self.fault_detail = code, index, detail
-
-    def describe_fault(self, code: int, index: int) -> str:
-        return self.fault_detail or f"backend fault {code}"
+    def _link_faults(self) -> None:
+        now = time.perf_counter()
+        for k, d in enumerate(self.drives):
+            silent = now - (d.last_heartbeat or now)
+            if silent > self.hw.timing.heartbeat_timeout_s:
+                self._trip(HEARTBEAT_LOST, k, f"heartbeat of {d.role} lost ({silent:.2f} s)")
 
     def actuate(self, out: ControlOutput, controlword: int = cia402.ENABLE_OPERATION) -> Applied:
         """Clamp the current commands, send them as target torques, and return what the drives
@@ -483,46 +378,15 @@ class CanopenBackend:
         for d in self.drives:
             if d.branch == IMU:
                 continue
-            i, limit = cmd[d.branch][d.index], self.i_max[d.branch]
-            i = 0.0 if i != i else max(-limit, min(limit, i))  # a NaN command is no torque
-            data = pack(controlword, protocol.int16(i * self.permille_per_A[d.branch]))
+            permille = self._permille(d.branch, cmd[d.branch][d.index])
+            data = pack(controlword, protocol.int16(permille))
             self._send(self.buses[d.bus], protocol.RPDO1 + d.node_id, data)
-        sent = time.perf_counter()
-        meas = self.meas
-        i_pb, i_esb = self._measured_current["pb"], self._measured_current["esb"]
-        v_pb = self.resistance["pb"] * i_pb + self.bemf["pb"] * meas.motor_radps
-        v_esb = self.resistance["esb"] * i_esb + self.bemf["esb"] * meas.slider_mps
-        self.applied = Applied(i_pb, v_pb, i_esb, v_esb)
-        if self.deadline is not None:
-            self.timing[1] = max(0.0, sent - self.deadline)
-            late = self.timing[1] > 0.5 * self.period_s
-            self.late_ticks = self.late_ticks + 1 if late else 0
-            if self.late_ticks >= self.hw.timing.missed_deadlines_max and not self.step_locked:
-                self._trip(DEADLINES, -1, f"{self.late_ticks} consecutive missed deadlines")
-        return self.applied
-
-    def record_truth(self, row: np.ndarray) -> None:
-        """The backend's own columns: tick period, lateness and round trip (s)."""
-        row[:3] = self.timing
-
-    def advance(self) -> None:
-        """Wait for the next tick: sleep, then spin the last `spin_s` (no wait when step-locked)."""
-        now = time.perf_counter()
-        self.deadline = (self.deadline or now) + self.period_s
-        if self.step_locked:
-            return
-        if self.deadline < now:  # far behind: do not try to catch up in a burst
-            self.deadline = now
-            return
-        sleep = self.deadline - now - self.hw.timing.spin_s
-        if sleep > 0:
-            time.sleep(sleep)
-        while time.perf_counter() < self.deadline:
-            continue  # spin: sleep() wakes up too late for the last few hundred µs
+        self._commands_left(time.perf_counter())
+        return self._applied()
 
     def disable(self) -> None:
         """Quick stop, then disable voltage, over the cyclic RPDOs (the drives hold nothing)."""
-        zero = ControlOutput(np.zeros(3), np.zeros(len(self.esb_slots)), np.zeros(3), np.zeros(3))
+        zero = self.zero_output()
         for controlword in (cia402.QUICK_STOP, cia402.DISABLE_VOLTAGE):
             self.observe()
             self.actuate(zero, controlword=controlword)

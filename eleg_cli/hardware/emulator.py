@@ -27,7 +27,7 @@ import canopen
 import numpy as np
 from canopen.sdo import SdoAbortedError
 
-from eleg_cli.config.hardware import IMU, Hardware, Node, eds_path
+from eleg_cli.config.hardware import IMU, Hardware, Node, Scaling, eds_path
 from eleg_cli.control.records import Applied, ControlOutput, Measurements
 from eleg_cli.errors import ConfigError, ElegError
 from eleg_cli.hardware import cia402, protocol
@@ -100,9 +100,11 @@ class Faults:
     stuck_in_fault: set[str] = field(default_factory=set)  # roles that start in FAULT for good
     refuse_enable: set[str] = field(default_factory=set)  # roles that never enable operation
     identity: dict[str, int] = field(default_factory=dict)  # role → wrong product code
+    corrupt_every: int = 0  # serial bridge: change a byte of every n-th STATE frame
+    truncate_every: int = 0  # serial bridge: cut every n-th STATE frame short
 
 
-def _refuse_unknown(targets: dict[str, dict], known: list[str], what: str, hw_file: Path) -> None:
+def refuse_unknown(targets: dict[str, dict], known: list[str], what: str, hw_file: Path) -> None:
     """A ConfigError for a fault aimed at a bus or node the hardware config does not have."""
     for kind, target in targets.items():
         for name in target:
@@ -112,20 +114,87 @@ def _refuse_unknown(targets: dict[str, dict], known: list[str], what: str, hw_fi
                 )
 
 
-class EmulatedDrive:
-    """One drive: its LocalNode (SDO, NMT, EMCY), CiA 402 state and the latched command."""
+class Cia402Drive:
+    """An emulated drive's CiA 402 state machine and torque command (‰ of rated current),
+    with the faults that concern it: stuck in FAULT, refusing to enable."""
+
+    def __init__(self, role: str, faults: Faults):
+        self.role = role
+        self.stuck = role in faults.stuck_in_fault
+        self.state = State.FAULT if self.stuck else State.SWITCH_ON_DISABLED
+        self.refuses_enable = role in faults.refuse_enable
+        self.controlword = 0
+        self.torque_permille = 0
+
+    def command(self, controlword: int) -> None:
+        new = cia402.next_state(self.state, controlword, self.controlword)
+        if self.refuses_enable and new == State.OPERATION_ENABLED:
+            new = self.state
+        if not (self.stuck and self.state == State.FAULT):
+            self.state = new
+        self.controlword = controlword
+
+    def current_A(self, rated_A: float) -> float:
+        if self.state != State.OPERATION_ENABLED:
+            return 0.0
+        return self.torque_permille * rated_A / 1000.0
+
+
+def drive_counts(
+    role: str,
+    meas: Measurements,
+    applied: Applied,
+    scaling: Scaling,
+    esb_slots: tuple[str, ...],
+    offset: float = 0.0,
+) -> tuple[int, ...] | None:
+    """What a drive reports, in counts (protocol.py and the EDS give the scaling): PB joint,
+    motor, joint rate, motor rate, current; ESB slider, tendon force, slider rate, current; the
+    IMU its pitch. `offset` (rad or m) is added to the position (a sensor spike). None for an
+    ESB drive without a tendon in this config."""
+    s = scaling
+    if role == IMU:
+        return (protocol.int32((meas.foot_pitch_rad + offset) * s.imu_counts_per_rad),)
+    slot, branch = role.split("_")
+    if branch == "pb":
+        j = JOINTS.index(slot)
+        return (
+            protocol.int32((meas.q_rad[j] + offset) * s.joint_counts_per_rad),
+            protocol.int32(meas.motor_rad[j] * s.motor_counts_per_rad),
+            protocol.int16(meas.qd_radps[j] * s.velocity_counts_per_radps),
+            protocol.int16(meas.motor_radps[j] * s.velocity_counts_per_radps),
+            protocol.int16(applied.i_pb_A[j] * s.current_counts_per_A),
+        )
+    if slot not in esb_slots:
+        return None
+    e = esb_slots.index(slot)
+    return (
+        protocol.int32((meas.slider_m[e] + offset) * s.slider_counts_per_m),
+        protocol.int32(meas.tendon_force_N[e] * s.force_counts_per_N),
+        protocol.int16(meas.slider_mps[e] * s.slider_velocity_counts_per_mps),
+        protocol.int16(applied.i_esb_A[e] * s.current_counts_per_A),
+    )
+
+
+def plant_commands(
+    drives: dict[str, Cia402Drive], scaling: Scaling, esb_slots: tuple[str, ...]
+) -> ControlOutput:
+    """The currents the drives deliver to the plant (none unless Operation Enabled)."""
+    s = scaling
+    i_pb = np.array([drives[f"{j}_pb"].current_A(s.pb_rated_current_A) for j in JOINTS])
+    i_esb = np.array([drives[f"{e}_esb"].current_A(s.esb_rated_current_A) for e in esb_slots])
+    return ControlOutput(i_pb, i_esb, np.zeros(3), np.zeros(3))
+
+
+class EmulatedDrive(Cia402Drive):
+    """One CAN drive: its LocalNode (SDO, NMT, EMCY) and the RPDO latched until SYNC."""
 
     def __init__(self, node: Node, od_path: Path, network: canopen.Network, faults: Faults):
-        self.role = node.role
+        super().__init__(node.role, faults)
         self.bus = node.bus
         self.node_id = node.node_id
         self.local = canopen.LocalNode(node.node_id, str(od_path))
         network.add_node(self.local)
-        self.state = State.FAULT if node.role in faults.stuck_in_fault else State.SWITCH_ON_DISABLED
-        self.stuck = node.role in faults.stuck_in_fault
-        self.refuses_enable = node.role in faults.refuse_enable
-        self.controlword = 0
-        self.torque_permille = 0
         self.latched: tuple[int, int] | None = None
         self.mode = 0
         if node.role in faults.identity:
@@ -151,14 +220,6 @@ class EmulatedDrive:
         elif index in (0x1600, 0x1A00, 0x1A01) and self.reject_mapping and subindex > 0:
             raise SdoAbortedError(0x06040041)  # object cannot be mapped
 
-    def command(self, controlword: int) -> None:
-        new = cia402.next_state(self.state, controlword, self.controlword)
-        if self.refuses_enable and new == State.OPERATION_ENABLED:
-            new = self.state
-        if not (self.stuck and self.state == State.FAULT):
-            self.state = new
-        self.controlword = controlword
-
     def fault(self) -> None:
         self.state = State.FAULT
         self.local.emcy.send(EMCY_GENERIC, 0x01)
@@ -171,11 +232,6 @@ class EmulatedDrive:
             self.latched = None
         if self.state == State.QUICK_STOP_ACTIVE:
             self.state = State.SWITCH_ON_DISABLED
-
-    def current_A(self, rated_A: float) -> float:
-        if self.state != State.OPERATION_ENABLED:
-            return 0.0
-        return self.torque_permille * rated_A / 1000.0
 
 
 class Emulator:
@@ -202,7 +258,7 @@ class Emulator:
             "bus-off": f.bus_off,
             "error-warning": f.error_warning,
         }
-        _refuse_unknown(by_bus, [b.name for b in hw.buses], "bus", hw_file)
+        refuse_unknown(by_bus, [b.name for b in hw.buses], "bus", hw_file)
         by_role = {
             "silent": f.silent,
             "emcy": f.emcy,
@@ -210,7 +266,7 @@ class Emulator:
             "spike": f.spike,
             "no-heartbeat": f.no_heartbeat,
         }
-        _refuse_unknown(by_role, [n.role for n in hw.nodes], "node", hw_file)
+        refuse_unknown(by_role, [n.role for n in hw.nodes], "node", hw_file)
         self.period_s = 1.0 / hw.timing.rate_Hz
         check_cpu(hw.timing.emulator_cpu, f"{hw_file}: timing.emulator_cpu")
         self.own_buses = buses is None
@@ -402,13 +458,7 @@ class Emulator:
             self._prepare()
 
     def _commands(self) -> ControlOutput:
-        s = self.hw.scaling
-        i_pb = np.array([self.drives[f"{j}_pb"].current_A(s.pb_rated_current_A) for j in JOINTS])
-        i_esb = np.array(
-            [self.drives[f"{e}_esb"].current_A(s.esb_rated_current_A) for e in self.esb_slots]
-        )
-        zero = np.zeros(3)
-        return ControlOutput(i_pb, i_esb, zero, zero)
+        return plant_commands(self.drives, self.hw.scaling, self.esb_slots)
 
     def _inject_faults(self) -> None:
         f, k = self.faults, self.ticks
@@ -435,43 +485,27 @@ class Emulator:
             if tick == k:
                 self.drives[role].fault()
 
-    def _readings(self, meas: Measurements) -> dict[str, tuple[bytes, tuple[int, int, int]]]:
+    def _readings(self, meas: Measurements) -> dict[str, tuple]:
         """Each answering drive's TPDO1 and the first three TPDO2 fields, in counts (the
-        statusword and the SYNC echo are added at the SYNC)."""
-        s, f, k = self.hw.scaling, self.faults, self.ticks
+        statusword and the SYNC echo are added at the SYNC); the IMU's pitch."""
+        f, k = self.faults, self.ticks
         out = {}
         for d in self.drives.values():
             spike_tick, spike = f.spike.get(d.role, (-1, 0.0))
             offset = spike if spike_tick == k else 0.0
-            if d.role == IMU:  # the foot's pitch, as the plant's foot has it
-                out[d.role] = protocol.int32((meas.foot_pitch_rad + offset) * s.imu_counts_per_rad)
+            counts = drive_counts(
+                d.role, meas, self.applied, self.hw.scaling, self.esb_slots, offset
+            )
+            if counts is None:  # no tendon here: the drive stays unused
                 continue
-            slot, branch = d.role.split("_")
-            if branch == "pb":
-                j = JOINTS.index(slot)
-                tp1 = protocol.TPDO1_LAYOUT.pack(
-                    protocol.int32((meas.q_rad[j] + offset) * s.joint_counts_per_rad),
-                    protocol.int32(meas.motor_rad[j] * s.motor_counts_per_rad),
-                )
-                tp2 = (
-                    protocol.int16(meas.qd_radps[j] * s.velocity_counts_per_radps),
-                    protocol.int16(meas.motor_radps[j] * s.velocity_counts_per_radps),
-                    protocol.int16(self.applied.i_pb_A[j] * s.current_counts_per_A),
-                )
-            elif slot in self.esb_slots:  # else no tendon here: the drive stays unused
-                e = self.esb_slots.index(slot)
-                tp1 = protocol.TPDO1_LAYOUT.pack(
-                    protocol.int32((meas.slider_m[e] + offset) * s.slider_counts_per_m),
-                    protocol.int32(meas.tendon_force_N[e] * s.force_counts_per_N),
-                )
-                tp2 = (
-                    protocol.int16(meas.slider_mps[e] * s.slider_velocity_counts_per_mps),
-                    protocol.int16(self.applied.i_esb_A[e] * s.current_counts_per_A),
-                    0,
-                )
+            if d.role == IMU:
+                out[d.role] = counts[0]
+            elif d.role.endswith("_pb"):
+                q, m, qd, md, amps = counts
+                out[d.role] = (protocol.TPDO1_LAYOUT.pack(q, m), (qd, md, amps))
             else:
-                continue
-            out[d.role] = (tp1, tp2)
+                p, force, pd, amps = counts
+                out[d.role] = (protocol.TPDO1_LAYOUT.pack(p, force), (pd, amps, 0))
         return out
 
     def _answer(self, d: EmulatedDrive, readings: dict, counter: int) -> None:

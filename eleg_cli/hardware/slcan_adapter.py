@@ -10,19 +10,13 @@ ignore each other's adapter commands (`S8`, `O`, `C`): frames sent by one arrive
 
 import contextlib
 import os
-import pty
 import select
 import threading
-import tty
 from pathlib import Path
 
-from eleg_cli.errors import ElegError
+from eleg_cli.hardware.pty_link import AdapterError, claim_link, raw_pty, release_link
 
-
-class AdapterError(ElegError):
-    """The adapter's link path cannot be created."""
-
-    exit_code = 2
+__all__ = ["AdapterError", "SlcanAdapter"]
 
 
 class SlcanAdapter:
@@ -31,19 +25,14 @@ class SlcanAdapter:
 
     def __init__(self, link: Path):
         self.link = Path(link)
-        if self.link.exists() and not self.link.is_symlink():
-            raise AdapterError(f"{self.link} exists and is not an adapter link: choose another")
-        self._host_master, self._host_slave = pty.openpty()
-        self._emu_master, self._emu_slave = pty.openpty()
-        for fd in (self._host_slave, self._emu_slave):
-            tty.setraw(fd)  # no echo, no line editing: bytes pass as they are
+        self._host_master, self._host_slave = raw_pty()
+        self._emu_master, self._emu_slave = raw_pty()
         self.port = os.ttyname(self._emu_slave)
         try:
-            self.link.unlink(missing_ok=True)  # a stale link of an emulator that was killed
-            self.link.symlink_to(os.ttyname(self._host_slave))
-        except OSError as e:
+            claim_link(self.link, self._host_slave)
+        except AdapterError:
             self._close_fds()
-            raise AdapterError(f"cannot create the adapter link {self.link}: {e.strerror}") from e
+            raise
         self._stop_r, self._stop_w = os.pipe()
         self._relay = threading.Thread(target=self._run, name=f"slcan {self.link}", daemon=True)
         self._relay.start()
@@ -63,8 +52,7 @@ class SlcanAdapter:
     def close(self) -> None:
         os.write(self._stop_w, b"x")
         self._relay.join(timeout=1.0)
-        if self.link.is_symlink():
-            self.link.unlink()
+        release_link(self.link)
         for fd in (self._stop_r, self._stop_w):
             os.close(fd)
         self._close_fds()
