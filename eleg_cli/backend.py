@@ -17,14 +17,14 @@ from eleg_cli.errors import ConfigError
 
 BACKENDS: dict[str, str] = {
     "sim": "eleg_cli.sim.backend:SimBackend",
-    "hw": "eleg_cli.hardware.canopen_backend:CanopenBackend",
-    "emulated": "eleg_cli.hardware.canopen_backend:CanopenBackend",  # the same, to `eleg emulate`
+    "canopen": "eleg_cli.hardware.canopen_backend:CanopenBackend",  # a real or emulated leg
+    "serial": "eleg_cli.hardware.serial_backend:SerialBackend",  # the same behind a serial bridge
 }
 
 
 @runtime_checkable
 class Backend(Protocol):
-    name: str  # what the run directory is named after: sim, hw, emulated
+    name: str  # what the run directory is named after: sim, hw, emulated (not the key)
     with_truth: bool  # whether rows carry the plant-truth columns (names.TRUTH)
 
     def observe(self) -> Measurements:

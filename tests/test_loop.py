@@ -85,7 +85,7 @@ def test_the_simulation_backend_speaks_the_backend_protocol():
 
 
 def test_an_unknown_backend_is_a_config_error():
-    with pytest.raises(ConfigError, match="unknown backend .warp.; known: sim, hw, emulated"):
+    with pytest.raises(ConfigError, match="unknown backend .warp.; known: sim, canopen, serial"):
         create_backend("warp")
 
 

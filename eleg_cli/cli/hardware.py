@@ -37,7 +37,10 @@ FAULT_KINDS = (
     "refuse-enable",
     "identity",
     "no-heartbeat",
+    "corrupt-every",
+    "truncate-every",
 )
+BRIDGE = "bridge"  # the serial bridge itself, a target of identity and reject-mapping
 
 
 def hardware_option(f):
@@ -47,7 +50,7 @@ def hardware_option(f):
         required=True,
         shell_complete=complete_hardware,
         help="The hardware config: a TOML path, or a name in configs/hardware "
-        "(eleg-can, eleg-udp, eleg-virtual).",
+        "(eleg-can, eleg-udp, eleg-slcan, eleg-virtual, eleg-serial).",
     )(f)
 
 
@@ -184,7 +187,8 @@ def run_hardware_command(
 def parse_fault(text: str, faults) -> None:
     """`kind:target@tick`, `spike:role@tick=offset`, `drop-every:n`, `late:seconds`,
     `reject-mapping:role`, `stuck-fault:role`, `refuse-enable:role`,
-    `identity:role=product code`."""
+    `identity:role=product code`, `corrupt-every:n`, `truncate-every:n` (a serial bridge's
+    STATE frames; its identity and setup are `identity:bridge=…`, `reject-mapping:bridge`)."""
     kind, _, rest = text.partition(":")
     if kind not in FAULT_KINDS or not rest:
         raise ConfigError(
@@ -192,15 +196,19 @@ def parse_fault(text: str, faults) -> None:
             f"expected one of {', '.join(FAULT_KINDS)} as kind:target[@tick][=value], got {text!r}",
         )
     target = rest.partition("@")[0].partition("=")[0]
-    if kind not in ("drop-every", "late", "bus-silent", "bus-off", "error-warning") and (
-        target not in (*ROLES, IMU)
-    ):
+    bus_wide = ("drop-every", "late", "bus-silent", "bus-off", "error-warning", *FAULT_KINDS[-2:])
+    nodes = (*ROLES, IMU, BRIDGE) if kind in ("identity", "reject-mapping") else (*ROLES, IMU)
+    if kind not in bus_wide and target not in nodes:
         raise ConfigError(
-            "--fault", f"{target!r} is not a node; expected one of {', '.join((*ROLES, IMU))}"
+            "--fault", f"{target!r} is not a node; expected one of {', '.join(nodes)}"
         )
     try:
         if kind == "drop-every":
             faults.drop_every = int(rest)
+        elif kind == "corrupt-every":
+            faults.corrupt_every = int(rest)
+        elif kind == "truncate-every":
+            faults.truncate_every = int(rest)
         elif kind == "late":
             faults.late_s = float(rest)
         elif kind == "reject-mapping":
@@ -249,7 +257,7 @@ def parse_fault(text: str, faults) -> None:
     "drive-fault:hip_pb@100, spike:knee_pb@300=0.5, bus-silent:a@1000, drop-every:10, "
     "late:0.002, reject-mapping:knee_pb, stuck-fault:hip_pb, refuse-enable:knee_pb, "
     "identity:knee_pb=0x12, "
-    "no-heartbeat:knee_pb@1000.",
+    "no-heartbeat:knee_pb@1000; a serial bridge also corrupt-every:50, truncate-every:50.",
 )
 @click.option(
     "--start-offset-deg",
@@ -304,10 +312,14 @@ def emulate_command(
         except ElegError as e:
             raise CliError(e) from None
         stop.arm()
+        where = (
+            f"a serial bridge at {hw.serial.port}"
+            if hw.serial is not None
+            else f"{len(hw.nodes)} drives on {len(hw.buses)} buses"
+        )
         click.echo(
-            f"emulating {hw.name} ({config.name}): {len(hw.nodes)} drives on "
-            f"{len(hw.buses)} buses, {'step-locked' if step_locked else 'real-time'}; "
-            "Ctrl-C to stop",
+            f"emulating {hw.name} ({config.name}): {where}, "
+            f"{'step-locked' if step_locked else 'real-time'}; Ctrl-C to stop",
             err=True,
         )
         worker = threading.Thread(target=emulator.run, args=(stop,), daemon=True)

@@ -26,6 +26,16 @@ class Bus(Strict):
     options: dict[str, int | float | str | bool] = Field(default_factory=dict)
 
 
+class SerialLink(Strict):
+    """A microcontroller bridge to the drives on a serial line (pyserial): one command frame
+    and one state frame per tick (hardware/serial_frames.py)."""
+
+    port: str  # /dev/ttyACM0, or the link `eleg emulate` creates to its pty
+    baudrate: Annotated[int, Field(strict=True, ge=9600, le=12_000_000)]
+    vendor_id: Annotated[int, Field(strict=True, ge=0, le=0xFFFFFFFF)]  # what IDENTITY reports
+    product_code: Annotated[int, Field(strict=True, ge=0, le=0xFFFFFFFF)]
+
+
 class Node(Strict):
     """A drive (its role: the motor it drives) or the foot's IMU: bus, node id, EDS and
     expected identity."""
@@ -99,8 +109,10 @@ class FootPitch(Strict):
 class Hardware(Strict):
     name: Name
     description: str = ""
-    buses: Annotated[list[Bus], Field(min_length=1)]
-    nodes: Annotated[list[Node], Field(min_length=3)]
+    # the drives on CAN buses ([[buses]] and [[nodes]]), or behind a serial bridge ([serial])
+    buses: list[Bus] = Field(default_factory=list)
+    nodes: list[Node] = Field(default_factory=list)
+    serial: SerialLink | None = None
     scaling: Scaling
     timing: Timing
     safety: Safety
@@ -110,6 +122,18 @@ class Hardware(Strict):
 
     @model_validator(mode="after")
     def _consistent(self):
+        if self.serial is not None:
+            if self.buses or self.nodes:
+                raise ValueError(
+                    "[serial] and [[buses]]/[[nodes]] exclude each other: the serial bridge "
+                    "serves every drive (and the IMU); remove one of them"
+                )
+            return self
+        if not self.buses or len(self.nodes) < 3:
+            raise ValueError(
+                "the drives are on CAN ([[buses]] and at least the three PB [[nodes]]) or "
+                "behind a serial bridge ([serial] port, baudrate, vendor_id, product_code)"
+            )
         buses = [b.name for b in self.buses]
         if len(set(buses)) != len(buses):
             raise ValueError(f"bus names must be unique, got {buses}")

@@ -1,11 +1,12 @@
 """Each bus's load before anything moves: frames per tick from the PDO layout, bits per frame
-from classical CAN framing, against the configured limit (HARDWARE.md, "Bus budget")."""
+from classical CAN framing, against the configured limit (HARDWARE.md, "Bus budget"); for a
+serial bridge, the bytes of its busier direction per tick against the baud rate."""
 
 from dataclasses import dataclass
 
 from eleg_cli.config.hardware import IMU, Hardware
 from eleg_cli.errors import ElegError
-from eleg_cli.hardware import protocol
+from eleg_cli.hardware import protocol, serial_frames
 
 
 class BusBudgetError(ElegError):
@@ -31,7 +32,24 @@ def bits_per_tick(drives: int, imus: int = 0) -> int:
     return protocol.frame_bits(1) + drives * DRIVE_BITS + imus * IMU_BITS
 
 
+# a serial line carries 10 bits per byte (8N1) each way at once: the busier direction counts
+SERIAL_BITS = 10 * max(
+    serial_frames.wire_bytes(serial_frames.STATE), serial_frames.wire_bytes(serial_frames.CYCLE)
+)
+
+
+def serial_load(hw: Hardware) -> BusLoad:
+    return BusLoad(
+        "serial",
+        serial_frames.DRIVES,
+        SERIAL_BITS,
+        SERIAL_BITS * hw.timing.rate_Hz / hw.serial.baudrate,
+    )
+
+
 def bus_loads(hw: Hardware) -> list[BusLoad]:
+    if hw.serial is not None:
+        return [serial_load(hw)]
     out = []
     for bus in hw.buses:
         roles = [node.role for node in hw.nodes if node.bus == bus.name]
@@ -47,6 +65,14 @@ def check_budget(hw: Hardware, source: str) -> list[BusLoad]:
     loads = bus_loads(hw)
     limit = hw.safety.bus_load_max
     over = [b for b in loads if b.load > limit]
+    if over and hw.serial is not None:
+        needed = SERIAL_BITS * hw.timing.rate_Hz / limit
+        raise BusBudgetError(
+            f"{source}: the serial link would be loaded {100 * over[0].load:.0f}% at "
+            f"{hw.timing.rate_Hz:g} Hz ({SERIAL_BITS // 10} bytes per STATE frame), above "
+            f"{100 * limit:.0f}%: raise serial.baudrate to at least {needed:.0f}, or lower "
+            "timing.rate_Hz (and the controller's period with it)"
+        )
     if over:
         worst = max(over, key=lambda b: b.load)
         imu_bits = worst.bits_per_tick - bits_per_tick(worst.drives)

@@ -1,5 +1,6 @@
 """`eleg emulate`: the emulated eLeg, with the simulation backend as its plant, at rest at the
-profile's first pose, serving the buses of a hardware config until it is stopped."""
+profile's first pose, serving the buses (or the serial bridge) of a hardware config until it is
+stopped."""
 
 from collections.abc import Callable
 from pathlib import Path
@@ -10,6 +11,7 @@ from eleg_cli.config.hardware import Hardware
 from eleg_cli.config.schema import Config, Profile
 from eleg_cli.control.profile import references_for
 from eleg_cli.hardware.emulator import Emulator, Faults
+from eleg_cli.hardware.serial_emulator import SerialEmulator
 from eleg_cli.model.params import esb_slots
 from eleg_cli.sim.backend import SimBackend
 
@@ -23,12 +25,14 @@ def build_emulator(
     faults: Faults | None = None,
     buses: dict | None = None,
     start_offset_rad: tuple[float, float, float] = (0.0, 0.0, 0.0),
-) -> Emulator:
-    """The emulator with its plant injected (the hardware package imports no physics), at
-    rest at the profile's first pose plus `start_offset_rad`."""
+) -> Emulator | SerialEmulator:
+    """The emulator of the config's transport with its plant injected (the hardware package
+    imports no physics), at rest at the profile's first pose plus `start_offset_rad`."""
     first = references_for(config, profile, None).chunk(0, 1)
     plant = SimBackend(config, first.q_ref_rad[0] + np.asarray(start_offset_rad))
     plant.warm_up()
+    if hw.serial is not None:
+        return SerialEmulator(hw, hw_file, plant, esb_slots(config), step_locked, faults)
     return Emulator(hw, hw_file, plant, esb_slots(config), step_locked, faults, buses)
 
 

@@ -1,5 +1,6 @@
 """`eleg run-hardware`: the controllers and profile of `simulate` on a real (or emulated) leg,
-through the CANopen backend, recorded into the same run directory as a simulation."""
+through the backend of its transport (CANopen, or the serial bridge), recorded into the same
+run directory as a simulation."""
 
 import contextlib
 from collections.abc import Callable
@@ -10,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from eleg_cli import names
+from eleg_cli.backend import create_backend
 from eleg_cli.config.hardware import Hardware
 from eleg_cli.config.loader import dump_toml
 from eleg_cli.config.schema import Config, Profile
@@ -17,11 +19,11 @@ from eleg_cli.control.controller import initial_controller_state
 from eleg_cli.control.params import control_params
 from eleg_cli.control.profile import References, StartRamp, references_for
 from eleg_cli.control.safety import OK, SafetyLimits, safety_limits
-from eleg_cli.hardware.canopen_backend import (
+from eleg_cli.hardware.cyclic import (
     COMMUNICATION_FAULTS,
     DRIVE_FAULTS,
-    CanopenBackend,
     CommissioningError,
+    CyclicBackend,
 )
 from eleg_cli.hardware.realtime import cpus_except, without_gc_pauses
 from eleg_cli.loop import (
@@ -71,7 +73,18 @@ def exit_code_of(code: int) -> int:
     return EXIT_SAFETY
 
 
-def commissioning_report(backend: CanopenBackend) -> dict:
+def hardware_backend(
+    hw: Hardware, hw_file: Path, config: Config, step_locked: bool, buses: dict | None
+) -> CyclicBackend:
+    """The backend of the config's transport: CAN buses, or the serial bridge."""
+    kwargs = {"hw": hw, "hw_file": hw_file, "config": config, "step_locked": step_locked}
+    kwargs["esb_slots"] = esb_slots(config)
+    if hw.serial is not None:
+        return create_backend("serial", **kwargs)
+    return create_backend("canopen", **kwargs, buses=buses)
+
+
+def commissioning_report(backend: CyclicBackend) -> dict:
     return {
         "buses": [
             {"bus": b.bus, "drives": b.drives, "load": round(b.load, 4)} for b in backend.loads
@@ -102,7 +115,7 @@ def run_hardware(
     stop = stop if stop is not None else StopRequest()
     slots = esb_slots(config)
     refs = references_for(config, profile, duration_s)
-    backend = CanopenBackend(hw, hw_file, config, slots, step_locked, buses)
+    backend = hardware_backend(hw, hw_file, config, step_locked, buses)
     controller = Controller(
         control_params(config),
         initial_controller_state(np.zeros(len(slots))),
@@ -137,7 +150,7 @@ def run_hardware(
 
 
 def _start_check(
-    backend: CanopenBackend, first: References, hw: Hardware, leg: tuple[float, float]
+    backend: CyclicBackend, first: References, hw: Hardware, leg: tuple[float, float]
 ) -> StartRamp | None:
     """Every drive must answer. A leg within 3° of the profile's first pose starts at once; one
     farther off but within `safety.start_ramp_max_deg` is first ramped there from where it is

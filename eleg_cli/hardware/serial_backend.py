@@ -1,0 +1,327 @@
+"""The serial backend: the eLeg's drives behind a microcontroller bridge on a serial line
+(pyserial), one CYCLE frame out and one STATE frame back per tick (serial_frames.py).
+
+Commissioning: the link budget; HELLO → IDENTITY (vendor, product, the channels fitted, the
+frame layout version) checked against the config; SETUP (cycle period, the bridge's watchdog)
+accepted; the CiA 402 walk to Switched On with CYCLE frames. Each tick then sends one CYCLE (the
+previous tick's commands: the bridge applies them at once, as a drive applies an RPDO at SYNC)
+and takes the STATE that echoes its sequence number; frames that fail their CRC or their COBS
+framing are counted and dropped, and a drive without fresh feedback for `stale_ticks_max`
+ticks trips the run.
+"""
+
+import select
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import serial
+
+from eleg_cli.config.hardware import IMU, Hardware
+from eleg_cli.config.schema import Config
+from eleg_cli.control.records import Applied, ControlOutput, Measurements
+from eleg_cli.hardware import cia402, protocol, serial_frames
+from eleg_cli.hardware.budget import check_budget
+from eleg_cli.hardware.cia402 import State
+from eleg_cli.hardware.cyclic import BUS_ERROR, EMCY, STALE, CommissioningError, CyclicBackend
+from eleg_cli.hardware.realtime import check_cpu, pin_thread, tight_timer_slack
+from eleg_cli.hardware.serial_frames import CHANNELS, CYCLE, DRIVES, STATE, FrameReader
+from eleg_cli.names import ESB_SLOTS, JOINTS
+
+SERIAL_BUS = "serial"  # the link's name in the bus report, the bus-error counts and --fault
+STATUS, EMCY_CODE, EMCY_CHANNEL, VALUES = 2, 2 + DRIVES, 3 + DRIVES, 4 + DRIVES  # STATE fields
+PB_FIELDS, ESB_FIELDS = 5, 4
+
+
+class LinkError(CommissioningError):
+    """The serial port cannot be opened, or the bridge does not answer."""
+
+
+@dataclass
+class Channel:
+    """One drive (or the IMU) behind the bridge, as the run reports it."""
+
+    role: str
+    branch: str  # pb | esb | imu
+    index: int  # into the joint or ESB arrays
+    channel: int  # its place in CHANNELS (frame order)
+    bus: str = SERIAL_BUS
+    fresh: bool = False
+    stale_ticks: int = 0
+
+    @property
+    def node_id(self) -> int:
+        return self.channel + 1  # the bridge's channels, numbered from 1 in the report
+
+
+def state_offset(channel: int) -> int:
+    """Where a channel's values start in a STATE frame's fields."""
+    pbs = min(channel, len(JOINTS))
+    esbs = min(max(channel - len(JOINTS), 0), len(ESB_SLOTS))
+    return VALUES + PB_FIELDS * pbs + ESB_FIELDS * esbs
+
+
+class SerialBackend(CyclicBackend):
+    """A leg whose five drives (and IMU) sit behind one serial bridge (real, or `eleg emulate`)."""
+
+    def __init__(
+        self,
+        hw: Hardware,
+        hw_file: Path,
+        config: Config,
+        esb_slots: tuple[str, ...],
+        step_locked: bool = False,
+    ):
+        super().__init__(hw, hw_file, config, esb_slots, step_locked)
+        self.loads = check_budget(hw, str(hw_file))
+        check_cpu(hw.timing.loop_cpu, f"{hw_file}: timing.loop_cpu")
+        self.drives = [Channel(f"{j}_pb", "pb", k, k) for k, j in enumerate(JOINTS)]
+        for e, slot in enumerate(esb_slots):
+            role = f"{slot}_esb"
+            self.drives.append(Channel(role, "esb", e, CHANNELS.index(role)))
+        if hw.foot_pitch.source == "imu":
+            self.drives.append(Channel(IMU, IMU, 0, CHANNELS.index(IMU)))
+        self.port: serial.Serial | None = None
+        self.reader = FrameReader()
+        self.sequence = 0
+        self.state: tuple | None = None  # the fields of this tick's STATE, if it came
+        self.pending = (cia402.SWITCH_ON, (0,) * DRIVES)  # what the next CYCLE carries
+
+    # --- commissioning ----------------------------------------------------------------------
+    def open(self) -> None:
+        link = self.hw.serial
+        try:
+            # non-blocking reads (the loop waits with select); a write that cannot leave
+            # within the commissioning timeout means the bridge stopped reading
+            self.port = serial.Serial(
+                link.port,
+                link.baudrate,
+                timeout=0,
+                write_timeout=self.hw.timing.commissioning_timeout_s,
+            )
+        except (serial.SerialException, OSError, ValueError) as e:
+            raise LinkError(
+                f"{self.hw_file}: serial.port {link.port} cannot be opened: {e}"
+            ) from None
+        self.port.reset_input_buffer()  # what an earlier host left unread
+
+    def commission(self) -> None:
+        """Identify the bridge, set it up and walk its drives to Switched On; LinkError or
+        CommissioningError on the first problem. Nothing is enabled yet."""
+        link, t = self.hw.serial, self.hw.timing
+        where = f"the serial bridge on {link.port}"
+        identity = self._request(serial_frames.HELLO, (), serial_frames.IDENTITY)
+        if identity is None:
+            raise LinkError(
+                f"{where} does not answer HELLO: is it powered, connected and at "
+                f"{link.baudrate} baud, and does it speak frame layout version "
+                f"{serial_frames.VERSION}?"
+            )
+        vendor, product, fitted, firmware = identity
+        if (vendor, product) != (link.vendor_id, link.product_code):
+            raise CommissioningError(
+                f"{where} is vendor 0x{vendor:08X} product 0x{product:08X} (firmware "
+                f"{firmware}), the hardware config expects 0x{link.vendor_id:08X} / "
+                f"0x{link.product_code:08X}"
+            )
+        missing = [d.role for d in self.drives if not fitted >> d.channel & 1]
+        if missing:
+            raise CommissioningError(f"{where} has no {', '.join(missing)} fitted")
+        setup = (round(self.period_s * 1e6), round(t.sync_watchdog_s * 1e6))
+        answer = self._request(serial_frames.SETUP, setup, serial_frames.SETUP_OK)
+        if answer is None or answer[0] != 0:
+            reason = (
+                "no answer"
+                if answer is None
+                else serial_frames.SETUP_REFUSED.get(answer[0], f"reason {answer[0]}")
+            )
+            raise CommissioningError(
+                f"{where} refused SETUP (cycle period {setup[0]} µs, watchdog {setup[1]} µs): "
+                f"{reason}"
+            )
+        self._walk()
+
+    def _request(self, kind: int, fields: tuple, answer: int) -> tuple | None:
+        """Send one frame and wait (the commissioning timeout) for the answer of type `answer`."""
+        self._write(serial_frames.encode(kind, *fields))
+        deadline = time.perf_counter() + self.hw.timing.commissioning_timeout_s
+        while True:
+            for frame in self._receive(deadline):
+                if frame.kind == answer:
+                    return frame.fields
+            if time.perf_counter() >= deadline:
+                return None
+
+    def _walk(self) -> None:
+        """CiA 402 to Switched On with the controlwords of the walk, one CYCLE each (a drive in
+        FAULT gets a fault reset first)."""
+        states = self._cycle_states(cia402.DISABLE_VOLTAGE)
+        if State.FAULT in states.values():
+            self._cycle_states(cia402.FAULT_RESET)
+            states = self._cycle_states(cia402.DISABLE_VOLTAGE)
+            stuck = [role for role, s in states.items() if s == State.FAULT]
+            if stuck:
+                raise CommissioningError(
+                    f"{', '.join(stuck)} behind the serial bridge is in FAULT and a fault reset "
+                    "does not clear it: read the bridge's fault log, fix the cause, then try again"
+                )
+        for controlword in cia402.path_to(State.SWITCHED_ON):
+            states = self._cycle_states(controlword)
+        wrong = {role: s for role, s in states.items() if s != State.SWITCHED_ON}
+        if wrong:
+            shown = ", ".join(f"{r} {s.name if s else 'unknown'}" for r, s in wrong.items())
+            raise CommissioningError(f"after the walk to SWITCHED_ON: {shown}")
+        self.pending = (cia402.SWITCH_ON, (0,) * DRIVES)
+
+    def _cycle_states(self, controlword: int) -> dict[str, State | None]:
+        """One CYCLE with `controlword` and no torque; the drives' states it answers with."""
+        self.pending = (controlword, (0,) * DRIVES)
+        self.observe(self.hw.timing.commissioning_timeout_s)
+        if self.state is None:
+            raise LinkError(f"the serial bridge on {self.hw.serial.port} stopped answering CYCLE")
+        drives = [d for d in self.drives if d.branch != IMU]
+        return {d.role: cia402.state_of(self.state[STATUS + d.channel]) for d in drives}
+
+    def enable(self, confirm: Callable[[], bool] = lambda: True) -> None:
+        """Ask; then run the cyclic exchange with the drives Switched On for `preroll_s`, as
+        the CANopen backend does; the loop's first command enables operation."""
+        if not confirm():
+            raise CommissioningError("not confirmed: the drives were not enabled")
+        tight_timer_slack()
+        pin_thread(self.hw.timing.loop_cpu)
+        zero = self.zero_output()
+        preroll = 0 if self.step_locked else round(self.hw.timing.preroll_s / self.period_s)
+        for _ in range(preroll):
+            self.observe()
+            self.actuate(zero, controlword=cia402.SWITCH_ON)
+            self.advance()
+        self.enabled = True
+        self.enabling_ticks = 0
+
+    # --- the cyclic exchange ----------------------------------------------------------------
+    def observe(self, timeout_s: float | None = None) -> Measurements:
+        """Send this tick's CYCLE (the commands of the last one), then wait for the STATE that
+        echoes it (until the feedback timeout); drives without fresh values keep their last."""
+        start = self._start_tick()
+        self.sequence = (self.sequence + 1) & 0xFFFF
+        controlword, permille = self.pending
+        self._write(serial_frames.encode(CYCLE, self.sequence, controlword, *permille))
+        self._commands_left(time.perf_counter())
+        timeout = timeout_s or (
+            self.hw.timing.commissioning_timeout_s
+            if self.step_locked
+            else self.hw.timing.feedback_timeout_s
+        )
+        if all(d.stale_ticks >= self.hw.timing.stale_ticks_max for d in self.drives):
+            timeout = 0.0  # a bridge given up on is not waited for: the stop must not stall
+        self.state = self._await_state(start + timeout)
+        self.timing[2] = time.perf_counter() - start
+        self.meas = self._measurements(self.state)
+        return self.meas
+
+    def _await_state(self, deadline: float) -> tuple | None:
+        """The STATE of this sequence number (older ones are stale and dropped), or None."""
+        while True:
+            for frame in self._receive(deadline):
+                if frame.kind == STATE and frame.fields[0] == self.sequence:
+                    return frame.fields
+            if time.perf_counter() >= deadline:
+                return None
+
+    def _receive(self, deadline: float) -> list:
+        """The frames completed by what arrives until `deadline` (at least one read); frames
+        that do not decode are counted as bus errors of the link."""
+        try:
+            left = max(deadline - time.perf_counter(), 0.0)
+            ready, _, _ = select.select([self.port.fileno()], [], [], left)
+            data = self.port.read(4096) if ready else b""
+        except (serial.SerialException, OSError) as e:
+            self._trip(BUS_ERROR, -1, f"reading the serial bridge failed: {e}")
+            time.sleep(max(deadline - time.perf_counter(), 0.0))
+            return []
+        frames, errors = self.reader.feed(data)
+        if errors:
+            self.bus_errors[SERIAL_BUS] = self.bus_errors.get(SERIAL_BUS, 0) + len(errors)
+        return frames
+
+    def _write(self, data: bytes) -> None:
+        try:
+            self.port.write(data)
+        except (serial.SerialException, OSError) as e:
+            self._trip(BUS_ERROR, -1, f"writing to the serial bridge failed: {e}")
+
+    def _measurements(self, state: tuple | None) -> Measurements:
+        s = self.hw.scaling
+        n = len(self.esb_slots)
+        prev = self.meas or Measurements(*(np.zeros(k) for k in (3, 3, 3, 3, n, n, n)), 0.0)
+        q, qd, m, md, p, pd, force = (a.copy() for a in prev[:7])  # stale drives keep these
+        pitch = prev.foot_pitch_rad
+        current = {"pb": np.zeros(3), "esb": np.zeros(n)}
+        if self.applied is not None:
+            current = {"pb": self.applied.i_pb_A.copy(), "esb": self.applied.i_esb_A.copy()}
+        fresh = state[1] if state is not None else 0
+        if state is not None and state[EMCY_CODE]:  # first: it says why a drive faults
+            channel = state[EMCY_CHANNEL]
+            who = CHANNELS[channel] if channel < len(CHANNELS) else "the bridge"
+            index = next((k for k, d in enumerate(self.drives) if d.channel == channel), -1)
+            self._trip(EMCY, index, f"EMCY 0x{state[EMCY_CODE]:04X} from {who}")
+        for k, d in enumerate(self.drives):
+            d.fresh = bool(fresh >> d.channel & 1)
+            if not d.fresh:
+                d.stale_ticks += 1
+                if d.stale_ticks >= self.hw.timing.stale_ticks_max:
+                    self._trip(
+                        STALE, k, f"no fresh feedback from {d.role} for {d.stale_ticks} ticks"
+                    )
+                continue
+            d.stale_ticks = 0
+            at = state_offset(d.channel)
+            i = d.index
+            if d.branch == IMU:
+                pitch = state[at] / s.imu_counts_per_rad
+                continue
+            if d.branch == "pb":
+                a, b, rate, rate2, amps = state[at : at + PB_FIELDS]
+                q[i], m[i] = a / s.joint_counts_per_rad, b / s.motor_counts_per_rad
+                qd[i] = rate / s.velocity_counts_per_radps
+                md[i] = rate2 / s.velocity_counts_per_radps
+            else:
+                a, b, rate, amps = state[at : at + ESB_FIELDS]
+                p[i], force[i] = a / s.slider_counts_per_m, b / s.force_counts_per_N
+                pd[i] = rate / s.slider_velocity_counts_per_mps
+            current[d.branch][i] = amps / s.current_counts_per_A
+            status = state[STATUS + d.channel]
+            self._check_state(k, d.role, cia402.state_of(status), status)
+        if self.enabled:
+            self.enabling_ticks += 1
+        self._measured_current = current
+        return Measurements(q, qd, m, md, p, pd, force, pitch)
+
+    def actuate(self, out: ControlOutput, controlword: int = cia402.ENABLE_OPERATION) -> Applied:
+        """Clamp the current commands into the next CYCLE (‰ of the rated current); return
+        what the drives reported they delivered, with v = R i + kₑ ω from the motor model."""
+        cmd = {"pb": out.i_pb_A.tolist(), "esb": out.i_esb_A.tolist()}
+        permille = [0] * DRIVES
+        for d in self.drives:
+            if d.branch != IMU:
+                permille[d.channel] = protocol.int16(
+                    self._permille(d.branch, cmd[d.branch][d.index])
+                )
+        self.pending = (controlword, tuple(permille))
+        return self._applied()
+
+    def disable(self) -> None:
+        """Quick stop, then disable voltage, in the next CYCLE frames (the drives hold nothing)."""
+        zero = self.zero_output()
+        for controlword in (cia402.QUICK_STOP, cia402.DISABLE_VOLTAGE):
+            self.observe()
+            self.actuate(zero, controlword=controlword)
+        self.observe()  # the bridge applies the last command with this CYCLE
+        self.enabled = False
+
+    def close(self) -> None:
+        if self.port is not None:
+            self.port.close()
+            self.port = None

@@ -1,0 +1,232 @@
+"""An emulated serial bridge: the microcontroller `eleg run-hardware` talks to over a serial
+line, on a pty reached at the hardware config's `serial.port` (a link this emulator makes),
+with the five CiA 402 drives and the foot's IMU behind it and a plant injected from outside.
+
+Each CYCLE frame is one tick: its controlword and torques go to the drives at once, the plant
+moves one period (step-locked) or as many as the wall clock says (real-time), and one STATE
+frame answers with the sequence number echoed. In real time the bridge's watchdog (SETUP) puts
+every enabled drive in FAULT when CYCLE frames stop, as a microcontroller must when its host
+dies. Frames that do not decode are counted and ignored. Faults on demand as `Faults` lists
+them, plus corrupted and truncated STATE frames.
+"""
+
+import contextlib
+import os
+import select
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from eleg_cli.config.hardware import IMU, Hardware
+from eleg_cli.errors import ConfigError
+from eleg_cli.hardware import serial_frames
+from eleg_cli.hardware.cia402 import State
+from eleg_cli.hardware.emulator import (
+    EMCY_GENERIC,
+    EMCY_SYNC_LOST,
+    Cia402Drive,
+    Faults,
+    Plant,
+    drive_counts,
+    plant_commands,
+    refuse_unknown,
+)
+from eleg_cli.hardware.pty_link import claim_link, raw_pty, release_link
+from eleg_cli.hardware.realtime import check_cpu, pin_thread, without_gc_pauses
+from eleg_cli.hardware.serial_backend import ESB_FIELDS, PB_FIELDS, SERIAL_BUS
+from eleg_cli.hardware.serial_frames import CHANNELS, DRIVES, NO_EMCY_CHANNEL, FrameReader
+
+BRIDGE = "bridge"  # the --fault target of the bridge itself (identity, reject-mapping)
+FIRMWARE = 1
+CAN_ONLY = ("bus-off", "error-warning", "no-heartbeat")
+
+
+class SerialEmulator:
+    """The emulated bridge at `hw.serial.port`; `run()` until `stop()` is true."""
+
+    def __init__(
+        self,
+        hw: Hardware,
+        hw_file: Path,
+        plant: Plant,
+        esb_slots: tuple[str, ...],
+        step_locked: bool = True,
+        faults: Faults | None = None,
+    ):
+        self.hw, self.plant, self.esb_slots = hw, plant, esb_slots
+        self.step_locked = step_locked
+        self.faults = f = faults or Faults()
+        for kind, target in zip(
+            CAN_ONLY, (f.bus_off, f.error_warning, f.no_heartbeat), strict=True
+        ):
+            if target:
+                raise ConfigError("--fault", f"{kind} is a CAN fault; {hw_file} is a serial bridge")
+        refuse_unknown({"bus-silent": f.bus_silent}, [SERIAL_BUS], "bus", hw_file)
+        by_role = {"silent": f.silent, "emcy": f.emcy, "drive-fault": f.drive_fault}
+        refuse_unknown(by_role | {"spike": f.spike}, list(CHANNELS), "channel", hw_file)
+        check_cpu(hw.timing.emulator_cpu, f"{hw_file}: timing.emulator_cpu")
+        self.period_s = 1.0 / hw.timing.rate_Hz
+        self.link = Path(hw.serial.port)
+        self.master, self.slave = raw_pty()
+        try:
+            claim_link(self.link, self.slave)
+        except BaseException:
+            self._close_fds()
+            raise
+        self.drives = {role: Cia402Drive(role, f) for role in CHANNELS[:DRIVES]}
+        self.reader = FrameReader()
+        self.frame_errors = 0  # frames from the host that did not decode
+        self.ticks = 0
+        self.watchdog_s: float | None = None  # from SETUP
+        self.last_cycle_time: float | None = None
+        self.applied = None
+        self.emcy = (0, NO_EMCY_CHANNEL)  # reported once, in the next STATE
+        self.running = True
+
+    def run(self, stop: Callable[[], bool] = lambda: False) -> None:
+        """Serve until `stop()`; then remove the link."""
+        pin_thread(self.hw.timing.emulator_cpu)
+        try:
+            with without_gc_pauses() if not self.step_locked else contextlib.nullcontext():
+                while self.running and not stop():
+                    ready, _, _ = select.select([self.master], [], [], 0.01)
+                    if ready:
+                        self.feed(os.read(self.master, 4096))
+                    self._watchdog()
+        finally:
+            self.close()
+
+    def feed(self, data: bytes) -> None:
+        """Bytes from the host: every frame they complete is handled."""
+        frames, errors = self.reader.feed(data)
+        self.frame_errors += len(errors)
+        for frame in frames:
+            self._handle(frame)
+
+    def close(self) -> None:
+        self.running = False
+        release_link(self.link)
+        self._close_fds()
+
+    def _close_fds(self) -> None:
+        for fd in (self.master, self.slave):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+        self.master = self.slave = -1
+
+    def _send(self, kind: int, *fields) -> None:
+        with contextlib.suppress(OSError):  # nobody listening: the host is gone
+            os.write(self.master, serial_frames.encode(kind, *fields))
+
+    def _handle(self, frame: serial_frames.Frame) -> None:
+        s, f = self.hw.serial, self.faults
+        if frame.kind == serial_frames.HELLO:
+            fitted = (1 << DRIVES) - 1
+            if self.hw.foot_pitch.source == "imu":
+                fitted |= 1 << CHANNELS.index(IMU)
+            product = f.identity.get(BRIDGE, s.product_code)
+            self._send(serial_frames.IDENTITY, s.vendor_id, product, fitted, FIRMWARE)
+        elif frame.kind == serial_frames.SETUP:
+            period_us, watchdog_us = frame.fields
+            result = 0
+            if BRIDGE in f.reject_mapping or period_us != round(self.period_s * 1e6):
+                result = 1
+            elif watchdog_us == 0:
+                result = 2
+            else:
+                self.watchdog_s = watchdog_us * 1e-6
+            self._send(serial_frames.SETUP_OK, result)
+        elif frame.kind == serial_frames.CYCLE:
+            self._cycle(*frame.fields)
+
+    def _cycle(self, sequence: int, controlword: int, *permille: int) -> None:
+        """One tick: commands to the drives, the plant on, one STATE back."""
+        now = time.monotonic()
+        for role, torque in zip(CHANNELS[:DRIVES], permille, strict=True):
+            d = self.drives[role]
+            d.command(controlword)
+            d.torque_permille = torque
+            if d.state == State.QUICK_STOP_ACTIVE:  # the drive stops, then disables
+                d.state = State.SWITCH_ON_DISABLED
+        self._inject_faults()
+        commands = plant_commands(self.drives, self.hw.scaling, self.esb_slots)
+        self.applied = self.plant.actuate(commands)
+        if self.ticks > 0:
+            steps = 1
+            if not self.step_locked and self.last_cycle_time is not None:
+                # the host was late: the leg moved on under the held commands meanwhile
+                steps = max(1, round((now - self.last_cycle_time) / self.period_s))
+            for _ in range(steps):
+                self.plant.advance()
+        self.last_cycle_time = now
+        k, self.ticks = self.ticks, self.ticks + 1
+        f = self.faults
+        if k >= f.bus_silent.get(SERIAL_BUS, 1 << 62):
+            return
+        if f.drop_every and (k + 1) % f.drop_every == 0:
+            return
+        frame = serial_frames.encode(serial_frames.STATE, sequence, *self._state(k))
+        if f.corrupt_every and (k + 1) % f.corrupt_every == 0:
+            frame = corrupted(frame)
+        elif f.truncate_every and (k + 1) % f.truncate_every == 0:
+            frame = frame[: len(frame) // 2] + serial_frames.DELIMITER
+        if f.late_s:
+            time.sleep(f.late_s)
+        with contextlib.suppress(OSError):
+            os.write(self.master, frame)
+
+    def _state(self, k: int) -> tuple:
+        """A STATE frame's fields after the sequence: fresh channels, statuses, EMCY, values."""
+        f = self.faults
+        meas = self.plant.observe()
+        fresh, values = 0, []
+        for c, role in enumerate(CHANNELS):
+            spike_tick, spike = f.spike.get(role, (-1, 0.0))
+            offset = spike if spike_tick == k else 0.0
+            counts = drive_counts(role, meas, self.applied, self.hw.scaling, self.esb_slots, offset)
+            width = 1 if role == IMU else PB_FIELDS if role.endswith("_pb") else ESB_FIELDS
+            answers = k < f.silent.get(role, 1 << 62)
+            if counts is not None and answers:
+                fresh |= 1 << c
+            values.extend(counts if counts is not None and answers else (0,) * width)
+        statuses = [int(self.drives[role].state) & 0xFF for role in CHANNELS[:DRIVES]]
+        emcy, self.emcy = self.emcy, (0, NO_EMCY_CHANNEL)
+        return (fresh, *statuses, *emcy, *values)
+
+    def _inject_faults(self) -> None:
+        f, k = self.faults, self.ticks
+        for role, tick in f.emcy.items():
+            if tick == k:
+                self.emcy = (EMCY_GENERIC, CHANNELS.index(role))
+        for role, tick in f.drive_fault.items():
+            if tick == k and role in self.drives:
+                self.drives[role].state = State.FAULT
+                self.emcy = (EMCY_GENERIC, CHANNELS.index(role))
+
+    def _watchdog(self) -> None:
+        """Real time: CYCLE frames stopped for the SETUP watchdog → every enabled drive to
+        FAULT (the plant falls on under no torque)."""
+        if self.step_locked or self.watchdog_s is None or self.last_cycle_time is None:
+            return
+        now = time.monotonic()
+        if now - self.last_cycle_time <= self.watchdog_s:
+            return
+        for c, role in enumerate(CHANNELS[:DRIVES]):
+            d = self.drives[role]
+            if d.state == State.OPERATION_ENABLED:
+                d.state = State.FAULT
+                self.emcy = (EMCY_SYNC_LOST, c)
+        self.applied = self.plant.actuate(
+            plant_commands(self.drives, self.hw.scaling, self.esb_slots)
+        )
+        self.plant.advance()
+        self.last_cycle_time = now
+
+
+def corrupted(frame: bytes) -> bytes:
+    """The frame with one byte of its middle changed (never into a delimiter)."""
+    out = bytearray(frame)
+    i = len(out) // 2
+    flipped = out[i] ^ 0x5A
+    out[i] = flipped if flipped else 0xA5
+    return bytes(out)

@@ -1,0 +1,350 @@
+"""The serial bridge: its frames (COBS, CRC-16, layout version 1), and run-hardware against the
+emulated bridge on a real pseudo-terminal, step-locked, in-process: commissioning refusals, a
+run that follows `simulate`, corrupted and truncated frames, and the trips of HARDWARE.md."""
+
+import binascii
+import os
+import threading
+import time
+import uuid
+from contextlib import contextmanager
+
+import numpy as np
+import pandas as pd
+import pytest
+from click.testing import CliRunner
+from cobs import cobs
+from conftest import config_and_profile
+from hypothesis import given
+from hypothesis import strategies as st
+from pydantic import ValidationError
+
+from eleg_cli import names
+from eleg_cli.cli.main import cli
+from eleg_cli.config.hardware import Hardware
+from eleg_cli.config.loader import dump_toml, load_hardware
+from eleg_cli.hardware import cia402, serial_frames
+from eleg_cli.hardware.budget import BusBudgetError, check_budget
+from eleg_cli.hardware.cia402 import State
+from eleg_cli.hardware.cyclic import CommissioningError
+from eleg_cli.hardware.emulator import EMCY_SYNC_LOST, Faults
+from eleg_cli.hardware.serial_backend import EMCY_CODE, STATUS
+from eleg_cli.hardware.serial_frames import CYCLE, STATE, FrameError, FrameReader, decode, encode
+from eleg_cli.pipelines.emulate import build_emulator
+from eleg_cli.pipelines.run_hardware import (
+    EXIT_COMMUNICATION,
+    EXIT_DRIVE,
+    EXIT_SAFETY,
+    run_hardware,
+)
+from eleg_cli.store.mcap_log import read_events
+
+STATE_FIELDS = serial_frames.BODIES[STATE]
+
+
+def a_state(seq=7) -> tuple:
+    """A STATE frame's fields with every kind of value in range."""
+    values = []
+    for k in range(3):
+        values += [-(2**31) + k, 2**31 - 1 - k, -32768, 32767, 1234 * (k + 1)]
+    for k in range(2):
+        values += [10_000_000 * (k + 1), -250_000, -5, 4000]
+    return (seq, 0b11111, *[int(State.OPERATION_ENABLED)] * 5, 0x1000, 3, *values, -1234)
+
+
+# --- the frames -------------------------------------------------------------------------------
+def test_a_frame_is_one_delimited_cobs_packet_with_version_type_and_crc():
+    wire = encode(CYCLE, 65535, cia402.ENABLE_OPERATION, 0, -1000, 1000, -32768, 32767)
+    assert wire.endswith(b"\x00") and b"\x00" not in wire[:-1]
+    assert decode(wire[:-1]) == serial_frames.Frame(
+        CYCLE, (65535, 0x0F, 0, -1000, 1000, -32768, 32767)
+    )
+    assert len(encode(STATE, *a_state())) == serial_frames.wire_bytes(STATE) == 87
+    assert decode(encode(STATE, *a_state())[:-1]).fields == a_state()
+
+
+@given(
+    seq=st.integers(0, 0xFFFF),
+    controlword=st.integers(0, 0xFFFF),
+    torques=st.lists(st.integers(-32768, 32767), min_size=5, max_size=5),
+)
+def test_any_cycle_frame_round_trips(seq, controlword, torques):
+    wire = encode(CYCLE, seq, controlword, *torques)
+    frames, errors = FrameReader().feed(wire)
+    assert frames == [serial_frames.Frame(CYCLE, (seq, controlword, *torques))] and not errors
+
+
+def test_every_changed_byte_of_a_frame_is_caught():
+    """CRC-16/CCITT catches any single changed byte; COBS catches what would move a
+    delimiter. Every position, three ways of changing it: never a frame, always an error."""
+    wire = encode(STATE, *a_state())
+    for i in range(len(wire) - 1):
+        for flip in (0x01, 0x80, 0xFF):
+            bad = bytearray(wire)
+            bad[i] ^= flip
+            frames, errors = FrameReader().feed(bytes(bad))
+            assert not frames and errors, (i, flip)
+
+
+def test_every_truncated_frame_is_an_error_and_the_next_frame_still_reads():
+    wire = encode(STATE, *a_state())
+    for cut in range(1, len(wire) - 1):
+        reader = FrameReader()
+        frames, errors = reader.feed(wire[:cut] + b"\x00" + wire)
+        assert [f.fields for f in frames] == [a_state()] and len(errors) == 1, cut
+
+
+def test_a_frame_split_over_reads_waits_for_its_end():
+    wire = encode(STATE, *a_state())
+    reader = FrameReader()
+    assert reader.feed(wire[:30]) == ([], [])
+    frames, errors = reader.feed(wire[30:])
+    assert [f.fields for f in frames] == [a_state()] and not errors
+
+
+def test_another_layout_version_or_type_is_named():
+    payload = bytes([2, STATE]) + STATE_FIELDS.pack(*a_state())
+    crc = binascii.crc_hqx(payload, 0xFFFF).to_bytes(2, "little")
+    with pytest.raises(FrameError, match="version 2; this eleg speaks version 1"):
+        decode(cobs.encode(payload + crc))
+    payload = bytes([1, 0x7E])
+    crc = binascii.crc_hqx(payload, 0xFFFF).to_bytes(2, "little")
+    with pytest.raises(FrameError, match="unknown frame type 0x7E"):
+        decode(cobs.encode(payload + crc))
+
+
+# --- the config -------------------------------------------------------------------------------
+def test_a_config_is_can_or_serial_never_both_and_never_neither():
+    hw, _ = load_hardware("eleg-serial")
+    can, _ = load_hardware("eleg-virtual")
+    data = hw.model_dump()
+    with pytest.raises(ValidationError, match="exclude each other"):
+        Hardware.model_validate(data | {"buses": [b.model_dump() for b in can.buses]})
+    with pytest.raises(ValidationError, match=r"\[serial\] port, baudrate"):
+        Hardware.model_validate(data | {"serial": None})
+
+
+def test_the_link_budget_refuses_a_slow_line_and_says_what_to_change():
+    hw, path = load_hardware("eleg-serial")
+    assert check_budget(hw, str(path))[0].load == pytest.approx(87 * 10 * 1000 / 2e6)
+    slow = hw.model_copy(update={"serial": hw.serial.model_copy(update={"baudrate": 115200})})
+    with pytest.raises(BusBudgetError, match=r"loaded 755% .* at least 1087500"):
+        check_budget(slow, str(path))
+
+
+# --- the emulated bridge ----------------------------------------------------------------------
+def serial_hardware(**timing):
+    """The shipped serial config on a link of its own (tests do not share a pty), unpinned:
+    host and emulator share this process, whose threads a pinned loop would pin."""
+    hw, path = load_hardware("eleg-serial")
+    port = f"/tmp/eleg-serial-test-{uuid.uuid4().hex[:8]}"
+    timing = {"loop_cpu": None, "emulator_cpu": None} | timing
+    update = {
+        "serial": hw.serial.model_copy(update={"port": port}),
+        "timing": hw.timing.model_copy(update=timing),
+    }
+    return hw.model_copy(update=update), path
+
+
+@contextmanager
+def emulated_bridge(name="mono", faults=None, **timing):
+    config, profile = config_and_profile(name)
+    hw, path = serial_hardware(**timing)
+    emulator = build_emulator(config, profile, hw, path, step_locked=True, faults=faults)
+    done = threading.Event()
+    thread = threading.Thread(target=emulator.run, args=(done.is_set,), daemon=True)
+    thread.start()
+    try:
+        yield config, profile, hw, path
+    finally:
+        done.set()
+        thread.join(timeout=5)
+    assert not os.path.lexists(hw.serial.port)  # the emulator removes its link
+
+
+def run(leg, tmp_path, duration_s, **kw):
+    config, profile, hw, path = leg
+    return run_hardware(
+        config, profile, hw, path, tmp_path, ["test"], duration_s, step_locked=True, **kw
+    )
+
+
+@pytest.mark.parametrize(
+    "faults, words",
+    [
+        (Faults(identity={"bridge": 0x999}), "is vendor 0x00E1E600 product 0x00000999"),
+        (Faults(reject_mapping={"bridge"}), "refused SETUP (cycle period 1000 µs, watchdog"),
+        (Faults(stuck_in_fault={"knee_esb"}), "knee_esb behind the serial bridge is in FAULT"),
+        (Faults(refuse_enable={"hip_pb"}), None),  # refuses only Operation Enabled: runs, trips
+    ],
+)
+def test_commissioning_refuses_before_anything_is_enabled(tmp_path, faults, words):
+    with emulated_bridge(faults=faults) as leg:
+        if words is None:
+            outcome = run(leg, tmp_path, 0.5)
+            assert outcome.exit_code == EXIT_DRIVE
+            assert "hip_pb is SWITCHED_ON, not OPERATION_ENABLED" in outcome.failure
+            return
+        with pytest.raises(CommissioningError) as e:
+            run(leg, tmp_path, 1.0)
+    assert words in str(e.value)
+    assert not any(tmp_path.iterdir())  # no run directory
+
+
+def test_a_port_nobody_serves_is_a_clear_error(tmp_path):
+    hw, _ = serial_hardware()
+    hw_file = tmp_path / "bridge.toml"
+    hw_file.write_text(dump_toml(hw))
+    res = CliRunner().invoke(
+        cli,
+        ["run-hardware", "--config", "mono", "--hardware", str(hw_file), "--dry-run"]
+        + ["--out", str(tmp_path / "runs")],
+    )
+    assert res.exit_code == 2, res.output
+    assert f"serial.port {hw.serial.port} cannot be opened" in res.output
+    assert not (tmp_path / "runs").exists()
+
+
+def test_dry_run_reports_the_link_and_enables_nothing(tmp_path):
+    with emulated_bridge() as leg:
+        outcome = run(leg, tmp_path, 1.0, dry_run=True)
+    assert outcome.status == "commissioned" and outcome.run is None
+    assert outcome.report["buses"] == [{"bus": "serial", "drives": 5, "load": 0.435}]
+    assert not any(tmp_path.iterdir())
+
+
+@pytest.fixture(scope="module")
+def serial_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("serial")
+    with emulated_bridge("mono") as leg:
+        outcome = run(leg, out, 4.0)
+    return leg, outcome
+
+
+def test_a_run_over_the_serial_bridge_follows_the_simulation(serial_run):
+    """The same plant behind the same counts as the CAN emulator, so the same tolerance and
+    for the same reasons (test_hardware.py): quantisation, the flat-foot assumption, the
+    measured current of the previous period; the commissioning's four CYCLE frames are four
+    periods in which the unpowered leg sags. Joint angles within 3 mrad, energy within 10 %."""
+    (config, profile, _, _), outcome = serial_run
+    assert outcome.status == "completed", outcome.failure
+    assert outcome.run.path.name.endswith("_mono_emulated")
+    hw_df = pd.read_parquet(outcome.run.path / "samples.parquet")
+    n = 4000
+    assert len(hw_df) == n + 500  # the profile, then the 0.5 s controlled stop
+    from conftest import simulate
+
+    sim_df = simulate("mono", 4.0)[2]
+    for j in names.JOINTS:
+        err = np.abs(hw_df[names.q(j)].to_numpy()[:n] - sim_df[names.q(j)].to_numpy())
+        assert err.max() < 3e-3, (j, err.max())
+    from eleg_cli.analysis.energy import energy_row
+
+    hw_energy = energy_row(hw_df.iloc[:n], (80.0, 120.0))["energy_consumed_J"]
+    sim_energy = energy_row(sim_df, (80.0, 120.0))["energy_consumed_J"]
+    assert hw_energy == pytest.approx(sim_energy, rel=0.10)
+    assert outcome.summary["bus_errors"] == {}
+    assert "hardware.toml" in os.listdir(outcome.run.path)
+
+
+def test_the_serial_run_directory_reads_like_a_simulated_one(serial_run, tmp_path):
+    _, outcome = serial_run
+    res = CliRunner().invoke(cli, ["analyze", str(outcome.run.path), "--json"])
+    assert res.exit_code == 0, res.output
+    assert '"energy_consumed_J"' in res.output
+
+
+@pytest.mark.parametrize(
+    "faults", [Faults(corrupt_every=50), Faults(truncate_every=50), Faults(drop_every=50)]
+)
+def test_lost_frames_are_counted_and_the_run_goes_on(tmp_path, faults):
+    """A frame that fails its CRC (or its framing, or never comes) costs one tick of stale
+    feedback, which the drives' values bridge; only `stale_ticks_max` in a row trip."""
+    with emulated_bridge(faults=faults, commissioning_timeout_s=0.1) as leg:
+        outcome = run(leg, tmp_path, 1.0)
+    assert outcome.status == "completed", outcome.failure
+    df = pd.read_parquet(outcome.run.path / "samples.parquet")
+    assert np.allclose(np.diff(df[names.TIME].to_numpy()), 1e-3)  # no tick lost
+    lost = outcome.summary["bus_errors"].get("serial", 0)
+    if faults.drop_every:
+        assert lost == 0  # a frame that never came is no error of the line
+    else:
+        # every 50th STATE of ~1500 exchanges (commissioning, the run, the stop)
+        assert 25 <= lost <= 35, outcome.summary["bus_errors"]
+
+
+@pytest.mark.parametrize(
+    "faults, code, words",
+    [
+        (Faults(bus_silent={"serial": 300}), EXIT_COMMUNICATION, "no fresh feedback from"),
+        (Faults(silent={"knee_pb": 300}), EXIT_COMMUNICATION, "no fresh feedback from knee_pb"),
+        (Faults(drive_fault={"hip_pb": 300}), EXIT_DRIVE, "EMCY 0x1000 from hip_pb"),
+        (Faults(emcy={"knee_esb": 300}), EXIT_DRIVE, "EMCY 0x1000 from knee_esb"),
+        (Faults(spike={"knee_pb": (300, 0.3)}), EXIT_SAFETY, "knee SEA deflection 0.3"),
+    ],
+)
+def test_every_trip_is_a_controlled_stop_with_its_exit_code(tmp_path, faults, code, words):
+    with emulated_bridge(faults=faults, commissioning_timeout_s=0.2) as leg:
+        outcome = run(leg, tmp_path, 1.0)
+    assert outcome.status == "failed" and outcome.exit_code == code, outcome.failure
+    assert words in outcome.failure, outcome.failure
+    df = pd.read_parquet(outcome.run.path / "samples.parquet")
+    assert np.allclose(np.diff(df[names.TIME].to_numpy()), 1e-3)  # no sample lost
+    trip_tick = len(df) - 500
+    assert 290 <= trip_tick <= 305, trip_tick  # the emulator counts commissioning CYCLEs too
+    events = read_events(outcome.run.path / "log.mcap")
+    assert any(words in e["message"] for e in events)
+    assert abs(df.iloc[-1][names.current("pb", "knee")]) < 0.2  # the stop ramped to zero
+
+
+def test_the_bridge_ignores_garbage_and_faults_its_drives_when_cycles_stop(tmp_path):
+    """A hostile host writes bytes that are no frame: the bridge counts them and answers the
+    next good frame. In real time, CYCLE frames that stop for the watchdog put every enabled
+    drive in FAULT, and the next STATE says why (EMCY 0x8240)."""
+    config, profile = config_and_profile("mono")
+    hw, path = serial_hardware()
+    emulator = build_emulator(config, profile, hw, path, step_locked=False)
+    host = os.open(hw.serial.port, os.O_RDWR | os.O_NOCTTY)
+    reader = FrameReader()
+
+    def exchange(kind, *fields):
+        emulator.feed(encode(kind, *fields))
+        frames, _ = reader.feed(os.read(host, 4096))
+        return frames[-1].fields
+
+    try:
+        emulator.feed(b"\x07garbage\x00\x01\x02\x03\x00")
+        assert emulator.frame_errors == 2
+        assert exchange(serial_frames.HELLO)[:2] == (hw.serial.vendor_id, hw.serial.product_code)
+        assert exchange(serial_frames.SETUP, 1000, 10_000) == (0,)
+        for seq, word in enumerate([*cia402.path_to(State.OPERATION_ENABLED)], start=1):
+            state = exchange(CYCLE, seq, word, 0, 0, 0, 0, 0)
+        assert set(state[STATUS : STATUS + 5]) == {int(State.OPERATION_ENABLED)}
+        time.sleep(0.02)  # twice the watchdog without a CYCLE
+        emulator._watchdog()
+        state = exchange(CYCLE, 9, cia402.ENABLE_OPERATION, 0, 0, 0, 0, 0)
+        assert set(state[STATUS : STATUS + 5]) == {int(State.FAULT)}
+        assert state[EMCY_CODE] == EMCY_SYNC_LOST
+    finally:
+        os.close(host)
+        emulator.close()
+    assert not os.path.lexists(hw.serial.port)
+
+
+@pytest.mark.parametrize(
+    "spec, words",
+    [
+        ("bus-off:serial@5", "bus-off is a CAN fault"),
+        ("bus-silent:a@5", "'a' is not a bus of"),
+        ("identity:nosuch=0x5", "'nosuch' is not a node"),
+    ],
+)
+def test_a_fault_the_bridge_cannot_have_is_refused(tmp_path, spec, words):
+    hw, _ = serial_hardware()
+    hw_file = tmp_path / "bridge.toml"
+    hw_file.write_text(dump_toml(hw))
+    res = CliRunner().invoke(
+        cli, ["emulate", "--config", "mono", "--hardware", str(hw_file), "--fault", spec]
+    )
+    assert res.exit_code == 2 and words in res.output, res.output
+    assert not os.path.lexists(hw.serial.port)
