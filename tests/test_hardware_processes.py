@@ -1,9 +1,11 @@
 """run-hardware and emulate as two real processes. Over udp_multicast in a loopback-only network
 namespace (root only; skipped with the reason otherwise): a real SIGINT to run-hardware gives
 the controlled stop, status aborted, exit 130, every sample kept. Over emulated SLCAN adapters
-on pseudo-terminals (anyone): commissioning and a short run."""
+on pseudo-terminals, and over the emulated serial bridge on a pty (anyone): commissioning, a
+short run, a SIGTERM."""
 
 import json
+import os
 import shutil
 import signal
 import subprocess
@@ -114,3 +116,55 @@ def test_run_hardware_over_emulated_slcan_adapters(tmp_path):
         emu.wait(timeout=30)
         err.close()
     assert not list(tmp_path.glob("slcan-*"))  # the links went with the adapters
+
+
+def test_run_hardware_over_the_emulated_serial_bridge(tmp_path):
+    """No root needed: `eleg emulate` serves the serial bridge on a pseudo-terminal,
+    `eleg run-hardware` opens its link with pyserial as it would /dev/ttyACM0. A dry run
+    commissions the bridge; a SIGTERM in the middle of a step-locked run is a controlled stop
+    (exit 143, status aborted, every tick recorded); stopping the emulator removes its link."""
+    shipped = Path(__file__).resolve().parents[1] / "configs" / "hardware"
+    link = tmp_path / "bridge"
+    text = (shipped / "eleg-serial.toml").read_text().replace("/tmp/eleg-serial", str(link))
+    hw = tmp_path / "eleg-serial.toml"
+    hw.write_text(text)
+    err = (tmp_path / "emu.err").open("w")
+    emu = subprocess.Popen(
+        [ELEG, "emulate", "--config", "mono", "--hardware", str(hw), "--step-locked"],
+        stdout=subprocess.DEVNULL,
+        stderr=err,
+    )
+    try:
+        for _ in range(1200):  # until it serves (a cold kernel cache compiles first)
+            if "emulating" in (tmp_path / "emu.err").read_text() or emu.poll() is not None:
+                break
+            time.sleep(0.1)
+        assert link.is_symlink() and Path(os.readlink(link)).exists()
+        host = [ELEG, "run-hardware", "--config", "mono", "--hardware", str(hw)]
+        dry = subprocess.run([*host, "--dry-run"], capture_output=True, text=True, timeout=120)
+        assert dry.returncode == 0, dry.stderr
+        assert "bus serial: 5 drives, load 43.5 %" in dry.stdout
+        out = tmp_path / "runs"
+        run = subprocess.Popen(
+            [*host, "--yes", "--step-locked", "--duration", "60", "--out", str(out), "--json"],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        for _ in range(1200):  # until the first 2 s part is on disk
+            if list(out.glob("*/samples.parquet/part-000001.parquet")) or run.poll() is not None:
+                break
+            time.sleep(0.1)
+        run.send_signal(signal.SIGTERM)
+        stdout, stderr = run.communicate(timeout=120)
+        assert run.returncode == 143, stderr
+        summary = json.loads(stdout)
+        assert summary["status"] == "aborted" and "Traceback" not in stderr
+        meta = json.loads((Path(summary["run_dir"]) / "metadata.json").read_text())
+        assert "SIGTERM" in meta["failure_reason"]
+        df = pd.read_parquet(Path(summary["run_dir"]) / "samples.parquet")
+        assert len(df) == meta["ticks"] == meta["profile_ticks"] + 500 >= 2500
+        assert abs(df[names.current("pb", "knee")].iloc[-1]) < 0.2  # ramped down
+    finally:
+        emu.send_signal(signal.SIGINT)
+        emu.wait(timeout=30)
+        err.close()
+    assert not os.path.lexists(link)  # the link went with the emulator

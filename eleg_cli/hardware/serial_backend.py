@@ -3,11 +3,12 @@
 
 Commissioning: the link budget; HELLO → IDENTITY (vendor, product, the channels fitted, the
 frame layout version) checked against the config; SETUP (cycle period, the bridge's watchdog)
-accepted; the CiA 402 walk to Switched On with CYCLE frames. Each tick then sends one CYCLE (the
-previous tick's commands: the bridge applies them at once, as a drive applies an RPDO at SYNC)
-and takes the STATE that echoes its sequence number; frames that fail their CRC or their COBS
-framing are counted and dropped, and a drive without fresh feedback for `stale_ticks_max`
-ticks trips the run.
+accepted; the CiA 402 walk to Switched On with CYCLE frames. Each tick then takes the STATE
+that echoes the last CYCLE's sequence number (the sensors one period after that CYCLE, sampled
+by the bridge at its next tick), runs the controllers and sends their commands in one CYCLE,
+which the bridge applies at once: the timing of SYNC, TPDOs and RPDOs on CAN, with one frame
+each way. Frames that fail their CRC or their COBS framing are counted and dropped; a drive
+without fresh feedback for `stale_ticks_max` ticks trips the run.
 """
 
 import select
@@ -87,7 +88,8 @@ class SerialBackend(CyclicBackend):
         self.reader = FrameReader()
         self.sequence = 0
         self.state: tuple | None = None  # the fields of this tick's STATE, if it came
-        self.pending = (cia402.SWITCH_ON, (0,) * DRIVES)  # what the next CYCLE carries
+        self.hold = cia402.SWITCH_ON  # the controlword of a CYCLE that only asks for a STATE
+        self.outstanding = False  # a CYCLE was sent whose STATE the next observe() takes
 
     # --- commissioning ----------------------------------------------------------------------
     def open(self) -> None:
@@ -173,11 +175,11 @@ class SerialBackend(CyclicBackend):
         if wrong:
             shown = ", ".join(f"{r} {s.name if s else 'unknown'}" for r, s in wrong.items())
             raise CommissioningError(f"after the walk to SWITCHED_ON: {shown}")
-        self.pending = (cia402.SWITCH_ON, (0,) * DRIVES)
+        self.hold = cia402.SWITCH_ON
 
     def _cycle_states(self, controlword: int) -> dict[str, State | None]:
         """One CYCLE with `controlword` and no torque; the drives' states it answers with."""
-        self.pending = (controlword, (0,) * DRIVES)
+        self.hold = controlword
         self.observe(self.hw.timing.commissioning_timeout_s)
         if self.state is None:
             raise LinkError(f"the serial bridge on {self.hw.serial.port} stopped answering CYCLE")
@@ -202,13 +204,13 @@ class SerialBackend(CyclicBackend):
 
     # --- the cyclic exchange ----------------------------------------------------------------
     def observe(self, timeout_s: float | None = None) -> Measurements:
-        """Send this tick's CYCLE (the commands of the last one), then wait for the STATE that
-        echoes it (until the feedback timeout); drives without fresh values keep their last."""
+        """The STATE that answers the last CYCLE (until the feedback timeout; when no CYCLE is
+        outstanding, one with no torque and the held controlword asks for it); drives without
+        fresh values keep their last."""
         start = self._start_tick()
-        self.sequence = (self.sequence + 1) & 0xFFFF
-        controlword, permille = self.pending
-        self._write(serial_frames.encode(CYCLE, self.sequence, controlword, *permille))
-        self._commands_left(time.perf_counter())
+        if not self.outstanding:
+            self._send_cycle(self.hold, (0,) * DRIVES)
+        self.outstanding = False
         timeout = timeout_s or (
             self.hw.timing.commissioning_timeout_s
             if self.step_locked
@@ -220,6 +222,13 @@ class SerialBackend(CyclicBackend):
         self.timing[2] = time.perf_counter() - start
         self.meas = self._measurements(self.state)
         return self.meas
+
+    def _send_cycle(self, controlword: int, permille: tuple[int, ...]) -> float:
+        """One CYCLE with the next sequence number; returns when it left."""
+        self.sequence = (self.sequence + 1) & 0xFFFF
+        self._write(serial_frames.encode(CYCLE, self.sequence, controlword, *permille))
+        self.outstanding = True
+        return time.perf_counter()
 
     def _await_state(self, deadline: float) -> tuple | None:
         """The STATE of this sequence number (older ones are stale and dropped), or None."""
@@ -300,8 +309,9 @@ class SerialBackend(CyclicBackend):
         return Measurements(q, qd, m, md, p, pd, force, pitch)
 
     def actuate(self, out: ControlOutput, controlword: int = cia402.ENABLE_OPERATION) -> Applied:
-        """Clamp the current commands into the next CYCLE (‰ of the rated current); return
-        what the drives reported they delivered, with v = R i + kₑ ω from the motor model."""
+        """Clamp the current commands and send them in this tick's CYCLE (‰ of the rated
+        current); return what the drives reported they delivered, with v = R i + kₑ ω from the
+        motor model."""
         cmd = {"pb": out.i_pb_A.tolist(), "esb": out.i_esb_A.tolist()}
         permille = [0] * DRIVES
         for d in self.drives:
@@ -309,16 +319,17 @@ class SerialBackend(CyclicBackend):
                 permille[d.channel] = protocol.int16(
                     self._permille(d.branch, cmd[d.branch][d.index])
                 )
-        self.pending = (controlword, tuple(permille))
+        self._commands_left(self._send_cycle(controlword, tuple(permille)))
         return self._applied()
 
     def disable(self) -> None:
-        """Quick stop, then disable voltage, in the next CYCLE frames (the drives hold nothing)."""
+        """Quick stop, then disable voltage, in the CYCLE frames (the drives hold nothing)."""
         zero = self.zero_output()
         for controlword in (cia402.QUICK_STOP, cia402.DISABLE_VOLTAGE):
             self.observe()
             self.actuate(zero, controlword=controlword)
-        self.observe()  # the bridge applies the last command with this CYCLE
+        self.hold = cia402.DISABLE_VOLTAGE
+        self.observe()  # the STATE after the last command
         self.enabled = False
 
     def close(self) -> None:

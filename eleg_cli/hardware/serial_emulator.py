@@ -3,11 +3,12 @@ line, on a pty reached at the hardware config's `serial.port` (a link this emula
 with the five CiA 402 drives and the foot's IMU behind it and a plant injected from outside.
 
 Each CYCLE frame is one tick: its controlword and torques go to the drives at once, the plant
-moves one period (step-locked) or as many as the wall clock says (real-time), and one STATE
-frame answers with the sequence number echoed. In real time the bridge's watchdog (SETUP) puts
-every enabled drive in FAULT when CYCLE frames stop, as a microcontroller must when its host
-dies. Frames that do not decode are counted and ignored. Faults on demand as `Faults` lists
-them, plus corrupted and truncated STATE frames.
+moves one period under them (in real time first as many more as the host was late by), and one
+STATE answers with the sequence number echoed and the sensors of the end of that period, which
+the host reads at its next tick: the timing of the CAN emulator's RPDOs and TPDOs. In real
+time the bridge's watchdog (SETUP) puts every enabled drive in FAULT when CYCLE frames stop, as
+a microcontroller must when its host dies. Frames that do not decode are counted and ignored.
+Faults on demand as `Faults` lists them, plus corrupted and truncated STATE frames.
 """
 
 import contextlib
@@ -39,6 +40,7 @@ from eleg_cli.hardware.serial_frames import CHANNELS, DRIVES, NO_EMCY_CHANNEL, F
 BRIDGE = "bridge"  # the --fault target of the bridge itself (identity, reject-mapping)
 FIRMWARE = 1
 CAN_ONLY = ("bus-off", "error-warning", "no-heartbeat")
+WIDTHS = [1 if c == IMU else PB_FIELDS if c.endswith("_pb") else ESB_FIELDS for c in CHANNELS]
 
 
 class SerialEmulator:
@@ -79,7 +81,9 @@ class SerialEmulator:
         self.ticks = 0
         self.watchdog_s: float | None = None  # from SETUP
         self.last_cycle_time: float | None = None
-        self.applied = None
+        self.applied = None  # the currents of the last period
+        self.meas = None  # the sensors at the last CYCLE's answer
+        self.counts: list[tuple[int, ...] | None] = []  # the same in counts, per channel
         self.emcy = (0, NO_EMCY_CHANNEL)  # reported once, in the next STATE
         self.running = True
 
@@ -140,8 +144,16 @@ class SerialEmulator:
             self._cycle(*frame.fields)
 
     def _cycle(self, sequence: int, controlword: int, *permille: int) -> None:
-        """One tick: commands to the drives, the plant on, one STATE back."""
+        """One tick: the controlword and torques take effect at once, the plant moves one
+        period under them, and the STATE answers with the sensors sampled then (the bridge's
+        next tick; the host reads it at its next tick) and the drives' new states."""
         now = time.monotonic()
+        if not self.step_locked and self.last_cycle_time is not None:
+            # the host was late: the leg moved on under the held torques in the meantime
+            behind = round((now - self.last_cycle_time) / self.period_s) - 1
+            for _ in range(max(behind, 0)):
+                self.plant.advance()
+        self.last_cycle_time = now
         for role, torque in zip(CHANNELS[:DRIVES], permille, strict=True):
             d = self.drives[role]
             d.command(controlword)
@@ -149,17 +161,17 @@ class SerialEmulator:
             if d.state == State.QUICK_STOP_ACTIVE:  # the drive stops, then disables
                 d.state = State.SWITCH_ON_DISABLED
         self._inject_faults()
-        commands = plant_commands(self.drives, self.hw.scaling, self.esb_slots)
-        self.applied = self.plant.actuate(commands)
-        if self.ticks > 0:
-            steps = 1
-            if not self.step_locked and self.last_cycle_time is not None:
-                # the host was late: the leg moved on under the held commands meanwhile
-                steps = max(1, round((now - self.last_cycle_time) / self.period_s))
-            for _ in range(steps):
-                self.plant.advance()
-        self.last_cycle_time = now
+        self.applied = self.plant.actuate(self._commands())
+        if self.ticks > 0:  # the first CYCLE samples the leg as it rests
+            self.plant.advance()
+        self._sample()
         k, self.ticks = self.ticks, self.ticks + 1
+        self._reply(sequence, k)
+
+    def _commands(self):
+        return plant_commands(self.drives, self.hw.scaling, self.esb_slots)
+
+    def _reply(self, sequence: int, k: int) -> None:
         f = self.faults
         if k >= f.bus_silent.get(SERIAL_BUS, 1 << 62):
             return
@@ -175,20 +187,29 @@ class SerialEmulator:
         with contextlib.suppress(OSError):
             os.write(self.master, frame)
 
+    def _sample(self) -> None:
+        """The sensors now, in counts, for the STATE."""
+        self.meas = self.plant.observe()
+        self.counts = [self._counts(role) for role in CHANNELS]
+
+    def _counts(self, role: str, offset: float = 0.0) -> tuple[int, ...] | None:
+        return drive_counts(role, self.meas, self.applied, self.hw.scaling, self.esb_slots, offset)
+
     def _state(self, k: int) -> tuple:
         """A STATE frame's fields after the sequence: fresh channels, statuses, EMCY, values."""
         f = self.faults
-        meas = self.plant.observe()
         fresh, values = 0, []
         for c, role in enumerate(CHANNELS):
+            counts = self.counts[c]
             spike_tick, spike = f.spike.get(role, (-1, 0.0))
-            offset = spike if spike_tick == k else 0.0
-            counts = drive_counts(role, meas, self.applied, self.hw.scaling, self.esb_slots, offset)
-            width = 1 if role == IMU else PB_FIELDS if role.endswith("_pb") else ESB_FIELDS
+            if spike_tick == k:
+                counts = self._counts(role, spike)
             answers = k < f.silent.get(role, 1 << 62)
             if counts is not None and answers:
                 fresh |= 1 << c
-            values.extend(counts if counts is not None and answers else (0,) * width)
+                values.extend(counts)
+            else:
+                values.extend((0,) * WIDTHS[c])
         statuses = [int(self.drives[role].state) & 0xFF for role in CHANNELS[:DRIVES]]
         emcy, self.emcy = self.emcy, (0, NO_EMCY_CHANNEL)
         return (fresh, *statuses, *emcy, *values)
@@ -216,10 +237,9 @@ class SerialEmulator:
             if d.state == State.OPERATION_ENABLED:
                 d.state = State.FAULT
                 self.emcy = (EMCY_SYNC_LOST, c)
-        self.applied = self.plant.actuate(
-            plant_commands(self.drives, self.hw.scaling, self.esb_slots)
-        )
+        self.applied = self.plant.actuate(self._commands())
         self.plant.advance()
+        self._sample()
         self.last_cycle_time = now
 
 
