@@ -100,26 +100,31 @@ class CyclicBackend:
         """A transport's own supervision (the CAN heartbeats), checked every tick."""
 
     def _limit_faults(self, meas: Measurements) -> None:
+        """SEA deflection and measured currents (in plain floats: three- and two-element
+        arrays cost numpy more than Python, and this is on every tick's path)."""
         t = self.hw.safety
-        defl = np.abs(meas.motor_rad - meas.q_rad)
-        if defl.max() > t.sea_deflection_max_rad:
-            j = int(defl.argmax())
+        defl = [
+            abs(a - b) for a, b in zip(meas.motor_rad.tolist(), meas.q_rad.tolist(), strict=True)
+        ]
+        worst = max(defl)
+        if worst > t.sea_deflection_max_rad:
+            j = defl.index(worst)
             self._trip(
                 DEFLECTION,
                 j,
-                f"{JOINTS[j]} SEA deflection {defl[j]:.4f} rad "
-                f"beyond {t.sea_deflection_max_rad} rad",
+                f"{JOINTS[j]} SEA deflection {worst:.4f} rad beyond {t.sea_deflection_max_rad} rad",
             )
         for branch, amps in self._measured_current.items():
-            over = np.abs(amps) > t.current_margin * self.i_max[branch]
-            if over.any():
-                k = int(np.argmax(over))
-                self._trip(
-                    CURRENT,
-                    k,
-                    f"{branch} current {amps[k]:.2f} A above "
-                    f"{t.current_margin} × {self.i_max[branch]} A",
-                )
+            limit = t.current_margin * self.i_max[branch]
+            for k, a in enumerate(amps.tolist()):
+                if abs(a) > limit:
+                    self._trip(
+                        CURRENT,
+                        k,
+                        f"{branch} current {a:.2f} A above "
+                        f"{t.current_margin} × {self.i_max[branch]} A",
+                    )
+                    break
 
     def _check_state(self, k: int, role: str, state: State | None, status: int) -> None:
         """Once enabled, a drive must show Operation Enabled (within ENABLE_TICKS_MAX ticks of

@@ -11,6 +11,7 @@ each way. Frames that fail their CRC or their COBS framing are counted and dropp
 without fresh feedback for `stale_ticks_max` ticks trips the run.
 """
 
+import os
 import select
 import time
 from collections.abc import Callable
@@ -49,6 +50,7 @@ class Channel:
     index: int  # into the joint or ESB arrays
     channel: int  # its place in CHANNELS (frame order)
     bus: str = SERIAL_BUS
+    offset: int = 0  # where its values start in a STATE frame's fields
     fresh: bool = False
     stale_ticks: int = 0
 
@@ -84,6 +86,13 @@ class SerialBackend(CyclicBackend):
             self.drives.append(Channel(role, "esb", e, CHANNELS.index(role)))
         if hw.foot_pitch.source == "imu":
             self.drives.append(Channel(IMU, IMU, 0, CHANNELS.index(IMU)))
+        for d in self.drives:
+            d.offset = state_offset(d.channel)
+        sc = hw.scaling  # SI units per count, in the order _measurements takes them
+        per = (sc.joint_counts_per_rad, sc.motor_counts_per_rad, sc.velocity_counts_per_radps)
+        per += (sc.slider_counts_per_m, sc.force_counts_per_N, sc.slider_velocity_counts_per_mps)
+        per += (sc.current_counts_per_A, sc.imu_counts_per_rad)
+        self.per_count = tuple(1.0 / x for x in per)
         self.port: serial.Serial | None = None
         self.reader = FrameReader()
         self.sequence = 0
@@ -256,26 +265,38 @@ class SerialBackend(CyclicBackend):
         return frames
 
     def _write(self, data: bytes) -> None:
+        """One frame out: straight to the port's descriptor (pyserial's write costs as much
+        again), or through pyserial when the line's buffer is full (it waits, up to its
+        write timeout)."""
         try:
-            self.port.write(data)
+            try:
+                sent = os.write(self.port.fileno(), data)
+            except BlockingIOError:
+                sent = 0
+            if sent < len(data):
+                self.port.write(data[sent:])
         except (serial.SerialException, OSError) as e:
             self._trip(BUS_ERROR, -1, f"writing to the serial bridge failed: {e}")
 
     def _measurements(self, state: tuple | None) -> Measurements:
-        s = self.hw.scaling
+        """The STATE's counts in SI units, in plain floats until the arrays are made (this is
+        on the tick's path)."""
         n = len(self.esb_slots)
         prev = self.meas or Measurements(*(np.zeros(k) for k in (3, 3, 3, 3, n, n, n)), 0.0)
-        q, qd, m, md, p, pd, force = (a.copy() for a in prev[:7])  # stale drives keep these
+        q, qd, m, md, p, pd, force = (a.tolist() for a in prev[:7])  # stale drives keep these
         pitch = prev.foot_pitch_rad
-        current = {"pb": np.zeros(3), "esb": np.zeros(n)}
-        if self.applied is not None:
-            current = {"pb": self.applied.i_pb_A.copy(), "esb": self.applied.i_esb_A.copy()}
+        applied = self.applied
+        current = {
+            "pb": applied.i_pb_A.tolist() if applied else [0.0] * 3,
+            "esb": applied.i_esb_A.tolist() if applied else [0.0] * n,
+        }
         fresh = state[1] if state is not None else 0
         if state is not None and state[EMCY_CODE]:  # first: it says why a drive faults
             channel = state[EMCY_CHANNEL]
             who = CHANNELS[channel] if channel < len(CHANNELS) else "the bridge"
             index = next((k for k, d in enumerate(self.drives) if d.channel == channel), -1)
             self._trip(EMCY, index, f"EMCY 0x{state[EMCY_CODE]:04X} from {who}")
+        joint, motor, rate, slider, newton, speed, amp, rad = self.per_count
         for k, d in enumerate(self.drives):
             d.fresh = bool(fresh >> d.channel & 1)
             if not d.fresh:
@@ -286,26 +307,23 @@ class SerialBackend(CyclicBackend):
                     )
                 continue
             d.stale_ticks = 0
-            at = state_offset(d.channel)
-            i = d.index
+            at, i = d.offset, d.index
             if d.branch == IMU:
-                pitch = state[at] / s.imu_counts_per_rad
+                pitch = state[at] * rad
                 continue
             if d.branch == "pb":
-                a, b, rate, rate2, amps = state[at : at + PB_FIELDS]
-                q[i], m[i] = a / s.joint_counts_per_rad, b / s.motor_counts_per_rad
-                qd[i] = rate / s.velocity_counts_per_radps
-                md[i] = rate2 / s.velocity_counts_per_radps
+                a, b, v, v2, amps = state[at : at + PB_FIELDS]
+                q[i], m[i], qd[i], md[i] = a * joint, b * motor, v * rate, v2 * rate
             else:
-                a, b, rate, amps = state[at : at + ESB_FIELDS]
-                p[i], force[i] = a / s.slider_counts_per_m, b / s.force_counts_per_N
-                pd[i] = rate / s.slider_velocity_counts_per_mps
-            current[d.branch][i] = amps / s.current_counts_per_A
+                a, b, v, amps = state[at : at + ESB_FIELDS]
+                p[i], force[i], pd[i] = a * slider, b * newton, v * speed
+            current[d.branch][i] = amps * amp
             status = state[STATUS + d.channel]
             self._check_state(k, d.role, cia402.state_of(status), status)
         if self.enabled:
             self.enabling_ticks += 1
-        self._measured_current = current
+        self._measured_current = {branch: np.array(a) for branch, a in current.items()}
+        q, qd, m, md, p, pd, force = (np.array(a) for a in (q, qd, m, md, p, pd, force))
         return Measurements(q, qd, m, md, p, pd, force, pitch)
 
     def actuate(self, out: ControlOutput, controlword: int = cia402.ENABLE_OPERATION) -> Applied:
