@@ -111,6 +111,7 @@ def run_hardware_command(
       eleg run-hardware --config mono --hardware eleg-can --dry-run
       eleg emulate --config mono --hardware eleg-udp &
       eleg run-hardware --config mono --hardware eleg-udp --yes
+      eleg run-hardware --config mono --hardware eleg-serial --yes   # a serial bridge
     """
     from eleg_cli.pipelines.run_hardware import run_hardware
 
@@ -245,7 +246,7 @@ def parse_fault(text: str, faults) -> None:
 @click.option(
     "--step-locked",
     is_flag=True,
-    help="Advance the plant one period per SYNC whatever the wall clock says "
+    help="Advance the plant one period per SYNC (or CYCLE) whatever the wall clock says "
     "(deterministic), and arm no watchdog.",
 )
 @click.option(
@@ -277,7 +278,8 @@ def emulate_command(
     start_offset_deg,
 ):
     """An emulated eLeg on the buses of a hardware config: one CANopen node per drive (the
-    shipped EDS), CiA 402, TPDOs on SYNC, the simulation as its plant, at rest at the
+    shipped EDS), CiA 402, TPDOs on SYNC; or, for a `[serial]` config, the serial bridge on a
+    pseudo-terminal linked at `serial.port`. The simulation is its plant, at rest at the
     profile's first pose (or `--start-offset-deg` from it). Serves until Ctrl-C or SIGTERM.
 
     \b

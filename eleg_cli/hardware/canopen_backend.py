@@ -11,7 +11,6 @@ SYNC counter echo) → control → RPDOs, with period, lateness and round trip r
 import contextlib
 import struct
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -35,7 +34,7 @@ from eleg_cli.hardware.cyclic import (
     CyclicBackend,
 )
 from eleg_cli.hardware.emulator import HOST_NODE_ID, open_buses
-from eleg_cli.hardware.realtime import check_cpu, pin_thread, tight_timer_slack
+from eleg_cli.hardware.realtime import check_cpu
 from eleg_cli.names import JOINTS
 
 
@@ -132,29 +131,13 @@ class CanopenBackend(CyclicBackend):
         for network in self.networks.values():
             network.nmt.send_command(0x01)  # start every node: PDOs flow
 
-    def enable(self, confirm: Callable[[], bool] = lambda: True) -> None:
-        """Ask; then hand the buses to this thread and run the cyclic exchange with the drives
-        still Switched On (`preroll_s`: warms every path of the exchange, so that the profile's
-        first ticks are not its slowest). The first command of the loop enables operation
-        (controlword 0x0F in RPDO1, taken at the next SYNC), and from then on SYNC must not stop
-        for longer than the drives' watchdog."""
-        if not confirm():
-            raise CommissioningError("not confirmed: the drives were not enabled")
-        tight_timer_slack()
-        pin_thread(self.hw.timing.loop_cpu)
+    def _take_over(self) -> None:
+        """From here on the loop's thread owns the buses, and heartbeats are watched."""
         for network in self.networks.values():
-            network.notifier.stop()  # from here on the loop's thread owns the bus
+            network.notifier.stop()
             network.notifier = None
-        for d in self.drives:  # heartbeats are watched from here on
+        for d in self.drives:
             d.last_heartbeat = time.perf_counter()
-        zero = self.zero_output()
-        preroll = 0 if self.step_locked else round(self.hw.timing.preroll_s / self.period_s)
-        for _ in range(preroll):
-            self.observe()
-            self.actuate(zero, controlword=cia402.SWITCH_ON)
-            self.advance()
-        self.enabled = True
-        self.enabling_ticks = 0
 
     def _u32(self, d: Drive, index: int, sub: int) -> int:
         return int.from_bytes(d.remote.sdo.upload(index, sub), "little")

@@ -4,6 +4,7 @@ current commands clamped to the limits, the electrical power from the motor mode
 checks of measured deflection, current and drive state (HARDWARE.md, "Safety")."""
 
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +14,9 @@ from eleg_cli.config.schema import Config
 from eleg_cli.control.records import Applied, ControlOutput, Measurements
 from eleg_cli.control.safety import BACKEND_FAULT, OK
 from eleg_cli.errors import ElegError
+from eleg_cli.hardware import cia402
 from eleg_cli.hardware.cia402 import State
+from eleg_cli.hardware.realtime import pin_thread, tight_timer_slack
 from eleg_cli.names import JOINTS
 
 STALE, EMCY, DRIVE_FAULT, HEARTBEAT_LOST, BUS_ERROR, DEADLINES, CURRENT, DEFLECTION = range(
@@ -32,8 +35,7 @@ class CommissioningError(ElegError):
 
 class CyclicBackend:
     """The shared half of a hardware backend; a transport adds `drives` (each with role, bus,
-    node_id, fresh, stale_ticks), open, commission, enable, observe, actuate, disable and
-    close."""
+    node_id, fresh, stale_ticks), open, commission, observe, actuate, disable and close."""
 
     with_truth = False
 
@@ -80,6 +82,30 @@ class CyclicBackend:
     def zero_output(self) -> ControlOutput:
         n = len(self.esb_slots)
         return ControlOutput(np.zeros(3), np.zeros(n), np.zeros(3), np.zeros(3))
+
+    # --- enabling ---------------------------------------------------------------------------
+    def enable(self, confirm: Callable[[], bool] = lambda: True) -> None:
+        """Ask; then hand the link to this thread and run the cyclic exchange with the drives
+        still Switched On (`preroll_s`: warms every path of the exchange, so that the profile's
+        first ticks are not its slowest). The first command of the loop enables operation
+        (controlword 0x0F, taken at the drives' next tick), and from then on the exchange must
+        not stop for longer than the drives' watchdog."""
+        if not confirm():
+            raise CommissioningError("not confirmed: the drives were not enabled")
+        tight_timer_slack()
+        pin_thread(self.hw.timing.loop_cpu)
+        self._take_over()
+        zero = self.zero_output()
+        preroll = 0 if self.step_locked else round(self.hw.timing.preroll_s / self.period_s)
+        for _ in range(preroll):
+            self.observe()
+            self.actuate(zero, controlword=cia402.SWITCH_ON)
+            self.advance()
+        self.enabled = True
+        self.enabling_ticks = 0
+
+    def _take_over(self) -> None:
+        """What a transport does before its loop owns the link (CANopen: stop the notifiers)."""
 
     # --- faults -----------------------------------------------------------------------------
     def _trip(self, code: int, index: int, detail: str) -> None:

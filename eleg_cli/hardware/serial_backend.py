@@ -14,8 +14,7 @@ without fresh feedback for `stale_ticks_max` ticks trips the run.
 import os
 import select
 import time
-from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +27,7 @@ from eleg_cli.hardware import cia402, protocol, serial_frames
 from eleg_cli.hardware.budget import check_budget
 from eleg_cli.hardware.cia402 import State
 from eleg_cli.hardware.cyclic import BUS_ERROR, EMCY, STALE, CommissioningError, CyclicBackend
-from eleg_cli.hardware.realtime import check_cpu, pin_thread, tight_timer_slack
+from eleg_cli.hardware.realtime import check_cpu
 from eleg_cli.hardware.serial_frames import CHANNELS, CYCLE, DRIVES, STATE, FrameReader
 from eleg_cli.names import ESB_SLOTS, JOINTS
 
@@ -50,9 +49,12 @@ class Channel:
     index: int  # into the joint or ESB arrays
     channel: int  # its place in CHANNELS (frame order)
     bus: str = SERIAL_BUS
-    offset: int = 0  # where its values start in a STATE frame's fields
     fresh: bool = False
     stale_ticks: int = 0
+    offset: int = field(init=False)  # where its values start in a STATE frame's fields
+
+    def __post_init__(self):
+        self.offset = state_offset(self.channel)
 
     @property
     def node_id(self) -> int:
@@ -86,8 +88,6 @@ class SerialBackend(CyclicBackend):
             self.drives.append(Channel(role, "esb", e, CHANNELS.index(role)))
         if hw.foot_pitch.source == "imu":
             self.drives.append(Channel(IMU, IMU, 0, CHANNELS.index(IMU)))
-        for d in self.drives:
-            d.offset = state_offset(d.channel)
         sc = hw.scaling  # SI units per count, in the order _measurements takes them
         per = (sc.joint_counts_per_rad, sc.motor_counts_per_rad, sc.velocity_counts_per_radps)
         per += (sc.slider_counts_per_m, sc.force_counts_per_N, sc.slider_velocity_counts_per_mps)
@@ -194,22 +194,6 @@ class SerialBackend(CyclicBackend):
             raise LinkError(f"the serial bridge on {self.hw.serial.port} stopped answering CYCLE")
         drives = [d for d in self.drives if d.branch != IMU]
         return {d.role: cia402.state_of(self.state[STATUS + d.channel]) for d in drives}
-
-    def enable(self, confirm: Callable[[], bool] = lambda: True) -> None:
-        """Ask; then run the cyclic exchange with the drives Switched On for `preroll_s`, as
-        the CANopen backend does; the loop's first command enables operation."""
-        if not confirm():
-            raise CommissioningError("not confirmed: the drives were not enabled")
-        tight_timer_slack()
-        pin_thread(self.hw.timing.loop_cpu)
-        zero = self.zero_output()
-        preroll = 0 if self.step_locked else round(self.hw.timing.preroll_s / self.period_s)
-        for _ in range(preroll):
-            self.observe()
-            self.actuate(zero, controlword=cia402.SWITCH_ON)
-            self.advance()
-        self.enabled = True
-        self.enabling_ticks = 0
 
     # --- the cyclic exchange ----------------------------------------------------------------
     def observe(self, timeout_s: float | None = None) -> Measurements:
