@@ -4,10 +4,12 @@ run that follows `simulate`, corrupted and truncated frames, and the trips of HA
 
 import binascii
 import os
+import re
 import threading
 import time
 import uuid
 from contextlib import contextmanager
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -348,3 +350,21 @@ def test_a_fault_the_bridge_cannot_have_is_refused(tmp_path, spec, words):
     )
     assert res.exit_code == 2 and words in res.output, res.output
     assert not os.path.lexists(hw.serial.port)
+
+
+def test_the_readme_documents_the_frame_layout_the_code_speaks():
+    """The README's table of layout version 1 is the contract with a bridge's firmware: each
+    type's code and body there are the ones encoded here."""
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    assert f"The frame layout, version {serial_frames.VERSION}." in readme
+    documented = {}
+    for row in re.findall(r"^\| 0x([0-9A-F]{2}) (\w+) \|[^|]*\| ([^|]*) \|", readme, re.M):
+        code, name, body = row
+        parts = re.findall(r"(?:(\d+) × )?`([^`]+)`", body)
+        fmt = "".join(int(n or 1) * f.lstrip("<") for n, f in parts)
+        documented[int(code, 16)] = (name, fmt)
+    assert set(documented) == set(serial_frames.BODIES)
+    for kind, body in serial_frames.BODIES.items():
+        name, fmt = documented[kind]
+        assert getattr(serial_frames, name) == kind
+        assert "<" + fmt == body.format, (name, fmt, body.format)
