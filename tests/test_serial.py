@@ -30,6 +30,7 @@ from eleg_cli.hardware.budget import BusBudgetError, check_budget
 from eleg_cli.hardware.cia402 import State
 from eleg_cli.hardware.cyclic import CommissioningError
 from eleg_cli.hardware.emulator import EMCY_SYNC_LOST, Faults
+from eleg_cli.hardware.pty_link import AdapterError
 from eleg_cli.hardware.serial_backend import EMCY_CODE, STATUS
 from eleg_cli.hardware.serial_frames import CYCLE, STATE, FrameError, FrameReader, decode, encode
 from eleg_cli.pipelines.emulate import build_emulator
@@ -368,3 +369,35 @@ def test_the_readme_documents_the_frame_layout_the_code_speaks():
         name, fmt = documented[kind]
         assert getattr(serial_frames, name) == kind
         assert "<" + fmt == body.format, (name, fmt, body.format)
+
+
+def test_a_second_emulator_on_a_live_link_is_refused_and_a_stale_one_replaced(tmp_path):
+    config, profile = config_and_profile("mono")
+    hw, path = serial_hardware()
+    first = build_emulator(config, profile, hw, path)
+    try:
+        with pytest.raises(AdapterError, match="link of an emulator still serving"):
+            build_emulator(config, profile, hw, path)
+        assert os.path.exists(hw.serial.port)  # the first one's link is untouched
+    finally:
+        first.close()
+    os.symlink(tmp_path / "gone", hw.serial.port)  # what a killed emulator leaves behind
+    second = build_emulator(config, profile, hw, path)
+    assert os.path.exists(hw.serial.port)
+    second.close()
+
+
+def test_a_step_locked_run_says_it_was_not_paced(tmp_path):
+    """Step-locked, the loop waits for the emulator, not the clock: its 'missed deadlines'
+    would mean nothing, so the summary line says what the run was."""
+    with emulated_bridge() as (_, _, hw, _):
+        hw_file = tmp_path / "bridge.toml"
+        hw_file.write_text(dump_toml(hw))
+        res = CliRunner().invoke(
+            cli,
+            ["run-hardware", "--config", "mono", "--hardware", str(hw_file), "--yes"]
+            + ["--step-locked", "--duration", "0.2", "--out", str(tmp_path / "runs")],
+        )
+    assert res.exit_code == 0, res.output
+    assert "timing    step-locked, not paced: 700 ticks" in res.output
+    assert "missed deadlines" not in res.output

@@ -173,10 +173,16 @@ def run_hardware_command(
             click.echo(f"run       {outcome.run.path}  ({outcome.status})")
             energy = outcome.summary.get("energy_consumed_J")
             click.echo(f"energy    {'n/a' if energy is None else f'{energy:.1f}'} J consumed")
-            if t:
+            period = t.get("period_s", {})  # none in a run of one tick
+            if t and step_locked:  # not paced: its deadlines mean nothing
+                click.echo(
+                    f"timing    step-locked, not paced: {t['ticks']} ticks, "
+                    f"period p50 {1e3 * period.get('p50', math.nan):.3f} ms"
+                )
+            elif t:
                 click.echo(
                     f"timing    {t['missed_deadlines']} missed deadlines of {t['ticks']} "
-                    f"ticks; period p99 {1e3 * t['period_s']['p99']:.3f} ms"
+                    f"ticks; period p99 {1e3 * period.get('p99', math.nan):.3f} ms"
                 )
     if stop.signum is not None:
         raise click.exceptions.Exit(stop.exit_code)

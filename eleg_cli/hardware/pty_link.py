@@ -25,7 +25,13 @@ def raw_pty() -> tuple[int, int]:
 
 def claim_link(link: Path, slave: int) -> None:
     """Point `link` at the pty of `slave`, replacing a stale link of an emulator that was
-    killed; AdapterError if `link` is something else or cannot be made."""
+    killed (its pty is gone with it); AdapterError if `link` is something else, the live link
+    of another emulator, or cannot be made."""
+    if link.is_symlink() and link.exists():
+        raise AdapterError(
+            f"{link} is the link of an emulator still serving ({os.readlink(link)}): stop it, "
+            "or choose another path (if none runs, its pty number was reused: remove the link)"
+        )
     if link.exists() and not link.is_symlink():
         raise AdapterError(f"{link} exists and is not an adapter link: choose another")
     try:
