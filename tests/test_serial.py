@@ -136,7 +136,7 @@ def test_the_link_budget_refuses_a_slow_line_and_says_what_to_change():
 
 
 # --- the emulated bridge ----------------------------------------------------------------------
-def serial_hardware(**timing):
+def serial_hardware(foot="flat", **timing):
     """The shipped serial config on a link of its own (tests do not share a pty), unpinned:
     host and emulator share this process, whose threads a pinned loop would pin."""
     hw, path = load_hardware("eleg-serial")
@@ -145,14 +145,15 @@ def serial_hardware(**timing):
     update = {
         "serial": hw.serial.model_copy(update={"port": port}),
         "timing": hw.timing.model_copy(update=timing),
+        "foot_pitch": hw.foot_pitch.model_copy(update={"source": foot}),
     }
     return hw.model_copy(update=update), path
 
 
 @contextmanager
-def emulated_bridge(name="mono", faults=None, **timing):
+def emulated_bridge(name="mono", faults=None, foot="flat", **timing):
     config, profile = config_and_profile(name)
-    hw, path = serial_hardware(**timing)
+    hw, path = serial_hardware(foot, **timing)
     emulator = build_emulator(config, profile, hw, path, step_locked=True, faults=faults)
     done = threading.Event()
     thread = threading.Thread(target=emulator.run, args=(done.is_set,), daemon=True)
@@ -401,3 +402,24 @@ def test_a_step_locked_run_says_it_was_not_paced(tmp_path):
     assert res.exit_code == 0, res.output
     assert "timing    step-locked, not paced: 700 ticks" in res.output
     assert "missed deadlines" not in res.output
+
+
+def test_the_bridges_imu_gives_the_controller_the_foot_pitch(tmp_path):
+    """foot_pitch.source = "imu" over the bridge: channel 5 of every STATE, as the plant's foot
+    has it (the CAN test's tolerance, test_hardware.py); a silent IMU trips (exit 4)."""
+    with emulated_bridge(foot="imu") as leg:
+        outcome = run(leg, tmp_path / "a", 3.0)
+    assert outcome.status == "completed", outcome.failure
+    assert {"role": "imu", "bus": "serial", "node_id": 6} in outcome.report["nodes"]
+    pitch = pd.read_parquet(outcome.run.path / "samples.parquet")[names.FOOT_PITCH].to_numpy()
+    from conftest import simulate
+
+    truth = simulate("mono", 3.0)[2]["base_pitch_rad"].to_numpy()
+    assert np.abs(truth).max() > 2e-4  # the foot does tilt: a flat foot would log 0
+    assert np.abs(pitch[:3000] - truth).max() < 1e-4
+    faults = Faults(silent={"imu": 300})
+    with emulated_bridge(faults=faults, foot="imu", commissioning_timeout_s=0.2) as leg:
+        outcome = run(leg, tmp_path / "b", 1.0)
+    assert outcome.exit_code == EXIT_COMMUNICATION and "no fresh feedback from imu" in (
+        outcome.failure
+    )
