@@ -29,7 +29,6 @@ from eleg_cli.hardware.cyclic import (
     BUS_ERROR,
     EMCY,
     HEARTBEAT_LOST,
-    STALE,
     CommissioningError,
     CyclicBackend,
 )
@@ -310,21 +309,15 @@ class CanopenBackend(CyclicBackend):
     def _measurements(self) -> Measurements:
         s = self.hw.scaling
         n = len(self.esb_slots)
-        prev = self.meas or Measurements(*(np.zeros(k) for k in (3, 3, 3, 3, n, n, n)), 0.0)
+        prev = self._previous()
         q, qd, m, md, p, pd, force = (a.copy() for a in prev[:7])  # stale drives keep these
         pitch = prev.foot_pitch_rad
         current = {"pb": np.zeros(3), "esb": np.zeros(n)}
         if self.applied is not None:
             current = {"pb": self.applied.i_pb_A.copy(), "esb": self.applied.i_esb_A.copy()}
         for k, d in enumerate(self.drives):
-            if not d.fresh:
-                d.stale_ticks += 1
-                if d.stale_ticks >= self.hw.timing.stale_ticks_max:
-                    self._trip(
-                        STALE, k, f"no fresh feedback from {d.role} for {d.stale_ticks} ticks"
-                    )
-                continue
-            d.stale_ticks = 0
+            if not self._still_fresh(k, d):
+                continue  # its last values stand
             if d.branch == IMU:
                 pitch = d.tp1[0] / s.imu_counts_per_rad
                 continue

@@ -152,6 +152,24 @@ class CyclicBackend:
                     )
                     break
 
+    def _still_fresh(self, k: int, d) -> bool:
+        """Whether drive `k` answered this tick; `stale_ticks_max` ticks in a row without an
+        answer trip the run."""
+        if d.fresh:
+            d.stale_ticks = 0
+            return True
+        d.stale_ticks += 1
+        if d.stale_ticks >= self.hw.timing.stale_ticks_max:
+            self._trip(STALE, k, f"no fresh feedback from {d.role} for {d.stale_ticks} ticks")
+        return False
+
+    def _previous(self) -> Measurements:
+        """The last tick's measurements (zeros before the first): a stale drive keeps its."""
+        if self.meas is not None:
+            return self.meas
+        n = len(self.esb_slots)
+        return Measurements(*(np.zeros(k) for k in (3, 3, 3, 3, n, n, n)), 0.0)
+
     def _check_state(self, k: int, role: str, state: State | None, status: int) -> None:
         """Once enabled, a drive must show Operation Enabled (within ENABLE_TICKS_MAX ticks of
         being commanded), and FAULT trips at once."""

@@ -26,7 +26,7 @@ from eleg_cli.control.records import Applied, ControlOutput, Measurements
 from eleg_cli.hardware import cia402, protocol, serial_frames
 from eleg_cli.hardware.budget import check_budget
 from eleg_cli.hardware.cia402 import State
-from eleg_cli.hardware.cyclic import BUS_ERROR, EMCY, STALE, CommissioningError, CyclicBackend
+from eleg_cli.hardware.cyclic import BUS_ERROR, EMCY, CommissioningError, CyclicBackend
 from eleg_cli.hardware.realtime import check_cpu
 from eleg_cli.hardware.serial_frames import CHANNELS, CYCLE, DRIVES, STATE, FrameReader
 from eleg_cli.names import ESB_SLOTS, JOINTS
@@ -266,7 +266,7 @@ class SerialBackend(CyclicBackend):
         """The STATE's counts in SI units, in plain floats until the arrays are made (this is
         on the tick's path)."""
         n = len(self.esb_slots)
-        prev = self.meas or Measurements(*(np.zeros(k) for k in (3, 3, 3, 3, n, n, n)), 0.0)
+        prev = self._previous()
         q, qd, m, md, p, pd, force = (a.tolist() for a in prev[:7])  # stale drives keep these
         pitch = prev.foot_pitch_rad
         applied = self.applied
@@ -283,14 +283,8 @@ class SerialBackend(CyclicBackend):
         joint, motor, rate, slider, newton, speed, amp, rad = self.per_count
         for k, d in enumerate(self.drives):
             d.fresh = bool(fresh >> d.channel & 1)
-            if not d.fresh:
-                d.stale_ticks += 1
-                if d.stale_ticks >= self.hw.timing.stale_ticks_max:
-                    self._trip(
-                        STALE, k, f"no fresh feedback from {d.role} for {d.stale_ticks} ticks"
-                    )
-                continue
-            d.stale_ticks = 0
+            if not self._still_fresh(k, d):
+                continue  # its last values stand
             at, i = d.offset, d.index
             if d.branch == IMU:
                 pitch = state[at] * rad
