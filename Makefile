@@ -4,7 +4,7 @@ PY := $(VENV)/bin/python
 ELEG := $(VENV)/bin/eleg
 PYTHON ?= python3
 
-.PHONY: install demo test test-slow lint bench clean
+.PHONY: install demo test test-slow lint bench bench-realtime clean
 
 install: $(VENV)/.installed
 
@@ -49,6 +49,10 @@ bench: install
 	$(PY) -m pip install -q -e '.[dev,bench]'
 	$(PY) benchmarks/bench_simulate.py
 	$(PY) benchmarks/bench_sweep.py
+
+# real time at 1 kHz: raw sockets, python-can and eleg side by side (as root: a network namespace)
+bench-realtime: install
+	$(PY) benchmarks/bench_realtime.py $(or $(SECONDS),10)
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache

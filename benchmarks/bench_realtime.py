@@ -1,0 +1,234 @@
+"""Real time on this machine: how late one tick's commands leave, for the transport alone and for
+eleg, side by side in one run (issue 8's acceptance: at 1 kHz over `udp_multicast`, at most
+0.3 % of ticks whose commands leave more than half a period late).
+
+Three loops on the buses, nodes, rate, spin and CPUs of a hardware config (default eleg-udp),
+each a host that sends SYNC on every bus, waits for every TPDO (up to the feedback timeout) and
+sends every RPDO, against a device in another process that answers each bus's SYNC at once:
+
+* raw sockets: UDP multicast with no CAN encoding, the floor of this kernel and machine;
+* python-can: `udp_multicast` buses with pre-built frames and no eleg code, the transport's
+  floor;
+* eleg: `eleg emulate` and `eleg run-hardware --yes`, as a user runs them (the run ends at its
+  first trip; every tick it ran counts, the controlled stop's too).
+
+Lateness is measured as run-hardware measures it (`tick_lateness_s`): commands sent minus the
+tick's deadline, and a loop that falls behind starts afresh instead of catching up in a burst.
+Needs root: it runs inside a loopback-only network namespace that it makes itself.
+
+usage: sudo .venv/bin/python benchmarks/bench_realtime.py [SECONDS] [HARDWARE]
+"""
+
+import json
+import os
+import select
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import tempfile
+import time
+from multiprocessing import Event, Process
+from pathlib import Path
+
+import can
+import numpy as np
+import pandas as pd
+
+from eleg_cli.config.loader import load_hardware
+from eleg_cli.hardware import protocol
+
+INSIDE = "ELEG_BENCH_NETNS"
+REPO = Path(__file__).resolve().parent.parent
+TPDOS = (protocol.TPDO1, protocol.TPDO2)
+
+
+class RawLink:
+    """A bus as a bare UDP multicast socket: one byte of COB id, then the data."""
+
+    def __init__(self, group: str, port: int):
+        self.address = (group, port)
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM, socket.IPPROTO_UDP)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+        s.bind(("", port))
+        membership = struct.pack("4sl", socket.inet_aton(group), socket.INADDR_ANY)
+        s.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, membership)
+        s.setblocking(False)
+        self.sock = s
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def send(self, cob: int, data: bytes) -> None:
+        self.sock.sendto(struct.pack("<H", cob) + data, self.address)
+
+    def received(self) -> list[int]:
+        cobs = []
+        try:
+            while True:
+                cobs.append(struct.unpack_from("<H", self.sock.recv(64))[0])
+        except BlockingIOError:
+            return cobs
+
+
+class CanLink:
+    """A bus as python-can opens it from the hardware config."""
+
+    def __init__(self, group: str, port: int):
+        self.bus = can.Bus(interface="udp_multicast", channel=group, port=port)
+
+    def fileno(self) -> int:
+        return self.bus.fileno()
+
+    def send(self, cob: int, data: bytes) -> None:
+        self.bus.send(can.Message(arbitration_id=cob, data=data, is_extended_id=False))
+
+    def received(self) -> list[int]:
+        cobs = []
+        while (msg := self.bus.recv(timeout=0)) is not None:
+            cobs.append(msg.arbitration_id)
+        return cobs
+
+
+def open_links(kind, hw) -> list:
+    return [kind(b.channel, b.options["port"]) for b in hw.buses]
+
+
+def device(kind, hw, ready, stop) -> None:
+    """Answer each bus's SYNC with two 8-byte TPDOs per node of that bus."""
+    if hw.timing.emulator_cpu is not None:
+        os.sched_setaffinity(0, {hw.timing.emulator_cpu})
+    links = open_links(kind, hw)
+    names = [b.name for b in hw.buses]
+    ids = [[n.node_id for n in hw.nodes if n.bus == name] for name in names]
+    by_fd = {link.fileno(): k for k, link in enumerate(links)}
+    ready.set()
+    while not stop.is_set():
+        ready_fds, _, _ = select.select(list(by_fd), [], [], 0.05)
+        for fd in ready_fds:
+            k = by_fd[fd]
+            for cob in links[k].received():
+                if cob == protocol.SYNC:
+                    for node_id in ids[k]:
+                        links[k].send(protocol.TPDO1 + node_id, bytes(8))
+                        links[k].send(protocol.TPDO2 + node_id, bytes(8))
+
+
+def host(kind, hw, seconds: float) -> np.ndarray:
+    """The host's loop, scheduled as CyclicBackend schedules it; the lateness of every tick."""
+    t = hw.timing
+    if t.loop_cpu is not None:
+        os.sched_setaffinity(0, {t.loop_cpu})
+    links = open_links(kind, hw)
+    node_link = {n.node_id: links[[b.name for b in hw.buses].index(n.bus)] for n in hw.nodes}
+    expected = 2 * len(hw.nodes)
+    by_fd = {link.fileno(): link for link in links}
+    period = 1.0 / t.rate_Hz
+    lateness = np.empty(int(seconds * t.rate_Hz))
+    deadline = time.perf_counter() + 0.1
+    for k in range(lateness.size):
+        now = time.perf_counter()
+        if deadline - now > t.spin_s:
+            time.sleep(deadline - now - t.spin_s)
+        while time.perf_counter() < deadline:
+            continue
+        for link in links:
+            link.send(protocol.SYNC, b"\x01")
+        got, give_up = 0, deadline + t.feedback_timeout_s
+        while got < expected and (left := give_up - time.perf_counter()) > 0:
+            ready_fds, _, _ = select.select(list(by_fd), [], [], left)
+            for fd in ready_fds:
+                got += sum(c & 0x780 in TPDOS for c in by_fd[fd].received())
+        for node_id, link in node_link.items():
+            link.send(protocol.RPDO1 + node_id, bytes(protocol.RPDO1_LAYOUT.size))
+        sent = time.perf_counter()
+        lateness[k] = max(0.0, sent - deadline)
+        deadline = max(deadline + period, time.perf_counter())
+    return lateness
+
+
+def floor(kind, hw, seconds: float) -> np.ndarray:
+    ready, stop = Event(), Event()
+    peer = Process(target=device, args=(kind, hw, ready, stop))
+    peer.start()
+    ready.wait()
+    cpus = os.sched_getaffinity(0)
+    try:
+        return host(kind, hw, seconds)
+    finally:
+        os.sched_setaffinity(0, cpus)  # eleg's processes pin themselves
+        stop.set()
+        peer.join()
+
+
+def eleg_run(hw_name: str, seconds: float) -> tuple[np.ndarray, str]:
+    """`eleg emulate` and `eleg run-hardware` as two processes; the run's tick lateness."""
+    eleg = str(Path(sys.executable).with_name("eleg"))
+    with tempfile.TemporaryDirectory() as tmp:
+        err = Path(tmp) / "emulate.err"
+        with err.open("w") as f:
+            emulator = subprocess.Popen(
+                [eleg, "emulate", "--config", "mono", "--hardware", hw_name], stderr=f
+            )
+        try:
+            while "emulating" not in err.read_text():
+                if emulator.poll() is not None:
+                    raise SystemExit(f"eleg emulate failed: {err.read_text()}")
+                time.sleep(0.1)
+            cmd = [eleg, "run-hardware", "--config", "mono", "--hardware", hw_name, "--yes"]
+            cmd += ["--duration", str(seconds), "--out", tmp, "--json"]
+            done = subprocess.run(cmd, capture_output=True, text=True)
+        finally:
+            emulator.send_signal(signal.SIGINT)
+            emulator.wait()
+        summary = json.loads(done.stdout)
+        samples = pd.read_parquet(Path(summary["run_dir"]) / "samples.parquet")
+        outcome = summary["status"]
+        if summary.get("failure_reason"):
+            outcome += f": {summary['failure_reason']}"
+        return samples["tick_lateness_s"].to_numpy(), outcome
+
+
+def row(name: str, lateness: np.ndarray, period: float, raw_p50: float, note: str = "") -> str:
+    us = lateness * 1e6
+    p50, p90, p99 = np.percentile(us, [50, 90, 99])
+    late = 100 * np.mean(lateness > 0.5 * period)
+    return (
+        f"| {name} | {us.size} | {p50:.0f} | {p90:.0f} | {p99:.0f} | {late:.1f} | "
+        f"{p50 / raw_p50:.1f} | {note} |"
+    )
+
+
+def main() -> None:
+    seconds = float(sys.argv[1]) if len(sys.argv) > 1 else 10.0
+    hw_name = sys.argv[2] if len(sys.argv) > 2 else "eleg-udp"
+    if os.environ.get(INSIDE) != "1":
+        if os.geteuid() != 0:
+            raise SystemExit("run as root: the benchmark makes a loopback-only network namespace")
+        script = 'ip link set lo up && ip route add 224.0.0.0/4 dev lo && exec "$@"'
+        argv = ["unshare", "-n", "sh", "-c", script, "sh", sys.executable, *sys.argv]
+        os.execvpe("unshare", argv, os.environ | {INSIDE: "1"})
+    hw, _ = load_hardware(hw_name, [REPO / "configs"])
+    if any(b.interface != "udp_multicast" for b in hw.buses):
+        raise SystemExit(f"{hw_name}: every bus must be udp_multicast")
+    period = 1.0 / hw.timing.rate_Hz
+    raw = floor(RawLink, hw, seconds)
+    pycan = floor(CanLink, hw, seconds)
+    ours, outcome = eleg_run(hw_name, seconds)
+    raw_p50 = np.percentile(raw, 50) * 1e6
+    frames = f"{len(hw.buses)} SYNC, {2 * len(hw.nodes)} TPDO, {len(hw.nodes)} RPDO a tick"
+    print(f"{hw_name}: {frames} at {hw.timing.rate_Hz:.0f} Hz, up to {seconds:g} s each")
+    print(
+        "| loop | ticks | lateness p50 [µs] | p90 [µs] | p99 [µs] | later than half a period [%] "
+        "| p50 / raw sockets | |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
+    print(row("raw sockets", raw, period, raw_p50))
+    print(row("python-can", pycan, period, raw_p50))
+    print(row("eleg", ours, period, raw_p50, outcome))
+
+
+if __name__ == "__main__":
+    main()
