@@ -53,10 +53,10 @@ def virtual_hardware():
 
 
 @contextmanager
-def emulated_leg(name="mono", faults=None, hw=None, start_offset_rad=(0.0, 0.0, 0.0)):
+def emulated_leg(name="mono", faults=None, hw=None, start_offset_rad=(0.0, 0.0, 0.0), overrides=()):
     """(config, profile, hardware, file) with an emulator serving in a thread, or the real
     interface that ELEG_TEST_HARDWARE names (then no emulator runs)."""
-    config, profile = config_and_profile(name)
+    config, profile = config_and_profile(name, overrides)
     if REAL:
         yield (config, profile, *load_hardware(REAL))
         return
@@ -161,6 +161,25 @@ def test_an_emulated_run_follows_the_simulation(emulated_run):
     hw_energy = energy_row(hw_df.iloc[:n], (80.0, 120.0))["energy_consumed_J"]
     assert hw_energy == pytest.approx(sim_summary["energy_consumed_J"], rel=0.10)
     assert set(names.TIMING) <= set(hw_df.columns) and names.BASE[0] not in hw_df.columns
+
+
+@pytest.mark.skipif(bool(REAL), reason="runs an unstable current loop")
+@pytest.mark.parametrize(("damping_s", "stable"), [(0.01, True), (0.02, False)])
+def test_the_sea_loop_is_stable_with_the_drives_period_of_delay_at_the_shipped_damping_only(
+    tmp_path, damping_s, stable
+):
+    """The emulated drives take each command at the SYNC after it, as CiA 402 drives do: it
+    acts one period after the measurements it answers. MODEL.md's SEA damping d_m = 0.02 s
+    gives a rate gain of 20 000 × 0.02 / 0.33 kg m² × 1 ms = 1.21 per tick, and a loop with a
+    tick of delay needs < 1: the PB currents swing by ~20 A from tick to tick (the leg still
+    tracks). The shipped 0.01 s (0.61) keeps them within 0.1 A (and follows the simulation,
+    the test above)."""
+    with emulated_leg("mono", overrides=[f"control.sea.damping_s={damping_s}"]) as leg:
+        outcome = run(leg, tmp_path, 1.0)
+    assert outcome.status == "completed", outcome.failure
+    df = pd.read_parquet(outcome.run.path / "samples.parquet").iloc[:1000]
+    swing = max(np.std(np.diff(df[names.current("pb", j)].to_numpy())) for j in names.JOINTS)
+    assert (swing < 0.1) if stable else (swing > 5.0), swing
 
 
 def test_an_emulated_run_directory_reads_like_a_simulated_one(emulated_run, tmp_path):

@@ -3,9 +3,11 @@ state machine, TPDOs answered and RPDOs applied on SYNC, drive-side watchdogs, f
 demand, and a plant injected from outside (this package knows no physics model).
 
 Frames of every bus are handled on one thread (select() over the buses' sockets, or one inbox
-fed by a reader per bus), so a tick sees all buses at once. The plant advances with the
-commands of tick k − 1 as soon as every drive commanded has its RPDO (at SYNC k at the latest),
-and once SYNC k has arrived on every bus every drive answers with its TPDOs.
+fed by a reader per bus), so a tick sees all buses at once. An RPDO sent after SYNC k is taken
+by its drive at SYNC k + 1 and acts from then on, as a CiA 402 drive's synchronous RPDO does:
+the host's commands reach the leg one period after the measurements they answer. The plant's
+move to SYNC k + 1 is computed as soon as every drive commanded has its RPDO (at SYNC k + 1 at
+the latest), and once SYNC k + 1 has arrived on every bus every drive answers with its TPDOs.
 
 * step-locked: the plant advances one control period per tick; deterministic (CI tests).
 * real-time: the plant advances as many periods as the wall clock says have passed since the
@@ -438,18 +440,20 @@ class Emulator:
         self.commanded = set()
 
     def _prepare(self) -> None:
-        """Apply the latched commands and move the plant one period: the state the drives
-        sample at the next SYNC. Done once every drive commanded last tick has its command, so
-        that a SYNC costs only the frames (or at the SYNC, if a command is missing)."""
+        """The next SYNC, computed ahead: the plant moves one period under the torques the
+        drives took at the last SYNC, the drives take the RPDOs latched since, and they sample
+        (so a command acts from the SYNC after it was sent, as on a CiA 402 drive). Done once
+        every drive commanded last tick has its command, so that a SYNC costs only the frames
+        (or at the SYNC, if a command is missing)."""
+        if self.applied is None:
+            self.applied = self.plant.actuate(self._commands())  # zero: nothing enabled yet
+        if self.ticks > 0:
+            self.plant.advance()
         for d in self.drives.values():
             d.apply_latched()
         self._inject_faults()
-        if self.ticks > 0:
-            self.applied = self.plant.actuate(self._commands())
-            self.plant.advance()
-        elif self.applied is None:
-            self.applied = self.plant.actuate(self._commands())  # zero: nothing enabled yet
-        self.prepared = self._readings(self.plant.observe())
+        self.prepared = self._readings(self.plant.observe())  # the current of the last period
+        self.applied = self.plant.actuate(self._commands())
 
     def _latch(self, d: "EmulatedDrive", data: bytes) -> None:
         d.latched = protocol.RPDO1_LAYOUT.unpack(data)

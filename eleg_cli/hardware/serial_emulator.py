@@ -2,10 +2,11 @@
 line, on a pty reached at the hardware config's `serial.port` (a link this emulator makes),
 with the five CiA 402 drives and the foot's IMU behind it and a plant injected from outside.
 
-Each CYCLE frame is one tick: its controlword and torques go to the drives at once, the plant
-moves one period under them (in real time first as many more as the host was late by), and one
-STATE answers with the sequence number echoed and the sensors of the end of that period, which
-the host reads at its next tick: the timing of the CAN emulator's RPDOs and TPDOs. In real
+Each CYCLE frame is one tick: the plant moves one period under the torques the drives hold (in
+real time first as many more as the host was late by), the drives take the CYCLE's controlword
+and torques, and one STATE answers with the sequence number echoed and the sensors sampled
+then, which the host reads at its next tick: the timing of the CAN emulator's SYNC, TPDOs and
+RPDOs, a command acting one period after the measurements it answers. In real
 time the bridge's watchdog (SETUP) puts every enabled drive in FAULT when CYCLE frames stop, as
 a microcontroller must when its host dies. Frames that do not decode are counted and ignored.
 Faults on demand as `Faults` lists them, plus corrupted and truncated STATE frames.
@@ -144,9 +145,11 @@ class SerialEmulator:
             self._cycle(*frame.fields)
 
     def _cycle(self, sequence: int, controlword: int, *permille: int) -> None:
-        """One tick: the controlword and torques take effect at once, the plant moves one
-        period under them, and the STATE answers with the sensors sampled then (the bridge's
-        next tick; the host reads it at its next tick) and the drives' new states."""
+        """One tick, the bridge's cycle with its drives: the plant moves one period under the
+        torques the drives took at the last cycle, the drives take this CYCLE's controlword and
+        torques (which act from now on: one period after the measurements they answer, as on
+        CiA 402 drives), and the STATE answers with the sensors sampled now and the drives' new
+        states (the host reads it at its next tick)."""
         now = time.monotonic()
         if not self.step_locked and self.last_cycle_time is not None:
             # the host was late: the leg moved on under the held torques in the meantime
@@ -154,6 +157,10 @@ class SerialEmulator:
             for _ in range(max(behind, 0)):
                 self.plant.advance()
         self.last_cycle_time = now
+        if self.applied is None:
+            self.applied = self.plant.actuate(self._commands())  # zero: nothing enabled yet
+        if self.ticks > 0:  # the first CYCLE samples the leg as it rests
+            self.plant.advance()
         for role, torque in zip(CHANNELS[:DRIVES], permille, strict=True):
             d = self.drives[role]
             d.command(controlword)
@@ -161,10 +168,8 @@ class SerialEmulator:
             if d.state == State.QUICK_STOP_ACTIVE:  # the drive stops, then disables
                 d.state = State.SWITCH_ON_DISABLED
         self._inject_faults()
+        self._sample()  # with the current of the last period
         self.applied = self.plant.actuate(self._commands())
-        if self.ticks > 0:  # the first CYCLE samples the leg as it rests
-            self.plant.advance()
-        self._sample()
         k, self.ticks = self.ticks, self.ticks + 1
         self._reply(sequence, k)
 
