@@ -54,10 +54,13 @@ def test_gradient_law_drives_the_mean_pb_torque_towards_zero(name):
 
 
 def test_sea_tracks_the_torque_reference():
+    """Within 0.6 N m RMS over 10 s of SEA-only (up to 70 N m at the knee): the knee, the most
+    loaded, is at 0.51 N m with the shipped d_m = 0.01 s (0.47 with MODEL.md's 0.02 s, which
+    a period of command delay makes unstable; README, Running on hardware), the others 0.27."""
     _, _, df = simulate("sea", 10.0)
     for j in names.JOINTS:
         err = df[names.tau_ref(j)] - df[names.tau_pb(j)]
-        assert np.sqrt(np.mean(err**2)) < 0.5
+        assert np.sqrt(np.mean(err**2)) < 0.6
 
 
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
