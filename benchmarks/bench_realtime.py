@@ -183,8 +183,12 @@ def eleg_run(hw_name: str, seconds: float) -> tuple[np.ndarray, str]:
         finally:
             emulator.send_signal(signal.SIGINT)
             emulator.wait()
-        summary = json.loads(done.stdout)
-        samples = pd.read_parquet(Path(summary["run_dir"]) / "samples.parquet")
+        try:
+            summary = json.loads(done.stdout)
+            run_dir = Path(summary["run_dir"])
+        except (ValueError, KeyError):
+            raise SystemExit(f"eleg run-hardware wrote no run: {done.stderr.strip()}") from None
+        samples = pd.read_parquet(run_dir / "samples.parquet")
         outcome = summary["status"]
         if summary.get("failure_reason"):
             outcome += f": {summary['failure_reason']}"

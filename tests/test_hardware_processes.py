@@ -2,7 +2,7 @@
 namespace (root only; skipped with the reason otherwise): a real SIGINT to run-hardware gives
 the controlled stop, status aborted, exit 130, every sample kept. Over emulated SLCAN adapters
 on pseudo-terminals, and over the emulated serial bridge on a pty (anyone): commissioning, a
-short run, a SIGTERM."""
+short run, a SIGTERM. And `make bench-realtime` (root), shortened."""
 
 import json
 import os
@@ -168,3 +168,18 @@ def test_run_hardware_over_the_emulated_serial_bridge(tmp_path):
         emu.wait(timeout=30)
         err.close()
     assert not os.path.lexists(link)  # the link went with the emulator
+
+
+@pytest.mark.skipif(bool(netns_available()), reason=str(netns_available()))
+def test_bench_realtime_measures_raw_sockets_python_can_and_eleg_side_by_side():
+    """`make bench-realtime`, shortened: three rows, the floors with every tick they ran."""
+    repo = Path(__file__).resolve().parent.parent
+    bench = [sys.executable, str(repo / "benchmarks" / "bench_realtime.py"), "0.3"]
+    done = subprocess.run(bench, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    rows = [line.split("|")[1:-1] for line in done.stdout.splitlines() if line.startswith("| ")]
+    header, table = rows[0], rows[1:]
+    assert "later than half a period [%]" in header[5]
+    assert [r[0].strip() for r in table] == ["raw sockets", "python-can", "eleg"]
+    assert [int(r[1]) for r in table[:2]] == [300, 300] and int(table[2][1]) > 0
+    assert all(0.0 <= float(r[5]) <= 100.0 for r in table)
