@@ -6,9 +6,10 @@ frame layout version) checked against the config; SETUP (cycle period, the bridg
 accepted; the CiA 402 walk to Switched On with CYCLE frames. Each tick then takes the STATE
 that echoes the last CYCLE's sequence number (the sensors one period after that CYCLE, sampled
 by the bridge at its next tick), runs the controllers and sends their commands in one CYCLE,
-which the bridge applies at once: the timing of SYNC, TPDOs and RPDOs on CAN, with one frame
-each way. Frames that fail their CRC or their COBS framing are counted and dropped; a drive
-without fresh feedback for `stale_ticks_max` ticks trips the run.
+which the bridge's drives take at its next tick (a period after the measurements they answer):
+the timing of SYNC, TPDOs and RPDOs on CAN, with one frame each way. Frames that fail their
+CRC or their COBS framing are counted and dropped; a drive without fresh feedback for
+`stale_ticks_max` ticks trips the run.
 """
 
 import os
