@@ -19,6 +19,8 @@ Needs root: it runs inside a loopback-only network namespace that it makes itsel
 usage: sudo .venv/bin/python benchmarks/bench_realtime.py [SECONDS] [HARDWARE]
 """
 
+import argparse
+import inspect
 import json
 import os
 import select
@@ -35,17 +37,21 @@ from pathlib import Path
 import can
 import numpy as np
 import pandas as pd
+from can.interfaces.udp_multicast import UdpMulticastBus
 
 from eleg_cli.config.loader import load_hardware
+from eleg_cli.errors import ElegError
 from eleg_cli.hardware import protocol
 
 INSIDE = "ELEG_BENCH_NETNS"
 REPO = Path(__file__).resolve().parent.parent
 TPDOS = (protocol.TPDO1, protocol.TPDO2)
+# the port python-can opens when a bus's options name none
+DEFAULT_PORT = inspect.signature(UdpMulticastBus).parameters["port"].default
 
 
 class RawLink:
-    """A bus as a bare UDP multicast socket: one byte of COB id, then the data."""
+    """A bus as a bare UDP multicast socket: the COB id (two bytes), then the data."""
 
     def __init__(self, group: str, port: int):
         self.address = (group, port)
@@ -93,7 +99,7 @@ class CanLink:
 
 
 def open_links(kind, hw) -> list:
-    return [kind(b.channel, b.options["port"]) for b in hw.buses]
+    return [kind(b.channel, b.options.get("port", DEFAULT_PORT)) for b in hw.buses]
 
 
 def device(kind, hw, ready, stop) -> None:
@@ -206,17 +212,25 @@ def row(name: str, lateness: np.ndarray, period: float, raw_p50: float, note: st
 
 
 def main() -> None:
-    seconds = float(sys.argv[1]) if len(sys.argv) > 1 else 10.0
-    hw_name = sys.argv[2] if len(sys.argv) > 2 else "eleg-udp"
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("seconds", nargs="?", type=float, default=10.0, help="each loop's length")
+    parser.add_argument("hardware", nargs="?", default="eleg-udp", help="a udp_multicast config")
+    args = parser.parse_args()
+    seconds, hw_name = args.seconds, args.hardware
+    if not seconds > 0:
+        parser.error(f"seconds: {seconds:g} is not a positive number")
     if os.environ.get(INSIDE) != "1":
         if os.geteuid() != 0:
             raise SystemExit("run as root: the benchmark makes a loopback-only network namespace")
         script = 'ip link set lo up && ip route add 224.0.0.0/4 dev lo && exec "$@"'
         argv = ["unshare", "-n", "sh", "-c", script, "sh", sys.executable, *sys.argv]
         os.execvpe("unshare", argv, os.environ | {INSIDE: "1"})
-    hw, _ = load_hardware(hw_name, [REPO / "configs"])
-    if any(b.interface != "udp_multicast" for b in hw.buses):
-        raise SystemExit(f"{hw_name}: every bus must be udp_multicast")
+    try:
+        hw, _ = load_hardware(hw_name, [REPO / "configs"])
+    except ElegError as e:
+        raise SystemExit(str(e)) from None
+    if not hw.buses or any(b.interface != "udp_multicast" for b in hw.buses):
+        raise SystemExit(f"{hw_name}: needs [[buses]], every one of them udp_multicast")
     period = 1.0 / hw.timing.rate_Hz
     raw = floor(RawLink, hw, seconds)
     pycan = floor(CanLink, hw, seconds)
