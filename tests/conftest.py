@@ -3,8 +3,10 @@
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 
+from eleg_cli import names
 from eleg_cli.config.loader import load_config, load_profile, resolve_profile_path
 from eleg_cli.control.params import control_params
 from eleg_cli.model.params import actuator_params, leg_params
@@ -26,6 +28,15 @@ def simulate(name, duration_s=None, overrides=(), profile=None):
     sim = Simulation(config, prof, duration_s)
     result = sim.run()
     return sim, result, result.to_pandas()
+
+
+def assert_logged_pitch_is_the_simulated_foot(run_dir, duration_s):
+    """A hardware run's foot pitch (from the IMU) is the simulated foot's over `duration_s`, to
+    1e-4 rad: the IMU's resolution and the drift the protocol's other quantisations add."""
+    pitch = pd.read_parquet(Path(run_dir) / "samples.parquet")[names.FOOT_PITCH].to_numpy()
+    truth = simulate("mono", duration_s)[2]["base_pitch_rad"].to_numpy()
+    assert np.abs(truth).max() > 2e-4  # the foot does tilt: a flat foot would log 0
+    assert np.abs(pitch[: truth.size] - truth).max() < 1e-4
 
 
 @pytest.fixture(scope="session", params=CONFIGS)

@@ -17,7 +17,7 @@ import pandas as pd
 import pytest
 from can.interfaces.virtual import VirtualBus
 from click.testing import CliRunner
-from conftest import config_and_profile
+from conftest import assert_logged_pitch_is_the_simulated_foot, config_and_profile
 from pydantic import ValidationError
 
 from eleg_cli import names
@@ -418,12 +418,7 @@ def test_the_foot_imu_gives_the_controller_the_foot_pitch(tmp_path):
         outcome = run(leg, tmp_path, 3.0)
     assert outcome.status == "completed", outcome.failure
     assert {"role": "imu", "bus": "c", "node_id": 6} in outcome.report["nodes"]
-    pitch = pd.read_parquet(outcome.run.path / "samples.parquet")[names.FOOT_PITCH].to_numpy()
-    from conftest import simulate
-
-    truth = simulate("mono", 3.0)[2]["base_pitch_rad"].to_numpy()
-    assert np.abs(truth).max() > 2e-4  # the foot does tilt: a flat foot would log 0
-    assert np.abs(pitch[:3000] - truth).max() < 1e-4
+    assert_logged_pitch_is_the_simulated_foot(outcome.run.path, 3.0)
 
 
 @pytest.mark.skipif(bool(REAL), reason="the emulator's faults need the emulator")

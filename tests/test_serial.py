@@ -16,7 +16,7 @@ import pandas as pd
 import pytest
 from click.testing import CliRunner
 from cobs import cobs
-from conftest import config_and_profile
+from conftest import assert_logged_pitch_is_the_simulated_foot, config_and_profile
 from hypothesis import given
 from hypothesis import strategies as st
 from pydantic import ValidationError
@@ -411,12 +411,7 @@ def test_the_bridges_imu_gives_the_controller_the_foot_pitch(tmp_path):
         outcome = run(leg, tmp_path / "a", 3.0)
     assert outcome.status == "completed", outcome.failure
     assert {"role": "imu", "bus": "serial", "node_id": 6} in outcome.report["nodes"]
-    pitch = pd.read_parquet(outcome.run.path / "samples.parquet")[names.FOOT_PITCH].to_numpy()
-    from conftest import simulate
-
-    truth = simulate("mono", 3.0)[2]["base_pitch_rad"].to_numpy()
-    assert np.abs(truth).max() > 2e-4  # the foot does tilt: a flat foot would log 0
-    assert np.abs(pitch[:3000] - truth).max() < 1e-4
+    assert_logged_pitch_is_the_simulated_foot(outcome.run.path, 3.0)
     faults = Faults(silent={"imu": 300})
     with emulated_bridge(faults=faults, foot="imu", commissioning_timeout_s=0.2) as leg:
         outcome = run(leg, tmp_path / "b", 1.0)
