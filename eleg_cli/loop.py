@@ -1,15 +1,16 @@
 """The one control loop every backend runs: observe → control → actuate → record → advance.
 
-`run_loop` drives any `Backend` tick by tick. A backend may also offer `run_chunk`, a fused
-compiled version of the same tick built from the same compiled pieces (the simulator's fast
-path); the loop then hands it whole chunks. Either way the loop, not the backend, decides when
-to stop: at the end of the references, on a fault, or when `stop` is set (a signal).
+`run_loop` drives any `Backend` tick by tick. A backend may also offer `run_chunk`, its ticks
+of one chunk built from the same compiled pieces (`control_tick_into`, `check_and_record`):
+the simulator's fused loop, or a hardware backend's compiled tick between reading and writing
+its link; the loop then hands it whole chunks. Either way the loop, not the backend, decides
+when to stop: at the end of the references, on a fault, or when `stop` is set (a signal).
 
 `record_measured` fills the measured columns of one samples row in `names.columns` order.
 """
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import NamedTuple
 
 import numpy as np
@@ -18,7 +19,7 @@ from numba import njit
 from eleg_cli.backend import Backend
 from eleg_cli.control.controller import ControllerState, ControlParams, control_tick
 from eleg_cli.control.profile import References, ReferenceStream
-from eleg_cli.control.records import Applied, Measurements, Setpoint
+from eleg_cli.control.records import Setpoint
 from eleg_cli.control.safety import (
     BACKEND_FAULT,
     OK,
@@ -153,7 +154,7 @@ def run_loop(
             buffer = np.empty((CHUNK_TICKS, n_columns))
         rows = buffer[: chunk.t_s.size]
         if use_chunks:
-            done, code, index = backend.run_chunk(chunk, controller, rows)
+            done, code, index = backend.run_chunk(chunk, controller, rows, stop)
         else:
             done, code, index = _generic_chunk(backend, controller, chunk, rows, stop)
         record(rows[:done])
@@ -162,7 +163,7 @@ def run_loop(
         if code != OK:
             outcome.code, outcome.index = code, index
             break
-        if done < chunk.t_s.size:  # the generic path saw a stop request mid-chunk
+        if done < chunk.t_s.size:  # a stop request mid-chunk
             outcome.stopped = True
             break
     return outcome
@@ -226,39 +227,15 @@ def controlled_stop(
     `ramp_s`; every tick is recorded. Returns the ticks it took. Faults no longer end it."""
     period = ctl.params.period_s
     n = max(1, int(round(ramp_s / period)))
+    after = np.arange(1, n + 1)
+    refs = replace(
+        hold,
+        t_s=hold.t_s[0] + after * period,
+        hip_m=np.repeat(hold.hip_m[:1], n, axis=0),
+        q_ref_rad=np.repeat(hold.q_ref_rad[:1], n, axis=0),
+        qd_ref_radps=np.zeros((n, 3)),
+    )
     rows = np.empty((n, n_columns))
-    sp = Setpoint(hold.q_ref_rad[0], np.zeros(3))
-    for k in range(n):
-        meas = backend.observe()
-        out = control_tick(meas, sp, ctl.params, ctl.state)
-        scale = 1.0 - (k + 1) / n
-        out = out._replace(i_pb_A=out.i_pb_A * scale, i_esb_A=out.i_esb_A * scale)
-        applied = backend.actuate(out)
-        t = hold.t_s[0] + (k + 1) * period
-        record_tick(backend, ctl, rows[k], t, hold.hip_m[0], sp, meas, out, applied)
-        backend.advance()
+    backend.run_chunk(refs, ctl, rows, scale=1.0 - after / n, until_fault=False)
     record(rows)
     return n
-
-
-def warm_up(ctl: Controller, n_columns: int, n_esb: int) -> None:
-    """Compile (or load) what the generic loop calls, on throw-away state, so that a hardware
-    run's first ticks are not spent in the compiler."""
-    meas = Measurements(*(np.zeros(k) for k in (3, 3, 3, 3, n_esb, n_esb, n_esb)), 0.0)
-    scratch = ctl.state.__class__(*(a.copy() for a in ctl.state))
-    sp = Setpoint(np.zeros(3), np.zeros(3))
-    out = control_tick(meas, sp, ctl.params, scratch)
-    applied = Applied(np.zeros(3), np.zeros(3), np.zeros(n_esb), np.zeros(n_esb))
-    row = np.empty(n_columns)
-    check_and_record(
-        row,
-        0.0,
-        np.zeros(2),
-        sp,
-        meas,
-        out,
-        applied,
-        scratch.pretension_ref,
-        ctl.actuators,
-        ctl.limits,
-    )

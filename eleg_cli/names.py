@@ -182,13 +182,15 @@ def base_columns() -> tuple[str, ...]:
     return (*BASE, *GRF, COP)
 
 
-TIMING = ("tick_period_s", "tick_lateness_s", "round_trip_s")  # hardware: per tick
+# hardware, per tick: period, how late its commands left, the wait for its feedback, and the
+# host's own work from feedback in hand to commands written (the compiled tick and the I/O)
+TIMING = ("tick_period_s", "tick_lateness_s", "round_trip_s", "host_work_s")
 
 
 def signal_groups(esb_slots: tuple[str, ...], with_truth: bool = True) -> list[Group]:
     """The groups of a run in row order after `t_s`. The last group is the backend's own: the
     plant truth of a simulation, or the tick timing of a hardware run (period, how late its
-    commands left, SYNC-to-feedback round trip)."""
+    commands left, SYNC-to-feedback round trip, the host's own work)."""
     groups = [
         Group("joints", MEASURED, joint_columns()),
         Group("actuators", MEASURED, actuator_columns(esb_slots)),

@@ -26,7 +26,8 @@ from eleg_cli.config.hardware import Hardware
 from eleg_cli.config.loader import load_hardware
 from eleg_cli.errors import ConfigError
 from eleg_cli.hardware.budget import BusBudgetError, bits_per_tick, check_budget
-from eleg_cli.hardware.cyclic import ENABLE_TICKS_MAX, CommissioningError
+from eleg_cli.hardware.cyclic import CommissioningError
+from eleg_cli.hardware.host_tick import ENABLE_TICKS_MAX
 from eleg_cli.hardware.emulator import Faults
 from eleg_cli.loop import StopRequest
 from eleg_cli.pipelines.analyze import profile_samples

@@ -16,23 +16,18 @@ from pathlib import Path
 
 import can
 import canopen
-import numpy as np
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
+from numba import njit
 
 from eleg_cli.config.hardware import IMU, Hardware, eds_path
 from eleg_cli.config.schema import Config
-from eleg_cli.control.records import Applied, ControlOutput, Measurements
 from eleg_cli.hardware import cia402, protocol
 from eleg_cli.hardware.budget import check_budget
+from eleg_cli.hardware.can_bus import HOST_NODE_ID, open_buses
+from eleg_cli.hardware.channels import CHANNELS
 from eleg_cli.hardware.cia402 import State
-from eleg_cli.hardware.cyclic import (
-    BUS_ERROR,
-    EMCY,
-    HEARTBEAT_LOST,
-    CommissioningError,
-    CyclicBackend,
-)
-from eleg_cli.hardware.emulator import HOST_NODE_ID, open_buses
+from eleg_cli.hardware.cyclic import BUS_ERROR, EMCY, CommissioningError, CyclicBackend
+from eleg_cli.hardware.host_tick import ENABLED, host_tick
 from eleg_cli.hardware.realtime import check_cpu
 from eleg_cli.names import JOINTS
 
@@ -45,12 +40,18 @@ class Drive:
     index: int  # into the joint or ESB arrays
     bus: str
     node_id: int
+    channel: int  # its row in the host's counts (channels.CHANNELS)
     remote: canopen.RemoteNode | None = None
     fresh: bool = False
-    stale_ticks: int = 0
     tp1: tuple | None = None
     tp2: tuple | None = None
-    last_heartbeat: float | None = None  # perf_counter time of its last heartbeat
+
+
+@njit(cache=True)
+def can_tick(k, refs, scale, now_s, h, ctl, out, row):
+    """The host's tick on CAN: host_tick on the TPDOs' counts already in `h`; the RPDOs' target
+    torques are h.permille, which Python packs and sends."""
+    return host_tick(k, refs, scale, now_s, h, ctl, out, row)
 
 
 class CanopenBackend(CyclicBackend):
@@ -85,7 +86,7 @@ class CanopenBackend(CyclicBackend):
         node = self.hw.node(role)
         if node is None:
             raise CommissioningError(f"{self.hw_file}: no node has role {role!r} in [[nodes]]")
-        return Drive(role, branch, slot, index, node.bus, node.node_id)
+        return Drive(role, branch, slot, index, node.bus, node.node_id, CHANNELS.index(role))
 
     # --- commissioning ----------------------------------------------------------------------
     def open(self) -> None:
@@ -136,7 +137,7 @@ class CanopenBackend(CyclicBackend):
             network.notifier.stop()
             network.notifier = None
         for d in self.drives:
-            d.last_heartbeat = time.perf_counter()
+            self.host.heard[d.channel] = time.perf_counter()  # heartbeats watched from now
 
     def _u32(self, d: Drive, index: int, sub: int) -> int:
         return int.from_bytes(d.remote.sdo.upload(index, sub), "little")
@@ -204,32 +205,24 @@ class CanopenBackend(CyclicBackend):
             raise CommissioningError(f"{where} is in {state} after the walk to {target.name}")
 
     # --- the cyclic exchange ----------------------------------------------------------------
-    def observe(self, timeout_s: float | None = None) -> Measurements:
-        """SYNC on every bus, then each drive's TPDOs of this SYNC (until the feedback
-        timeout); drives that did not answer keep their last values and count as stale."""
-        start = self._start_tick()
+    def _receive(self, deadline: float) -> None:
+        """SYNC on every bus, then each drive's TPDOs of this SYNC (until `deadline`), their
+        counts into the host's state; drives that did not answer count as stale."""
         self.counter = self.counter % 240 + 1
         sync = protocol.SYNC_LAYOUT.pack(self.counter)
         for bus in self.buses.values():
-            self._send(bus, protocol.SYNC, sync)
-        self._beat(start)
+            self._send_frame(bus, protocol.SYNC, sync)
+        self._beat(time.perf_counter())
         for d in self.drives:
             d.fresh = False
             d.tp1 = None
-        timeout = timeout_s or (
-            self.hw.timing.commissioning_timeout_s
-            if self.step_locked
-            else self.hw.timing.feedback_timeout_s
-        )
         for name, bus in self.buses.items():
-            self._receive(name, bus, start + timeout)
+            self._receive_bus(name, bus, deadline)
         for name, bus in list(self.buses.items())[:-1]:  # what came in while a later bus was
-            self._receive(name, bus, 0.0)  # waited for (the last one was just drained)
-        self.timing[2] = time.perf_counter() - start
-        self.meas = self._measurements()
-        return self.meas
+            self._receive_bus(name, bus, 0.0)  # waited for (the last one was just drained)
+        self._counts()
 
-    def _send(self, bus: can.BusABC, cob: int, data: bytes) -> None:
+    def _send_frame(self, bus: can.BusABC, cob: int, data: bytes) -> None:
         try:
             bus.send(can.Message(arbitration_id=cob, data=data, is_extended_id=False))
         except can.CanError as e:
@@ -242,7 +235,7 @@ class CanopenBackend(CyclicBackend):
         if now >= self.heartbeat_due:
             self.heartbeat_due = now + self.hw.timing.heartbeat_period_s
             for name, bus in self.buses.items():
-                self._send(bus, protocol.HEARTBEAT + HOST_NODE_ID, b"\x05")
+                self._send_frame(bus, protocol.HEARTBEAT + HOST_NODE_ID, b"\x05")
                 try:
                     state = bus.state
                 except (can.CanError, NotImplementedError):  # a dead bus: its sends say so
@@ -251,15 +244,15 @@ class CanopenBackend(CyclicBackend):
                     fault = "bus-off" if state == can.BusState.ERROR else "error-passive"
                     self._trip(BUS_ERROR, -1, f"{fault} on bus {name} (its controller's state)")
 
-    def _receive(self, name: str, bus: can.BusABC, deadline: float) -> None:
+    def _receive_bus(self, name: str, bus: can.BusABC, deadline: float) -> None:
         """This tick's TPDOs of the bus's drives (until `deadline`), then whatever else is
         queued (heartbeats, EMCYs), so that nothing waits a tick to be seen."""
         # a drive already given up on is not waited for (a controlled stop must not stall)
-        max_stale = self.hw.timing.stale_ticks_max
+        max_stale, stale = self.hw.timing.stale_ticks_max, self.host.stale
         waiting = {
             d.node_id: d
             for d in self.drives
-            if d.bus == name and d.stale_ticks < max_stale and not d.fresh
+            if d.bus == name and stale[d.channel] < max_stale and not d.fresh
         }
         by_id = {d.node_id: d for d in self.drives if d.bus == name}
         while waiting:
@@ -287,9 +280,9 @@ class CanopenBackend(CyclicBackend):
             return
         if kind == protocol.EMCY and data[:2] != b"\x00\x00":
             code = int.from_bytes(data[:2], "little")
-            self._trip(EMCY, self.drives.index(d), f"EMCY 0x{code:04X} from {d.role}")
+            self._trip(EMCY, d.channel, f"EMCY 0x{code:04X} from {d.role}")
         elif kind == protocol.HEARTBEAT:
-            d.last_heartbeat = time.perf_counter()
+            self.host.heard[d.channel] = time.perf_counter()
         elif kind == protocol.TPDO1 and d.branch == IMU:
             if len(data) == protocol.IMU_TPDO1_LAYOUT.size:
                 pitch, echo = protocol.IMU_TPDO1_LAYOUT.unpack(data)
@@ -306,68 +299,51 @@ class CanopenBackend(CyclicBackend):
                 d.fresh = True
                 del waiting[d.node_id]
 
-    def _measurements(self) -> Measurements:
-        s = self.hw.scaling
-        n = len(self.esb_slots)
-        prev = self._previous()
-        q, qd, m, md, p, pd, force = (a.copy() for a in prev[:7])  # stale drives keep these
-        pitch = prev.foot_pitch_rad
-        current = {"pb": np.zeros(3), "esb": np.zeros(n)}
-        if self.applied is not None:
-            current = {"pb": self.applied.i_pb_A.copy(), "esb": self.applied.i_esb_A.copy()}
-        for k, d in enumerate(self.drives):
-            if not self._still_fresh(k, d):
-                continue  # its last values stand
-            if d.branch == IMU:
-                pitch = d.tp1[0] / s.imu_counts_per_rad
-                continue
-            a, b = d.tp1
-            rate, rate2, amps, status, _ = d.tp2
-            i = d.index
-            if d.branch == "pb":
-                q[i], m[i] = a / s.joint_counts_per_rad, b / s.motor_counts_per_rad
-                qd[i] = rate / s.velocity_counts_per_radps
-                md[i] = rate2 / s.velocity_counts_per_radps
-            else:
-                p[i], force[i] = a / s.slider_counts_per_m, b / s.force_counts_per_N
-                pd[i] = rate / s.slider_velocity_counts_per_mps
-                amps = rate2  # ESB TPDO2: rate, current, reserved
-            current[d.branch][i] = amps / s.current_counts_per_A
-            self._check_state(k, d.role, cia402.state_of(status), status)
-        if self.enabled:
-            self.enabling_ticks += 1
-        self._measured_current = current
-        return Measurements(q, qd, m, md, p, pd, force, pitch)
-
-    def _link_faults(self) -> None:
-        now = time.perf_counter()
-        for k, d in enumerate(self.drives):
-            silent = now - (d.last_heartbeat or now)
-            if silent > self.hw.timing.heartbeat_timeout_s:
-                self._trip(HEARTBEAT_LOST, k, f"heartbeat of {d.role} lost ({silent:.2f} s)")
-
-    def actuate(self, out: ControlOutput, controlword: int = cia402.ENABLE_OPERATION) -> Applied:
-        """Clamp the current commands, send them as target torques, and return what the drives
-        report they delivered (winding current) with v = R i + kₑ ω from the motor model."""
-        cmd = {"pb": out.i_pb_A.tolist(), "esb": out.i_esb_A.tolist()}
-        pack = protocol.RPDO1_LAYOUT.pack
+    def _counts(self) -> None:
+        """This tick's TPDOs as rows of counts (channels.py): PB joint, motor, joint rate,
+        motor rate, current; ESB slider, force, rate, current (its TPDO2: rate, current,
+        reserved); the IMU's pitch."""
+        h = self.host
         for d in self.drives:
-            if d.branch == IMU:
+            c = d.channel
+            h.fresh[c] = d.fresh
+            if not d.fresh:
                 continue
-            permille = self._permille(d.branch, cmd[d.branch][d.index])
-            data = pack(controlword, protocol.int16(permille))
-            self._send(self.buses[d.bus], protocol.RPDO1 + d.node_id, data)
-        self._commands_left(time.perf_counter())
-        return self._applied()
+            if d.branch == IMU:
+                h.counts[c, 0] = d.tp1[0]
+                continue
+            rate, second, third, status, _ = d.tp2
+            h.counts[c, 0], h.counts[c, 1] = d.tp1
+            h.counts[c, 2], h.counts[c, 3] = rate, second
+            h.counts[c, 4] = third
+            if d.branch == "esb":  # TPDO2: rate, current, reserved
+                h.counts[c, 3], h.counts[c, 4] = second, 0
+            h.status[c] = status
+
+    def _tick_function(self):
+        return can_tick
+
+    def _tick_head(self) -> tuple:
+        return ()
+
+    def _send_tick(self) -> None:
+        self._send(cia402.ENABLE_OPERATION)
+
+    def _send(self, controlword: int) -> None:
+        """Each drive's RPDO: `controlword` and its target torque from host.permille."""
+        pack, permille = protocol.RPDO1_LAYOUT.pack, self.host.permille
+        for d in self.drives:
+            if d.branch != IMU:
+                data = pack(controlword, permille[d.channel])
+                self._send_frame(self.buses[d.bus], protocol.RPDO1 + d.node_id, data)
 
     def disable(self) -> None:
         """Quick stop, then disable voltage, over the cyclic RPDOs (the drives hold nothing)."""
-        zero = self.zero_output()
         for controlword in (cia402.QUICK_STOP, cia402.DISABLE_VOLTAGE):
             self.observe()
-            self.actuate(zero, controlword=controlword)
+            self.hold(controlword)
         self.observe()  # the drives latch the last RPDO at this SYNC
-        self.enabled = False
+        self.host.flags[ENABLED] = 0
 
     def close(self) -> None:
         for network in self.networks.values():

@@ -3,6 +3,8 @@ and the transitions an (emulated) drive makes (CiA 402 figure 'state machine')."
 
 from enum import IntEnum
 
+from numba import njit
+
 # controlwords
 SHUTDOWN = 0x0006
 SWITCH_ON = 0x0007
@@ -26,24 +28,26 @@ class State(IntEnum):
     FAULT = 0x08
 
 
+@njit(cache=True)
+def state_code(status: int) -> int:
+    """The `State` value a statusword (or its low byte) shows, −1 if it shows none (compiled:
+    the host's tick checks every drive's state with it)."""
+    if status & 0x4F == 0x40:
+        return 0x40  # SWITCH_ON_DISABLED
+    if status & 0x4F == 0x08 or status & 0x4F == 0x0F:
+        return 0x08  # FAULT
+    masked = status & 0x6F
+    if masked == 0x21 or masked == 0x23 or masked == 0x27 or masked == 0x07:
+        return masked  # READY_TO_SWITCH_ON, SWITCHED_ON, OPERATION_ENABLED, QUICK_STOP_ACTIVE
+    if status & 0x4F == 0x00:
+        return 0x00  # NOT_READY
+    return -1
+
+
 def state_of(status: int) -> State | None:
     """The state a statusword (or its low byte) shows; None if it shows none."""
-    if status & 0x4F == 0x40:
-        return State.SWITCH_ON_DISABLED
-    if status & 0x4F == 0x08 or status & 0x4F == 0x0F:
-        return State.FAULT
-    masked = status & 0x6F
-    for s in (
-        State.READY_TO_SWITCH_ON,
-        State.SWITCHED_ON,
-        State.OPERATION_ENABLED,
-        State.QUICK_STOP_ACTIVE,
-    ):
-        if masked == s:
-            return s
-    if status & 0x4F == 0x00:
-        return State.NOT_READY
-    return None
+    code = state_code(status)
+    return None if code < 0 else State(code)
 
 
 def next_state(state: State, controlword: int, previous_controlword: int) -> State:

@@ -1,30 +1,52 @@
 """What every hardware backend shares, whatever carries its frames (CANopen, the serial bridge):
-the fault codes and their latch, the loop's schedule (sleep, then spin) with its lateness,
-current commands clamped to the limits, the electrical power from the motor model, and the
-checks of measured deflection, current and drive state (HARDWARE.md, "Safety")."""
+the host's state (host_tick.HostState: measurements, fault latch, commands), the loop over a
+chunk of ticks with its schedule (sleep, then spin) and timing, and the sentences of the trips
+the compiled tick latches (HARDWARE.md, "Safety"). Per tick, Python here only reads and writes
+the link; everything between is one compiled call."""
 
 import time
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+from numba import typeof
 
 from eleg_cli.config.hardware import Hardware
 from eleg_cli.config.schema import Config
 from eleg_cli.control.records import Applied, ControlOutput, Measurements
-from eleg_cli.control.safety import BACKEND_FAULT, OK
+from eleg_cli.control.safety import OK
 from eleg_cli.errors import ElegError
 from eleg_cli.hardware import cia402
-from eleg_cli.hardware.cia402 import State
+from eleg_cli.hardware.channels import CHANNELS, FIRST_ESB, N_CHANNELS, channel_name
+from eleg_cli.hardware.host_tick import (
+    BUS_ERROR,
+    CURRENT_FAULT,
+    DEADLINES,
+    DEFLECTION,
+    DRIVE_FAULT,
+    EMCY,
+    ENABLED,
+    ENABLING_TICKS,
+    FAULT_CODE,
+    FAULT_INDEX,
+    HEARTBEAT_LOST,
+    HOST_WORK,
+    LATENESS,
+    PERIOD,
+    ROUND_TRIP,
+    STALE,
+    HostState,
+    measure,
+    measurements_of,
+    new_host_state,
+)
 from eleg_cli.hardware.realtime import pin_thread, tight_timer_slack
 from eleg_cli.names import JOINTS
 
-STALE, EMCY, DRIVE_FAULT, HEARTBEAT_LOST, BUS_ERROR, DEADLINES, CURRENT, DEFLECTION = range(
-    BACKEND_FAULT, BACKEND_FAULT + 8
-)
-ENABLE_TICKS_MAX = 3  # ticks a drive may take to show Operation Enabled once commanded
+CURRENT = CURRENT_FAULT  # the name the run's exit codes know it by
 COMMUNICATION_FAULTS = (STALE, HEARTBEAT_LOST, BUS_ERROR, DEADLINES)
 DRIVE_FAULTS = (EMCY, DRIVE_FAULT)
+__all__ = ["BUS_ERROR", "CURRENT", "DEADLINES", "DEFLECTION", "DRIVE_FAULT", "EMCY", "STALE"]
 
 
 class CommissioningError(ElegError):
@@ -33,9 +55,23 @@ class CommissioningError(ElegError):
     exit_code = 2
 
 
+def compiled_call(dispatcher, *args) -> Callable:
+    """`dispatcher` compiled (or loaded from the cache) for the types of `args`, as a callable
+    that skips numba's type dispatch: the tick's arguments keep their types for the whole run,
+    and dispatching a tuple of ~80 arrays costs ~10 µs a call where the call itself costs ~1."""
+    signature = tuple(typeof(a) for a in args)
+    dispatcher.compile(signature)
+    overload = dispatcher.overloads.get(signature)
+    return getattr(overload, "entry_point", dispatcher)
+
+
 class CyclicBackend:
-    """The shared half of a hardware backend; a transport adds `drives` (each with role, bus,
-    node_id, fresh, stale_ticks), open, commission, observe, actuate, disable and close."""
+    """The shared half of a hardware backend. A transport adds `drives` (each with role, bus,
+    node_id, channel), open, commission, disable and close, and the three steps of a tick:
+    `_receive(deadline)` (this tick's counts into `self.host`), `_tick_function()` with
+    `_tick_head()` (the compiled tick, host_tick with the transport's encoding, and its own
+    leading arguments), `_send_tick()` (what the tick encoded, out) and `_send(controlword)`
+    (`host.permille` with that controlword, out)."""
 
     with_truth = False
 
@@ -58,32 +94,46 @@ class CyclicBackend:
                 f"controller's period simulation.control_period_s = "
                 f"{config.simulation.control_period_s:g} s of {config.name}"
             )
-        self.fault_code, self.fault_index, self.fault_detail = OK, -1, ""
+        self.fault_detail = ""  # the sentence of a trip Python latched (the link's own)
         self.bus_errors: dict[str, int] = {}  # frames lost to errors the link recovered from
         self.meas: Measurements | None = None
-        self.applied: Applied | None = None
         self.deadline: float | None = None
         self.last_tick_start: float | None = None
         self.late_ticks = 0
-        self.timing = np.zeros(3)  # period, lateness, round trip (s) of the last tick
-        self.enabled = False
-        self.enabling_ticks = 0  # ticks since operation was commanded
-        self._measured_current = {"pb": np.zeros(3), "esb": np.zeros(len(esb_slots))}
-        pb, em = config.power_branch, config.esb_motor
+        pb, em, sc, t = config.power_branch, config.esb_motor, hw.scaling, hw.safety
         self.i_max = {"pb": pb.current_max_A, "esb": em.current_max_A}
-        self.resistance = {"pb": pb.resistance_ohm, "esb": em.resistance_ohm}
-        self.bemf = {
-            "pb": pb.torque_constant_Nm_per_A * pb.gear_ratio,
-            "esb": em.torque_constant_Nm_per_A * em.ratio_rad_per_m,
-        }
-        rated = {"pb": hw.scaling.pb_rated_current_A, "esb": hw.scaling.esb_rated_current_A}
-        self.permille_per_A = {branch: 1000.0 / amps for branch, amps in rated.items()}
+        per = (sc.joint_counts_per_rad, sc.motor_counts_per_rad, sc.velocity_counts_per_radps)
+        per += (sc.slider_counts_per_m, sc.force_counts_per_N, sc.slider_velocity_counts_per_mps)
+        per += (sc.current_counts_per_A, sc.imu_counts_per_rad)
+        limits = (hw.timing.stale_ticks_max, t.sea_deflection_max_rad, t.current_margin)
+        limits += (pb.current_max_A, em.current_max_A)
+        limits += (1000.0 / sc.pb_rated_current_A, 1000.0 / sc.esb_rated_current_A)
+        limits += (hw.timing.heartbeat_timeout_s,)
+        esb_channels = [CHANNELS.index(f"{slot}_esb") for slot in esb_slots]
+        imu = hw.foot_pitch.source == "imu"
+        self.host: HostState = new_host_state(
+            esb_channels, imu, tuple(1.0 / x for x in per), limits
+        )
+        self._measure = compiled_call(measure, self.host)
+        self._tick = None  # the compiled tick, once `prepare` knows the controller
+
+    @property
+    def enabled(self) -> bool:
+        return bool(self.host.flags[ENABLED])
 
     def zero_output(self) -> ControlOutput:
         n = len(self.esb_slots)
         return ControlOutput(np.zeros(3), np.zeros(n), np.zeros(3), np.zeros(3))
 
     # --- enabling ---------------------------------------------------------------------------
+    def prepare(self, ctl, n_columns: int) -> None:
+        """Compile (or load) the tick for this controller and row width now, before anything
+        is commissioned: a run must not spend its first ticks in the compiler."""
+        refs = (np.zeros(1), np.zeros((1, 2)), np.zeros((1, 3)), np.zeros((1, 3)))
+        self._out = self.zero_output()
+        args = (0, refs, 1.0, 0.0, self.host, ctl, self._out, np.zeros(n_columns))
+        self._tick = compiled_call(self._tick_function(), *self._tick_head(), *args)
+
     def enable(self, confirm: Callable[[], bool] = lambda: True) -> None:
         """Ask; then hand the link to this thread and run the cyclic exchange with the drives
         still Switched On (`preroll_s`: warms every path of the exchange, so that the profile's
@@ -95,115 +145,125 @@ class CyclicBackend:
         tight_timer_slack()
         pin_thread(self.hw.timing.loop_cpu)
         self._take_over()
-        zero = self.zero_output()
         preroll = 0 if self.step_locked else round(self.hw.timing.preroll_s / self.period_s)
         for _ in range(preroll):
             self.observe()
-            self.actuate(zero, controlword=cia402.SWITCH_ON)
+            self.hold(cia402.SWITCH_ON)
             self.advance()
-        self.enabled = True
-        self.enabling_ticks = 0
+        self.host.flags[ENABLED] = 1
+        self.host.flags[ENABLING_TICKS] = 0
 
     def _take_over(self) -> None:
         """What a transport does before its loop owns the link (CANopen: stop the notifiers)."""
 
+    # --- the cyclic exchange ----------------------------------------------------------------
+    def observe(self, timeout_s: float | None = None) -> Measurements:
+        """This tick's feedback (until `timeout_s`, by default the feedback timeout), measured
+        and checked by the compiled tick's own code; stale channels keep their last values."""
+        start = self._start_tick()
+        self._receive(start + (timeout_s or self._feedback_timeout()))
+        self.host.timing[ROUND_TRIP] = time.perf_counter() - start
+        self._measure(self.host)
+        self.meas = measurements_of(self.host)
+        return self.meas
+
+    def hold(self, controlword: int) -> None:
+        """No current on any drive, with `controlword` (commissioning, pre-roll, disabling)."""
+        self.host.permille[:] = 0
+        self._send(controlword)
+        self._commands_left(time.perf_counter())
+
+    def run_chunk(self, refs, ctl, rows, stop=lambda: False, scale=None, until_fault=True):
+        """The ticks of one chunk of references: per tick Python receives, the compiled tick
+        measures, checks, controls, encodes and records rows[k], Python sends. `scale`: a
+        factor on the currents per tick (the controlled stop's ramp); `until_fault`: a trip
+        ends the chunk (not so in the stop). Returns (ticks done, fault code, index)."""
+        arrays = (refs.t_s, refs.hip_m, refs.q_ref_rad, refs.qd_ref_radps)
+        scale = np.ones(refs.t_s.size) if scale is None else scale
+        h, tick, out, head = self.host, self._tick, self._out, self._tick_head()
+        code, index, done = OK, -1, refs.t_s.size
+        for k in range(refs.t_s.size):
+            if k and stop():
+                done = k
+                break
+            start = self._start_tick()
+            self._receive(start + self._feedback_timeout())
+            in_hand = time.perf_counter()
+            h.timing[ROUND_TRIP] = in_hand - start
+            code, index = tick(*head, k, arrays, scale[k], in_hand, h, ctl, out, rows[k])
+            self._send_tick()
+            sent = time.perf_counter()
+            self._commands_left(sent)
+            row = rows[k]
+            row[-4 + LATENESS] = h.timing[LATENESS]
+            row[-4 + HOST_WORK] = sent - in_hand
+            if code != OK and until_fault:
+                done = k + 1
+                break
+            self.advance()
+        self.meas = measurements_of(h)
+        return done, code, index
+
+    def _feedback_timeout(self) -> float:
+        t = self.hw.timing
+        return t.commissioning_timeout_s if self.step_locked else t.feedback_timeout_s
+
+    def _given_up(self) -> bool:
+        """Every channel stale past the limit: the link is not waited for (the stop must not
+        stall on a dead link)."""
+        h = self.host
+        return bool(np.all(h.stale[h.present == 1] >= self.hw.timing.stale_ticks_max))
+
     # --- faults -----------------------------------------------------------------------------
     def _trip(self, code: int, index: int, detail: str) -> None:
-        if self.fault_code == OK:  # the first trip latches
-            self.fault_code, self.fault_index, self.fault_detail = code, index, detail
-
-    def describe_fault(self, code: int, index: int) -> str:
-        return self.fault_detail or f"backend fault {code}"
+        """A trip the link found (Python's): latched like the compiled tick's, first one wins."""
+        flags = self.host.flags
+        if flags[FAULT_CODE] == OK:
+            flags[FAULT_CODE], flags[FAULT_INDEX] = code, index
+            self.fault_detail = detail
 
     def fault(self) -> tuple[int, int]:
-        if self.enabled and self.fault_code == OK:
-            self._link_faults()
-        if self.meas is not None and self.fault_code == OK:
-            self._limit_faults(self.meas)
-        return self.fault_code, self.fault_index
+        return int(self.host.flags[FAULT_CODE]), int(self.host.flags[FAULT_INDEX])
 
-    def _link_faults(self) -> None:
-        """A transport's own supervision (the CAN heartbeats), checked every tick."""
+    def clear_faults(self) -> None:
+        self.host.flags[FAULT_CODE], self.host.flags[FAULT_INDEX] = OK, -1
+        self.fault_detail = ""
 
-    def _limit_faults(self, meas: Measurements) -> None:
-        """SEA deflection and measured currents (in plain floats: three- and two-element
-        arrays cost numpy more than Python, and this is on every tick's path)."""
+    def describe_fault(self, code: int, index: int) -> str:
+        """The sentence of a trip, with the value the compiled tick latched with it."""
+        if self.fault_detail:
+            return self.fault_detail
+        h, value = self.host, float(self.host.fault_value[0])
         t = self.hw.safety
-        defl = [
-            abs(a - b) for a, b in zip(meas.motor_rad.tolist(), meas.q_rad.tolist(), strict=True)
-        ]
-        worst = max(defl)
-        if worst > t.sea_deflection_max_rad:
-            j = defl.index(worst)
-            self._trip(
-                DEFLECTION,
-                j,
-                f"{JOINTS[j]} SEA deflection {worst:.4f} rad beyond {t.sea_deflection_max_rad} rad",
+        if code == STALE:
+            return f"no fresh feedback from {channel_name(index)} for {int(value)} ticks"
+        if code == EMCY:
+            return f"EMCY 0x{int(value):04X} from {channel_name(index)}"
+        if code == DRIVE_FAULT:
+            state = cia402.state_of(int(h.status[index]))
+            if state == cia402.State.FAULT:
+                return f"{channel_name(index)} reports FAULT"
+            shown = state.name if state is not None else hex(int(h.status[index]))
+            return f"{channel_name(index)} is {shown}, not OPERATION_ENABLED"
+        if code == HEARTBEAT_LOST:
+            return f"heartbeat of {channel_name(index)} lost ({value:.2f} s)"
+        if code == DEFLECTION:
+            return (
+                f"{JOINTS[index]} SEA deflection {value:.4f} rad beyond "
+                f"{t.sea_deflection_max_rad} rad"
             )
-        for branch, amps in self._measured_current.items():
-            limit = t.current_margin * self.i_max[branch]
-            for k, a in enumerate(amps.tolist()):
-                if abs(a) > limit:
-                    self._trip(
-                        CURRENT,
-                        k,
-                        f"{branch} current {a:.2f} A above "
-                        f"{t.current_margin} × {self.i_max[branch]} A",
-                    )
-                    break
-
-    def _still_fresh(self, k: int, d) -> bool:
-        """Whether drive `k` answered this tick; `stale_ticks_max` ticks in a row without an
-        answer trip the run."""
-        if d.fresh:
-            d.stale_ticks = 0
-            return True
-        d.stale_ticks += 1
-        if d.stale_ticks >= self.hw.timing.stale_ticks_max:
-            self._trip(STALE, k, f"no fresh feedback from {d.role} for {d.stale_ticks} ticks")
-        return False
-
-    def _previous(self) -> Measurements:
-        """The last tick's measurements (zeros before the first): a stale drive keeps its."""
-        if self.meas is not None:
-            return self.meas
-        n = len(self.esb_slots)
-        return Measurements(*(np.zeros(k) for k in (3, 3, 3, 3, n, n, n)), 0.0)
-
-    def _check_state(self, k: int, role: str, state: State | None, status: int) -> None:
-        """Once enabled, a drive must show Operation Enabled (within ENABLE_TICKS_MAX ticks of
-        being commanded), and FAULT trips at once."""
-        if not self.enabled:
-            return
-        if state == State.FAULT:
-            self._trip(DRIVE_FAULT, k, f"{role} reports FAULT")
-        elif state != State.OPERATION_ENABLED and self.enabling_ticks > ENABLE_TICKS_MAX:
-            shown = state.name if state else hex(status)
-            self._trip(DRIVE_FAULT, k, f"{role} is {shown}, not OPERATION_ENABLED")
-
-    # --- commands and power -----------------------------------------------------------------
-    def _permille(self, branch: str, amps: float) -> float:
-        """A current command clamped to its limit, in ‰ of the rated current (NaN: none)."""
-        limit = self.i_max[branch]
-        amps = 0.0 if amps != amps else max(-limit, min(limit, amps))
-        return amps * self.permille_per_A[branch]
-
-    def _applied(self) -> Applied:
-        """What the drives delivered: the measured winding currents, and v = R i + kₑ ω from
-        the motor model (the paper's electrical power), so that energy means what it means in
-        a simulated run."""
-        meas = self.meas
-        i_pb, i_esb = self._measured_current["pb"], self._measured_current["esb"]
-        v_pb = self.resistance["pb"] * i_pb + self.bemf["pb"] * meas.motor_radps
-        v_esb = self.resistance["esb"] * i_esb + self.bemf["esb"] * meas.slider_mps
-        self.applied = Applied(i_pb, v_pb, i_esb, v_esb)
-        return self.applied
+        if code == CURRENT:
+            branch = "pb" if index < FIRST_ESB else "esb"
+            return (
+                f"{branch} current {value:.2f} A above {t.current_margin} × {self.i_max[branch]} A"
+            )
+        return f"backend fault {code}"
 
     # --- the schedule -----------------------------------------------------------------------
     def _start_tick(self) -> float:
         start = time.perf_counter()
         if self.last_tick_start is not None:
-            self.timing[0] = start - self.last_tick_start
+            self.host.timing[PERIOD] = start - self.last_tick_start
         self.last_tick_start = start
         return start
 
@@ -211,35 +271,30 @@ class CyclicBackend:
         """The tick's commands left at `sent`: its lateness, and the missed-deadlines trip."""
         if self.deadline is None:
             return
-        self.timing[1] = max(0.0, sent - self.deadline)
-        late = self.timing[1] > 0.5 * self.period_s
-        self.late_ticks = self.late_ticks + 1 if late else 0
+        late = max(0.0, sent - self.deadline)
+        self.host.timing[LATENESS] = late
+        self.late_ticks = self.late_ticks + 1 if late > 0.5 * self.period_s else 0
         if self.late_ticks >= self.hw.timing.missed_deadlines_max and not self.step_locked:
             self._trip(DEADLINES, -1, f"{self.late_ticks} consecutive missed deadlines")
 
     def first_feedback(self) -> np.ndarray:
         """The joint angles of the first exchange in which every drive answered (within the
         commissioning timeout); CommissioningError naming the drives that never did."""
+        h = self.host
         give_up = time.perf_counter() + self.hw.timing.commissioning_timeout_s
         while True:
-            for d in self.drives:
-                d.stale_ticks = 0  # wait for every drive each time, however long it was silent
+            h.stale[:] = 0  # wait for every drive each time, however long it was silent
             meas = self.observe(self.hw.timing.commissioning_timeout_s)
-            silent = [d.role for d in self.drives if not d.fresh]
+            silent = [CHANNELS[c] for c in range(N_CHANNELS) if h.present[c] and not h.fresh[c]]
             if not silent:
                 break
             if time.perf_counter() > give_up:
                 raise CommissioningError(f"no cyclic feedback (TPDO) from {', '.join(silent)}")
-        for d in self.drives:
-            d.stale_ticks = 0
-        self.fault_code, self.fault_index, self.fault_detail = OK, -1, ""
+        h.stale[:] = 0
+        self.clear_faults()
         self.last_tick_start = self.deadline = None  # the loop's schedule starts afresh
         self.late_ticks = 0
         return meas.q_rad.copy()
-
-    def record_truth(self, row: np.ndarray) -> None:
-        """The backend's own columns: tick period, lateness and round trip (s)."""
-        row[:3] = self.timing
 
     def advance(self) -> None:
         """Wait for the next tick: sleep, then spin the last `spin_s` (no wait when step-locked)."""
@@ -255,3 +310,10 @@ class CyclicBackend:
             time.sleep(sleep)
         while time.perf_counter() < self.deadline:
             continue  # spin: sleep() wakes up too late for the last few hundred µs
+
+    # the Backend protocol's tick, for a generic loop (run_chunk is what runs)
+    def actuate(self, out: ControlOutput, controlword: int = cia402.ENABLE_OPERATION) -> Applied:
+        raise NotImplementedError("a hardware backend runs its ticks in run_chunk")
+
+    def record_truth(self, row: np.ndarray) -> None:
+        """A hardware run has no plant truth; its own columns are filled by run_chunk."""

@@ -31,8 +31,9 @@ from canopen.sdo import SdoAbortedError
 
 from eleg_cli.config.hardware import IMU, Hardware, Node, Scaling, eds_path
 from eleg_cli.control.records import Applied, ControlOutput, Measurements
-from eleg_cli.errors import ConfigError, ElegError
+from eleg_cli.errors import ConfigError
 from eleg_cli.hardware import cia402, protocol
+from eleg_cli.hardware.can_bus import HOST_NODE_ID, open_buses
 from eleg_cli.hardware.cia402 import State
 from eleg_cli.hardware.realtime import check_cpu, pin_thread, without_gc_pauses
 from eleg_cli.hardware.slcan_adapter import AdapterError, SlcanAdapter
@@ -41,37 +42,6 @@ from eleg_cli.names import JOINTS
 EMCY_GENERIC = 0x1000
 EMCY_HEARTBEAT = 0x8130  # life guard / heartbeat error
 EMCY_SYNC_LOST = 0x8240  # unexpected SYNC data length / SYNC lost (manufacturer use)
-HOST_NODE_ID = 0x7F  # the host's heartbeat id, which the drives consume
-
-
-class BusError(ElegError):
-    """A bus of the hardware config cannot be opened."""
-
-    exit_code = 2
-
-
-def open_buses(
-    hw: Hardware, hw_file: Path, ports: dict[str, str] | None = None
-) -> dict[str, can.BusABC]:
-    """Every bus of the config, opened with python-can; BusError naming the one that fails.
-    `ports`: bus name → the channel to open instead (the emulator's side of an adapter)."""
-    ports = ports or {}
-    buses = {}
-    for b in hw.buses:
-        channel, options = b.channel, dict(b.options)
-        if b.name in ports:  # the device side of an emulated adapter: opened at once
-            channel, options = ports[b.name], options | {"sleep_after_open": 0.0}
-        try:
-            buses[b.name] = can.Bus(
-                interface=b.interface, channel=channel, bitrate=b.bitrate_bps, **options
-            )
-        except (can.CanError, OSError, ValueError, ImportError) as e:
-            for bus in buses.values():
-                bus.shutdown()
-            raise BusError(
-                f"{hw_file}: bus {b.name} ({b.interface} {b.channel}) cannot be opened: {e}"
-            ) from None
-    return buses
 
 
 class Plant(Protocol):

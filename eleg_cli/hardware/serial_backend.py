@@ -15,26 +15,36 @@ CRC or their COBS framing are counted and dropped; a drive without fresh feedbac
 import os
 import select
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import serial
+from numba import njit
 
 from eleg_cli.config.hardware import IMU, Hardware
 from eleg_cli.config.schema import Config
-from eleg_cli.control.records import Applied, ControlOutput, Measurements
-from eleg_cli.hardware import cia402, protocol, serial_frames
+from eleg_cli.hardware import cia402, serial_frames
 from eleg_cli.hardware.budget import check_budget
 from eleg_cli.hardware.cia402 import State
-from eleg_cli.hardware.cyclic import BUS_ERROR, EMCY, CommissioningError, CyclicBackend
+from eleg_cli.hardware.cyclic import BUS_ERROR, CommissioningError, CyclicBackend, compiled_call
+from eleg_cli.hardware.host_tick import EMCY_CODE as EMCY_FLAG
+from eleg_cli.hardware.host_tick import host_tick
 from eleg_cli.hardware.realtime import check_cpu
-from eleg_cli.hardware.serial_frames import CHANNELS, CYCLE, DRIVES, STATE, FrameReader
-from eleg_cli.names import ESB_SLOTS, JOINTS
+from eleg_cli.hardware.serial_frames import (  # noqa: F401 - the STATE's fields, re-exported
+    CHANNELS,
+    EMCY_CHANNEL,
+    EMCY_CODE,
+    SERIAL_BUS,
+    STATUS,
+    VALUES,
+    take_state,
+    write_cycle,
+)
+from eleg_cli.names import JOINTS
 
-SERIAL_BUS = "serial"  # the link's name in the bus report, the bus-error counts and --fault
-STATUS, EMCY_CODE, EMCY_CHANNEL, VALUES = 2, 2 + DRIVES, 3 + DRIVES, 4 + DRIVES  # STATE fields
-PB_FIELDS, ESB_FIELDS = 5, 4
+RX_BYTES = 1 << 16  # the host's receive buffer: a STATE is 87 bytes
+SEQUENCE, LENGTH, CONTROLWORD = range(3)  # SerialBackend.cycle
 
 
 class LinkError(CommissioningError):
@@ -50,23 +60,21 @@ class Channel:
     index: int  # into the joint or ESB arrays
     channel: int  # its place in CHANNELS (frame order)
     bus: str = SERIAL_BUS
-    fresh: bool = False
-    stale_ticks: int = 0
-    offset: int = field(init=False)  # where its values start in a STATE frame's fields
-
-    def __post_init__(self):
-        self.offset = state_offset(self.channel)
 
     @property
     def node_id(self) -> int:
         return self.channel + 1  # the bridge's channels, numbered from 1 in the report
 
 
-def state_offset(channel: int) -> int:
-    """Where a channel's values start in a STATE frame's fields."""
-    pbs = min(channel, len(JOINTS))
-    esbs = min(max(channel - len(JOINTS), 0), len(ESB_SLOTS))
-    return VALUES + PB_FIELDS * pbs + ESB_FIELDS * esbs
+@njit(cache=True)
+def serial_tick(cycle, raw, tx, k, refs, scale, now_s, h, ctl, out, row):
+    """The host's tick behind the bridge: host_tick on the STATE's counts already in `h`, then
+    the next CYCLE (sequence, the controlword and torques) on the wire in `tx`, its length in
+    cycle[LENGTH]. Returns host_tick's (code, index)."""
+    code, index = host_tick(k, refs, scale, now_s, h, ctl, out, row)
+    cycle[SEQUENCE] = (cycle[SEQUENCE] + 1) & 0xFFFF
+    cycle[LENGTH] = write_cycle(cycle[SEQUENCE], cycle[CONTROLWORD], h.permille, raw, tx)
+    return code, index
 
 
 class SerialBackend(CyclicBackend):
@@ -89,17 +97,24 @@ class SerialBackend(CyclicBackend):
             self.drives.append(Channel(role, "esb", e, CHANNELS.index(role)))
         if hw.foot_pitch.source == "imu":
             self.drives.append(Channel(IMU, IMU, 0, CHANNELS.index(IMU)))
-        sc = hw.scaling  # SI units per count, in the order _measurements takes them
-        per = (sc.joint_counts_per_rad, sc.motor_counts_per_rad, sc.velocity_counts_per_radps)
-        per += (sc.slider_counts_per_m, sc.force_counts_per_N, sc.slider_velocity_counts_per_mps)
-        per += (sc.current_counts_per_A, sc.imu_counts_per_rad)
-        self.per_count = tuple(1.0 / x for x in per)
         self.port: serial.Serial | None = None
-        self.reader = FrameReader()
-        self.sequence = 0
-        self.state: tuple | None = None  # the fields of this tick's STATE, if it came
-        self.hold = cia402.SWITCH_ON  # the controlword of a CYCLE that only asks for a STATE
-        self.outstanding = False  # a CYCLE was sent whose STATE the next observe() takes
+        self.reader = serial_frames.FrameReader()  # commissioning's frames (HELLO, SETUP)
+        self.rx = np.zeros(RX_BYTES, np.uint8)  # the tick's bytes in, decoded compiled
+        self.rx_bytes = 0
+        self.raw = np.zeros(2 * serial_frames.STATE_PAYLOAD, np.uint8)  # a frame's payload
+        self.tx = np.zeros(2 * serial_frames.wire_bytes(serial_frames.CYCLE), np.uint8)
+        self.cycle = np.array([0, 0, cia402.ENABLE_OPERATION], np.int64)
+        self.found = False  # whether the last receive had its STATE
+        self.hold_word = cia402.SWITCH_ON  # the controlword of a CYCLE that only asks for a STATE
+        self.outstanding = False  # a CYCLE was sent whose STATE the next receive takes
+        self._take = compiled_call(take_state, self.rx, 0, self.raw, 0, self.host)
+        self._write_cycle = compiled_call(write_cycle, 0, 0, self.host.permille, self.raw, self.tx)
+
+    def _tick_function(self):
+        return serial_tick
+
+    def _tick_head(self) -> tuple:
+        return self.cycle, self.raw, self.tx
 
     # --- commissioning ----------------------------------------------------------------------
     def open(self) -> None:
@@ -160,7 +175,7 @@ class SerialBackend(CyclicBackend):
         self._write(serial_frames.encode(kind, *fields))
         deadline = time.perf_counter() + self.hw.timing.commissioning_timeout_s
         while True:
-            for frame in self._receive(deadline):
+            for frame in self._frames(deadline):
                 if frame.kind == answer:
                     return frame.fields
             if time.perf_counter() >= deadline:
@@ -185,57 +200,61 @@ class SerialBackend(CyclicBackend):
         if wrong:
             shown = ", ".join(f"{r} {s.name if s else 'unknown'}" for r, s in wrong.items())
             raise CommissioningError(f"after the walk to SWITCHED_ON: {shown}")
-        self.hold = cia402.SWITCH_ON
+        self.hold_word = cia402.SWITCH_ON
 
     def _cycle_states(self, controlword: int) -> dict[str, State | None]:
         """One CYCLE with `controlword` and no torque; the drives' states it answers with."""
-        self.hold = controlword
+        self.hold_word = controlword
         self.observe(self.hw.timing.commissioning_timeout_s)
-        if self.state is None:
+        if not self.found:
             raise LinkError(f"the serial bridge on {self.hw.serial.port} stopped answering CYCLE")
         drives = [d for d in self.drives if d.branch != IMU]
-        return {d.role: cia402.state_of(self.state[STATUS + d.channel]) for d in drives}
+        return {d.role: cia402.state_of(int(self.host.status[d.channel])) for d in drives}
 
     # --- the cyclic exchange ----------------------------------------------------------------
-    def observe(self, timeout_s: float | None = None) -> Measurements:
-        """The STATE that answers the last CYCLE (until the feedback timeout; when no CYCLE is
-        outstanding, one with no torque and the held controlword asks for it); drives without
-        fresh values keep their last."""
-        start = self._start_tick()
+    def _receive(self, deadline: float) -> None:
+        """The STATE that answers the last CYCLE, into the host's counts (until `deadline`;
+        when no CYCLE is outstanding, one with no torque and the held controlword asks for it).
+        Without it every channel is stale this tick."""
         if not self.outstanding:
-            self._send_cycle(self.hold, (0,) * DRIVES)
+            self._send(self.hold_word)
         self.outstanding = False
-        timeout = timeout_s or (
-            self.hw.timing.commissioning_timeout_s
-            if self.step_locked
-            else self.hw.timing.feedback_timeout_s
-        )
-        if all(d.stale_ticks >= self.hw.timing.stale_ticks_max for d in self.drives):
-            timeout = 0.0  # a bridge given up on is not waited for: the stop must not stall
-        self.state = self._await_state(start + timeout)
-        self.timing[2] = time.perf_counter() - start
-        self.meas = self._measurements(self.state)
-        return self.meas
+        if self._given_up():
+            deadline = 0.0  # a bridge given up on is not waited for: the stop must not stall
+        self.found = self._await_state(deadline)
+        if not self.found:
+            self.host.fresh[:] = 0
+            self.host.flags[EMCY_FLAG] = 0
 
-    def _send_cycle(self, controlword: int, permille: tuple[int, ...]) -> float:
-        """One CYCLE with the next sequence number; returns when it left."""
-        self.sequence = (self.sequence + 1) & 0xFFFF
-        self._write(serial_frames.encode(CYCLE, self.sequence, controlword, *permille))
-        self.outstanding = True
-        return time.perf_counter()
-
-    def _await_state(self, deadline: float) -> tuple | None:
-        """The STATE of this sequence number (older ones are stale and dropped), or None."""
+    def _await_state(self, deadline: float) -> bool:
+        """Read until the STATE of this sequence number is decoded (older ones are stale and
+        dropped; frames that do not decode are counted as bus errors of the link)."""
+        fd, view = self.port.fileno(), memoryview(self.rx)
         while True:
-            for frame in self._receive(deadline):
-                if frame.kind == STATE and frame.fields[0] == self.sequence:
-                    return frame.fields
-            if time.perf_counter() >= deadline:
-                return None
+            kept, taken, errors = self._take(
+                self.rx, self.rx_bytes, self.raw, self.cycle[0], self.host
+            )
+            self.rx_bytes = kept
+            if kept == RX_BYTES:  # a buffer of bytes without a delimiter: no frame of ours
+                self.rx_bytes, errors = 0, errors + 1
+            if errors:
+                self.bus_errors[SERIAL_BUS] = self.bus_errors.get(SERIAL_BUS, 0) + errors
+            if taken:
+                return True
+            left = deadline - time.perf_counter()
+            try:
+                ready, _, _ = select.select([fd], [], [], max(left, 0.0))
+                if not ready:
+                    return False
+                self.rx_bytes += os.readv(fd, [view[self.rx_bytes :]])
+            except OSError as e:
+                self._trip(BUS_ERROR, -1, f"reading the serial bridge failed: {e}")
+                time.sleep(max(deadline - time.perf_counter(), 0.0))
+                return False
 
-    def _receive(self, deadline: float) -> list:
-        """The frames completed by what arrives until `deadline` (at least one read); frames
-        that do not decode are counted as bus errors of the link."""
+    def _frames(self, deadline: float) -> list:
+        """Commissioning: the frames completed by what arrives until `deadline` (at least one
+        read); frames that do not decode are counted as bus errors of the link."""
         try:
             left = max(deadline - time.perf_counter(), 0.0)
             ready, _, _ = select.select([self.port.fileno()], [], [], left)
@@ -248,6 +267,20 @@ class SerialBackend(CyclicBackend):
         if errors:
             self.bus_errors[SERIAL_BUS] = self.bus_errors.get(SERIAL_BUS, 0) + len(errors)
         return frames
+
+    def _send(self, controlword: int) -> None:
+        """One CYCLE with the next sequence number, `controlword` and `host.permille`."""
+        self.cycle[SEQUENCE] = (self.cycle[SEQUENCE] + 1) & 0xFFFF
+        n = self._write_cycle(
+            self.cycle[SEQUENCE], controlword, self.host.permille, self.raw, self.tx
+        )
+        self._write(self.tx[:n])
+        self.outstanding = True
+
+    def _send_tick(self) -> None:
+        """The CYCLE the compiled tick encoded."""
+        self._write(self.tx[: self.cycle[LENGTH]])
+        self.outstanding = True
 
     def _write(self, data: bytes) -> None:
         """One frame out: straight to the port's descriptor (pyserial's write costs as much
@@ -263,71 +296,14 @@ class SerialBackend(CyclicBackend):
         except (serial.SerialException, OSError) as e:
             self._trip(BUS_ERROR, -1, f"writing to the serial bridge failed: {e}")
 
-    def _measurements(self, state: tuple | None) -> Measurements:
-        """The STATE's counts in SI units, in plain floats until the arrays are made (this is
-        on the tick's path)."""
-        n = len(self.esb_slots)
-        prev = self._previous()
-        q, qd, m, md, p, pd, force = (a.tolist() for a in prev[:7])  # stale drives keep these
-        pitch = prev.foot_pitch_rad
-        applied = self.applied
-        current = {
-            "pb": applied.i_pb_A.tolist() if applied else [0.0] * 3,
-            "esb": applied.i_esb_A.tolist() if applied else [0.0] * n,
-        }
-        fresh = state[1] if state is not None else 0
-        if state is not None and state[EMCY_CODE]:  # first: it says why a drive faults
-            channel = state[EMCY_CHANNEL]
-            who = CHANNELS[channel] if channel < len(CHANNELS) else "the bridge"
-            index = next((k for k, d in enumerate(self.drives) if d.channel == channel), -1)
-            self._trip(EMCY, index, f"EMCY 0x{state[EMCY_CODE]:04X} from {who}")
-        joint, motor, rate, slider, newton, speed, amp, rad = self.per_count
-        for k, d in enumerate(self.drives):
-            d.fresh = bool(fresh >> d.channel & 1)
-            if not self._still_fresh(k, d):
-                continue  # its last values stand
-            at, i = d.offset, d.index
-            if d.branch == IMU:
-                pitch = state[at] * rad
-                continue
-            if d.branch == "pb":
-                a, b, v, v2, amps = state[at : at + PB_FIELDS]
-                q[i], m[i], qd[i], md[i] = a * joint, b * motor, v * rate, v2 * rate
-            else:
-                a, b, v, amps = state[at : at + ESB_FIELDS]
-                p[i], force[i], pd[i] = a * slider, b * newton, v * speed
-            current[d.branch][i] = amps * amp
-            status = state[STATUS + d.channel]
-            self._check_state(k, d.role, cia402.state_of(status), status)
-        if self.enabled:
-            self.enabling_ticks += 1
-        self._measured_current = {branch: np.array(a) for branch, a in current.items()}
-        q, qd, m, md, p, pd, force = (np.array(a) for a in (q, qd, m, md, p, pd, force))
-        return Measurements(q, qd, m, md, p, pd, force, pitch)
-
-    def actuate(self, out: ControlOutput, controlword: int = cia402.ENABLE_OPERATION) -> Applied:
-        """Clamp the current commands and send them in this tick's CYCLE (‰ of the rated
-        current); return what the drives reported they delivered, with v = R i + kₑ ω from the
-        motor model."""
-        cmd = {"pb": out.i_pb_A.tolist(), "esb": out.i_esb_A.tolist()}
-        permille = [0] * DRIVES
-        for d in self.drives:
-            if d.branch != IMU:
-                permille[d.channel] = protocol.int16(
-                    self._permille(d.branch, cmd[d.branch][d.index])
-                )
-        self._commands_left(self._send_cycle(controlword, tuple(permille)))
-        return self._applied()
-
     def disable(self) -> None:
         """Quick stop, then disable voltage, in the CYCLE frames (the drives hold nothing)."""
-        zero = self.zero_output()
         for controlword in (cia402.QUICK_STOP, cia402.DISABLE_VOLTAGE):
             self.observe()
-            self.actuate(zero, controlword=controlword)
-        self.hold = cia402.DISABLE_VOLTAGE
+            self.hold(controlword)
+        self.hold_word = cia402.DISABLE_VOLTAGE
         self.observe()  # the STATE after the last command
-        self.enabled = False
+        self.host.flags[0] = 0  # host_tick.ENABLED
 
     def close(self) -> None:
         if self.port is not None:

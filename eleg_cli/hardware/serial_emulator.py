@@ -22,6 +22,7 @@ from pathlib import Path
 from eleg_cli.config.hardware import IMU, Hardware
 from eleg_cli.errors import ConfigError
 from eleg_cli.hardware import serial_frames
+from eleg_cli.hardware.channels import CHANNELS, DRIVES, WIDTHS
 from eleg_cli.hardware.cia402 import State
 from eleg_cli.hardware.emulator import (
     EMCY_GENERIC,
@@ -35,13 +36,11 @@ from eleg_cli.hardware.emulator import (
 )
 from eleg_cli.hardware.pty_link import claim_link, raw_pty, release_link
 from eleg_cli.hardware.realtime import check_cpu, pin_thread, without_gc_pauses
-from eleg_cli.hardware.serial_backend import ESB_FIELDS, PB_FIELDS, SERIAL_BUS
-from eleg_cli.hardware.serial_frames import CHANNELS, DRIVES, NO_EMCY_CHANNEL, FrameReader
+from eleg_cli.hardware.serial_frames import NO_EMCY_CHANNEL, SERIAL_BUS, FrameReader
 
 BRIDGE = "bridge"  # the --fault target of the bridge itself (identity, reject-mapping)
 FIRMWARE = 1
 CAN_ONLY = ("bus-off", "error-warning", "no-heartbeat")
-WIDTHS = [1 if c == IMU else PB_FIELDS if c.endswith("_pb") else ESB_FIELDS for c in CHANNELS]
 
 
 class SerialEmulator:

@@ -7,6 +7,8 @@ k_t ω is passed in as `bemf_V`.
 import numpy as np
 from numba import njit
 
+from eleg_cli.motor import winding_voltage
+
 
 @njit(cache=True)
 def drive_output(i_cmd_A, bemf_V, resistance_ohm, i_max_A, v_max_V):
@@ -16,9 +18,9 @@ def drive_output(i_cmd_A, bemf_V, resistance_ohm, i_max_A, v_max_V):
     that voltage drives through the winding, clipped to i_max again. v = R i + bemf holds always.
     """
     i = min(max(i_cmd_A, -i_max_A), i_max_A)
-    v = resistance_ohm * i + bemf_V
+    v = winding_voltage(i, resistance_ohm, 1.0, bemf_V)
     if abs(v) > v_max_V:
         v = np.sign(v) * v_max_V
         i = (v - bemf_V) / resistance_ohm
         i = min(max(i, -i_max_A), i_max_A)
-    return i, resistance_ohm * i + bemf_V
+    return i, winding_voltage(i, resistance_ohm, 1.0, bemf_V)

@@ -33,7 +33,6 @@ from eleg_cli.loop import (
     controlled_stop,
     describe_outcome,
     run_loop,
-    warm_up,
 )
 from eleg_cli.model.params import actuator_params, esb_slots
 from eleg_cli.pipelines.recording import chunk_recorder, recorder_kwargs
@@ -122,7 +121,7 @@ def run_hardware(
         hardware_limits(config, hw),
         actuator_params(config),
     )
-    warm_up(controller, len(names.columns(slots, with_truth=False)), len(slots))
+    backend.prepare(controller, len(names.columns(slots, with_truth=False)))
     try:
         backend.open()
         backend.commission()
@@ -238,13 +237,12 @@ def _run(
                 chunk_recorder(recorder, ramp),
                 len(columns),
                 stop,
-                fused=False,
             )
             ramp_ticks, ran = outcome.ticks, ramp
             if outcome.code == OK and not outcome.stopped:
                 outcome, ran = None, refs
         if outcome is None:
-            outcome = run_loop(backend, controller, refs, record, len(columns), stop, fused=False)
+            outcome = run_loop(backend, controller, refs, record, len(columns), stop)
         exit_code, status, reason = 0, "completed", None
         last_t = ran.chunk(max(outcome.ticks - 1, 0), max(outcome.ticks, 1)).t_s
         end_t = float(last_t[0]) if outcome.ticks else 0.0
@@ -328,11 +326,16 @@ class TimingStats:
         if not self.chunks:
             return {}
         t = np.concatenate(self.chunks)
-        period, late, trip = t[1:, 0], t[:, 1], t[:, 2]
+        period, late, trip, work = t[1:, 0], t[:, 1], t[:, 2], t[:, 3]
         nominal = float(np.median(period)) if period.size else float("nan")
         out = {"ticks": int(len(t)), "missed_deadlines": int(np.sum(late > 0.5 * nominal))}
         out["missed_deadlines_fraction"] = out["missed_deadlines"] / max(len(t), 1)
-        for name, x in (("period_s", period), ("lateness_s", late), ("round_trip_s", trip)):
+        for name, x in (
+            ("period_s", period),
+            ("lateness_s", late),
+            ("round_trip_s", trip),
+            ("host_work_s", work),
+        ):
             if x.size:
                 out[name] = {
                     "p50": float(np.percentile(x, 50)),

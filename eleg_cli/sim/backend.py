@@ -247,8 +247,9 @@ class SimBackend:
         self.advance()
         self.pos[:], self.vel[:] = pos, vel
 
-    def run_chunk(self, refs, ctl, rows):
-        """The ticks of one chunk of references on the fused compiled path."""
+    def run_chunk(self, refs, ctl, rows, stop=None):
+        """The ticks of one chunk of references on the fused compiled path (a chunk takes
+        milliseconds: `stop` is asked between chunks)."""
         fused = run_ticks_rk4 if self.scheme == SCHEME_RK4 else run_ticks
         return fused(
             0,

@@ -144,6 +144,14 @@ class RecorderProcess:
         self.shm.unlink()
 
 
+def yield_to_real_time() -> None:
+    """Run this process only when its CPUs have nothing else to do (SCHED_IDLE): compressing
+    a chunk takes a CPU for tens of milliseconds, and an emulator or a second loop sharing that
+    CPU must answer within a period, so the writer waits for them, never they for it."""
+    with contextlib.suppress(AttributeError, OSError):
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+
+
 def _serve(
     conn: Connection, shm_name: str, shape: tuple, recorder_kwargs: dict, factory, cpus
 ) -> None:
@@ -153,6 +161,7 @@ def _serve(
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     if cpus:
         os.sched_setaffinity(0, cpus)
+    yield_to_real_time()
     shm = SharedMemory(shm_name)
     ring = np.ndarray(shape, np.float64, shm.buf)
     try:
