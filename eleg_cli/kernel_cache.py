@@ -29,3 +29,16 @@ def cache_dir() -> Path:
 
 def configure() -> None:
     os.environ.setdefault("NUMBA_CACHE_DIR", str(cache_dir()))
+
+
+def compiled_call(dispatcher, *args):
+    """`dispatcher` compiled (or loaded from the cache) for the types of `args`, as a callable
+    that skips numba's type dispatch: for calls made every tick with arguments whose types
+    never change, since dispatching a tuple of ~80 arrays costs ~10 µs where the call costs ~1.
+    Only call it with arguments of those same types."""
+    from numba import typeof
+
+    signature = tuple(typeof(a) for a in args)
+    dispatcher.compile(signature)
+    overload = dispatcher.overloads.get(signature)
+    return getattr(overload, "entry_point", dispatcher)

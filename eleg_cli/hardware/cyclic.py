@@ -9,7 +9,6 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-from numba import typeof
 
 from eleg_cli.config.hardware import Hardware
 from eleg_cli.config.schema import Config
@@ -41,6 +40,7 @@ from eleg_cli.hardware.host_tick import (
     new_host_state,
 )
 from eleg_cli.hardware.realtime import pin_thread, tight_timer_slack
+from eleg_cli.kernel_cache import compiled_call
 from eleg_cli.names import JOINTS
 
 CURRENT = CURRENT_FAULT  # the name the run's exit codes know it by
@@ -53,16 +53,6 @@ class CommissioningError(ElegError):
     """The leg cannot be started safely; nothing was enabled."""
 
     exit_code = 2
-
-
-def compiled_call(dispatcher, *args) -> Callable:
-    """`dispatcher` compiled (or loaded from the cache) for the types of `args`, as a callable
-    that skips numba's type dispatch: the tick's arguments keep their types for the whole run,
-    and dispatching a tuple of ~80 arrays costs ~10 µs a call where the call itself costs ~1."""
-    signature = tuple(typeof(a) for a in args)
-    dispatcher.compile(signature)
-    overload = dispatcher.overloads.get(signature)
-    return getattr(overload, "entry_point", dispatcher)
 
 
 class CyclicBackend:

@@ -28,6 +28,7 @@ import can
 import canopen
 import numpy as np
 from canopen.sdo import SdoAbortedError
+from numba import njit
 
 from eleg_cli.config.hardware import IMU, Hardware, Node, Scaling, eds_path
 from eleg_cli.control.records import Applied, ControlOutput, Measurements
@@ -146,6 +147,35 @@ def drive_counts(
         protocol.int16(meas.slider_mps[e] * s.slider_velocity_counts_per_mps),
         protocol.int16(applied.i_esb_A[e] * s.current_counts_per_A),
     )
+
+
+@njit(cache=True, inline="always")
+def _saturated(value, bits):
+    """A count rounded half to even and saturated to a signed field of `bits` (protocol.int16,
+    protocol.int32)."""
+    top = (1 << (bits - 1)) - 1
+    return max(-top - 1, min(top, int(np.rint(value))))
+
+
+@njit(cache=True)
+def counts_into(meas, applied, per_unit, esb_index, counts):
+    """What every channel reports, in counts, one row per channel (channels.py; `drive_counts`
+    compiled, for a tick's worth at once): `per_unit` the counts per SI unit in the order of
+    channels.JOINT ..., `esb_index` each channel's ESB slot (−1: none)."""
+    for j in range(3):
+        counts[j, 0] = _saturated(meas.q_rad[j] * per_unit[0], 32)
+        counts[j, 1] = _saturated(meas.motor_rad[j] * per_unit[1], 32)
+        counts[j, 2] = _saturated(meas.qd_radps[j] * per_unit[2], 16)
+        counts[j, 3] = _saturated(meas.motor_radps[j] * per_unit[2], 16)
+        counts[j, 4] = _saturated(applied.i_pb_A[j] * per_unit[6], 16)
+    for c in range(3, 5):
+        e = esb_index[c]
+        if e >= 0:
+            counts[c, 0] = _saturated(meas.slider_m[e] * per_unit[3], 32)
+            counts[c, 1] = _saturated(meas.tendon_force_N[e] * per_unit[4], 32)
+            counts[c, 2] = _saturated(meas.slider_mps[e] * per_unit[5], 16)
+            counts[c, 3] = _saturated(applied.i_esb_A[e] * per_unit[6], 16)
+    counts[5, 0] = _saturated(meas.foot_pitch_rad * per_unit[7], 32)
 
 
 def plant_commands(

@@ -27,7 +27,7 @@ from eleg_cli.config.schema import Config
 from eleg_cli.hardware import cia402, serial_frames
 from eleg_cli.hardware.budget import check_budget
 from eleg_cli.hardware.cia402 import State
-from eleg_cli.hardware.cyclic import BUS_ERROR, CommissioningError, CyclicBackend, compiled_call
+from eleg_cli.hardware.cyclic import BUS_ERROR, CommissioningError, CyclicBackend
 from eleg_cli.hardware.host_tick import EMCY_CODE as EMCY_FLAG
 from eleg_cli.hardware.host_tick import host_tick
 from eleg_cli.hardware.realtime import check_cpu
@@ -41,6 +41,7 @@ from eleg_cli.hardware.serial_frames import (  # noqa: F401 - the STATE's fields
     take_state,
     write_cycle,
 )
+from eleg_cli.kernel_cache import compiled_call
 from eleg_cli.names import JOINTS
 
 RX_BYTES = 1 << 16  # the host's receive buffer: a STATE is 87 bytes

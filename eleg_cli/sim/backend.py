@@ -15,6 +15,7 @@ from eleg_cli.control.controller import control_tick_into, new_control_output
 from eleg_cli.control.records import Applied, ControlOutput, Measurements, Setpoint
 from eleg_cli.control.safety import BACKEND_FAULT, OK
 from eleg_cli.errors import ModelError
+from eleg_cli.kernel_cache import compiled_call
 from eleg_cli.loop import check_and_record
 from eleg_cli.model.actuators import tendon_force
 from eleg_cli.model.electrical import drive_output
@@ -238,14 +239,19 @@ class SimBackend:
         )
 
     def warm_up(self) -> None:
-        """Compile (or load) observe, actuate and advance now, leaving the state as it was: an
-        emulator must not spend its first SYNCs in the compiler."""
-        pos, vel = self.pos.copy(), self.vel.copy()
+        """Compile (or load) observe, actuate and advance now and call them from here on
+        without numba's type dispatch (each frame of an emulator makes these calls), leaving
+        the state as it was: an emulator must not spend its first SYNCs in the compiler."""
         n = self.ap.topology.shape[0]
-        self.actuate(ControlOutput(np.zeros(3), np.zeros(n), np.zeros(3), np.zeros(3)))
-        self.observe()
-        self.advance()
-        self.pos[:], self.vel[:] = pos, vel
+        out = ControlOutput(np.zeros(3), np.zeros(n), np.zeros(3), np.zeros(3))
+        a, b = self._buffers.applied, self._buffers.step
+        sense_ = compiled_call(sense, self.pos, self.vel, self.ap)
+        drives_ = compiled_call(drives, out, self.vel, self.ap, a)
+        step = (self.period_s, self.scheme, self.substeps, self.lp, self.ap, b)
+        advance_ = compiled_call(advance, self.pos, self.vel, a.i_pb_A, a.i_esb_A, *step)
+        self.observe = lambda: sense_(self.pos, self.vel, self.ap)
+        self.actuate = lambda out: drives_(out, self.vel, self.ap, a)
+        self.advance = lambda: advance_(self.pos, self.vel, a.i_pb_A, a.i_esb_A, *step)
 
     def run_chunk(self, refs, ctl, rows, stop=None):
         """The ticks of one chunk of references on the fused compiled path (a chunk takes

@@ -147,9 +147,11 @@ class RecorderProcess:
 def yield_to_real_time() -> None:
     """Run this process only when its CPUs have nothing else to do (SCHED_IDLE): compressing
     a chunk takes a CPU for tens of milliseconds, and an emulator or a second loop sharing that
-    CPU must answer within a period, so the writer waits for them, never they for it."""
-    with contextlib.suppress(AttributeError, OSError):
-        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    CPU must answer within a period, so the writer waits for them, never they for it. Every
+    thread already running (the policy is a thread's own; threads started later inherit it)."""
+    for task in os.listdir("/proc/self/task") if os.path.isdir("/proc/self/task") else [0]:
+        with contextlib.suppress(AttributeError, OSError):  # a thread may end meanwhile
+            os.sched_setscheduler(int(task), os.SCHED_IDLE, os.sched_param(0))
 
 
 def _serve(
