@@ -50,9 +50,11 @@ bench: install
 	$(PY) benchmarks/bench_simulate.py
 	$(PY) benchmarks/bench_sweep.py
 
-# real time at 1 kHz: raw sockets, python-can and eleg side by side (as root: a network namespace)
+# real time at 1 kHz, eleg beside its floor: a bare pty exchange and the serial bridge; raw
+# sockets, python-can and CAN over udp_multicast (as root: a network namespace)
 bench-realtime: install
-	$(PY) benchmarks/bench_realtime.py $(or $(SECONDS),10)
+	$(PY) benchmarks/bench_realtime.py $(or $(SECONDS),10) eleg-serial
+	$(PY) benchmarks/bench_realtime.py $(or $(SECONDS),10) eleg-udp
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache

@@ -1,10 +1,9 @@
 """Real time on this machine: how late one tick's commands leave, for the transport alone and for
-eleg, side by side in one run (issue 8's acceptance: at 1 kHz over `udp_multicast`, at most
-0.3 % of ticks whose commands leave more than half a period late).
+eleg, side by side in one run, and eleg's ratio to that floor.
 
-Three loops on the buses, nodes, rate, spin and CPUs of a hardware config (default eleg-udp),
-each a host that sends SYNC on every bus, waits for every TPDO (up to the feedback timeout) and
-sends every RPDO, against a device in another process that answers each bus's SYNC at once:
+For a CAN config (default eleg-udp), three loops on its buses, nodes, rate, spin and CPUs, each
+a host that sends SYNC on every bus, waits for every TPDO (up to the feedback timeout) and sends
+every RPDO, against a device in another process that answers each bus's SYNC at once:
 
 * raw sockets: UDP multicast with no CAN encoding, the floor of this kernel and machine;
 * python-can: `udp_multicast` buses with pre-built frames and no eleg code, the transport's
@@ -12,11 +11,15 @@ sends every RPDO, against a device in another process that answers each bus's SY
 * eleg: `eleg emulate` and `eleg run-hardware --yes`, as a user runs them (the run ends at its
   first trip; every tick it ran counts, the controlled stop's too).
 
+For a serial config (eleg-serial), two: a bare exchange over a pty pair between two processes
+with frames of the sizes eleg's CYCLE and STATE have on the wire (the host takes the STATE
+that answers its last CYCLE, then writes the next, as eleg's tick does), and eleg as above.
+
 Lateness is measured as run-hardware measures it (`tick_lateness_s`): commands sent minus the
 tick's deadline, and a loop that falls behind starts afresh instead of catching up in a burst.
-Needs root: it runs inside a loopback-only network namespace that it makes itself.
+CAN needs root: it runs inside a loopback-only network namespace that it makes itself.
 
-usage: sudo .venv/bin/python benchmarks/bench_realtime.py [SECONDS] [HARDWARE]
+usage: [sudo] .venv/bin/python benchmarks/bench_realtime.py [SECONDS] [HARDWARE]
 """
 
 import argparse
@@ -41,7 +44,8 @@ from can.interfaces.udp_multicast import UdpMulticastBus
 
 from eleg_cli.config.loader import load_hardware
 from eleg_cli.errors import ElegError
-from eleg_cli.hardware import protocol
+from eleg_cli.hardware import protocol, serial_frames
+from eleg_cli.hardware.pty_link import raw_pty
 
 INSIDE = "ELEG_BENCH_NETNS"
 REPO = Path(__file__).resolve().parent.parent
@@ -201,6 +205,64 @@ def eleg_run(hw_name: str, seconds: float) -> tuple[np.ndarray, str]:
         return samples["tick_lateness_s"].to_numpy(), outcome
 
 
+def bridge(master: int, ready, stop) -> None:
+    """A bridge that answers every CYCLE-sized frame at once with a STATE-sized one."""
+    state = bytes(serial_frames.wire_bytes(serial_frames.STATE) - 1) + serial_frames.DELIMITER
+    ready.set()
+    while not stop.is_set():
+        if select.select([master], [], [], 0.05)[0]:
+            for _ in range(os.read(master, 4096).count(serial_frames.DELIMITER)):
+                os.write(master, state)
+
+
+def pty_host(fd: int, hw, seconds: float) -> np.ndarray:
+    """The serial host's loop, scheduled as CyclicBackend schedules it: take the STATE that
+    answers the last CYCLE (up to the feedback timeout), write the next; every tick's lateness."""
+    t = hw.timing
+    if t.loop_cpu is not None:
+        os.sched_setaffinity(0, {t.loop_cpu})
+    cycle = serial_frames.encode(serial_frames.CYCLE, 1, 0x0F, 0, 0, 0, 0, 0)
+    period = 1.0 / t.rate_Hz
+    lateness = np.empty(int(seconds * t.rate_Hz))
+    deadline = time.perf_counter() + 0.1
+    pending = b""
+    for k in range(lateness.size):
+        now = time.perf_counter()
+        if deadline - now > t.spin_s:
+            time.sleep(deadline - now - t.spin_s)
+        while time.perf_counter() < deadline:
+            continue
+        give_up = deadline + t.feedback_timeout_s
+        while k and serial_frames.DELIMITER not in pending:
+            left = give_up - time.perf_counter()
+            if left <= 0 or not select.select([fd], [], [], left)[0]:
+                break
+            pending += os.read(fd, 4096)
+        pending = pending.rpartition(serial_frames.DELIMITER)[2]
+        os.write(fd, cycle)
+        sent = time.perf_counter()
+        lateness[k] = max(0.0, sent - deadline)
+        deadline = max(deadline + period, time.perf_counter())
+    return lateness
+
+
+def pty_floor(hw, seconds: float) -> np.ndarray:
+    master, slave = raw_pty()
+    ready, stop = Event(), Event()
+    peer = Process(target=bridge, args=(master, ready, stop))
+    peer.start()
+    ready.wait()
+    cpus = os.sched_getaffinity(0)
+    try:
+        return pty_host(slave, hw, seconds)
+    finally:
+        os.sched_setaffinity(0, cpus)
+        stop.set()
+        peer.join()
+        os.close(master)
+        os.close(slave)
+
+
 def row(name: str, lateness: np.ndarray, period: float, raw_p50: float, note: str = "") -> str:
     us = lateness * 1e6
     p50, p90, p99 = np.percentile(us, [50, 90, 99])
@@ -211,6 +273,42 @@ def row(name: str, lateness: np.ndarray, period: float, raw_p50: float, note: st
     )
 
 
+def ratios(ours: np.ndarray, floor_: np.ndarray, period: float) -> str:
+    """eleg against its floor: p50 and p99 lateness, and the share of ticks later than half a
+    period (a floor share under 0.05 % counts as 0.05 %)."""
+    p_ours, p_floor = np.percentile(ours, [50, 99]), np.percentile(floor_, [50, 99])
+    late_ours = np.mean(ours > 0.5 * period)
+    late_floor = max(np.mean(floor_ > 0.5 * period), 0.0005)
+    p50, p99 = p_ours / p_floor
+    return (
+        f"eleg / floor: lateness p50 {p50:.2f}, p99 {p99:.2f}, "
+        f"late ticks {late_ours / late_floor:.2f} (eleg {100 * late_ours:.3f} %, "
+        f"floor {100 * np.mean(floor_ > 0.5 * period):.3f} %)"
+    )
+
+
+TABLE_HEAD = (
+    "| loop | ticks | lateness p50 [µs] | p90 [µs] | p99 [µs] | later than half a period [%] "
+    "| p50 / floor | |\n|---|---|---|---|---|---|---|---|"
+)
+
+
+def serial_main(hw, hw_name: str, seconds: float) -> None:
+    period = 1.0 / hw.timing.rate_Hz
+    bare = pty_floor(hw, seconds)
+    ours, outcome = eleg_run(hw_name, seconds)
+    sizes = [serial_frames.wire_bytes(k) for k in (serial_frames.CYCLE, serial_frames.STATE)]
+    print(
+        f"{hw_name}: one {sizes[0]} B CYCLE and one {sizes[1]} B STATE a tick at "
+        f"{hw.timing.rate_Hz:.0f} Hz, up to {seconds:g} s each"
+    )
+    print(TABLE_HEAD)
+    floor_p50 = np.percentile(bare, 50) * 1e6
+    print(row("pty, bare exchange", bare, period, floor_p50))
+    print(row("eleg", ours, period, floor_p50, outcome))
+    print(ratios(ours, bare, period))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("seconds", nargs="?", type=float, default=10.0, help="each loop's length")
@@ -219,16 +317,18 @@ def main() -> None:
     seconds, hw_name = args.seconds, args.hardware
     if not seconds > 0:
         parser.error(f"seconds: {seconds:g} is not a positive number")
+    try:
+        hw, _ = load_hardware(hw_name, [REPO / "configs"])
+    except ElegError as e:
+        raise SystemExit(str(e)) from None
+    if hw.serial is not None:
+        return serial_main(hw, hw_name, seconds)
     if os.environ.get(INSIDE) != "1":
         if os.geteuid() != 0:
             raise SystemExit("run as root: the benchmark makes a loopback-only network namespace")
         script = 'ip link set lo up && ip route add 224.0.0.0/4 dev lo && exec "$@"'
         argv = ["unshare", "-n", "sh", "-c", script, "sh", sys.executable, *sys.argv]
         os.execvpe("unshare", argv, os.environ | {INSIDE: "1"})
-    try:
-        hw, _ = load_hardware(hw_name, [REPO / "configs"])
-    except ElegError as e:
-        raise SystemExit(str(e)) from None
     if not hw.buses or any(b.interface != "udp_multicast" for b in hw.buses):
         raise SystemExit(f"{hw_name}: needs [[buses]], every one of them udp_multicast")
     period = 1.0 / hw.timing.rate_Hz
@@ -238,14 +338,11 @@ def main() -> None:
     raw_p50 = np.percentile(raw, 50) * 1e6
     frames = f"{len(hw.buses)} SYNC, {2 * len(hw.nodes)} TPDO, {len(hw.nodes)} RPDO a tick"
     print(f"{hw_name}: {frames} at {hw.timing.rate_Hz:.0f} Hz, up to {seconds:g} s each")
-    print(
-        "| loop | ticks | lateness p50 [µs] | p90 [µs] | p99 [µs] | later than half a period [%] "
-        "| p50 / raw sockets | |"
-    )
-    print("|---|---|---|---|---|---|---|---|")
+    print(TABLE_HEAD.replace("p50 / floor", "p50 / raw sockets"))
     print(row("raw sockets", raw, period, raw_p50))
     print(row("python-can", pycan, period, raw_p50))
     print(row("eleg", ours, period, raw_p50, outcome))
+    print(ratios(ours, pycan, period).replace("floor", "python-can"))
 
 
 if __name__ == "__main__":

@@ -45,7 +45,7 @@ class Controller(NamedTuple):
 
 
 @njit(cache=True, inline="always")
-def record_measured(row, t, hip, sp, meas, out, p_ref, applied, ap):
+def record_measured(row, t, hip, sp, meas, out, applied, p_ref, ap):
     """Fill the measured columns of one row (references, sensors, controller, drives) and
     return the index of the next column. Derived signals use the config's actuator constants,
     so a hardware run computes them exactly as a simulation does. Written out joint by joint:
@@ -108,7 +108,7 @@ def record_measured(row, t, hip, sp, meas, out, p_ref, applied, ap):
 @njit(cache=True, inline="always")
 def check_and_record(row, t, hip, sp, meas, out, applied, p_ref, ap, limits):
     """Record one tick's measured columns; (first truth column, code, index of a safety trip)."""
-    c = record_measured(row, t, hip, sp, meas, out, p_ref, applied, ap)
+    c = record_measured(row, t, hip, sp, meas, out, applied, p_ref, ap)
     code, index = measurement_fault(meas, limits)
     return c, code, index
 

@@ -27,8 +27,8 @@ from eleg_cli.config.loader import load_hardware
 from eleg_cli.errors import ConfigError
 from eleg_cli.hardware.budget import BusBudgetError, bits_per_tick, check_budget
 from eleg_cli.hardware.cyclic import CommissioningError
-from eleg_cli.hardware.host_tick import ENABLE_TICKS_MAX
 from eleg_cli.hardware.emulator import Faults
+from eleg_cli.hardware.host_tick import ENABLE_TICKS_MAX
 from eleg_cli.loop import StopRequest
 from eleg_cli.pipelines.analyze import profile_samples
 from eleg_cli.pipelines.emulate import build_emulator

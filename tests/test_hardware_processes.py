@@ -6,6 +6,7 @@ short run, a SIGTERM. And `make bench-realtime` (root), shortened."""
 
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -183,3 +184,23 @@ def test_bench_realtime_measures_raw_sockets_python_can_and_eleg_side_by_side():
     assert [r[0].strip() for r in table] == ["raw sockets", "python-can", "eleg"]
     assert [int(r[1]) for r in table[:2]] == [300, 300] and int(table[2][1]) > 0
     assert all(0.0 <= float(r[5]) <= 100.0 for r in table)
+
+
+def test_bench_realtime_measures_the_bare_pty_exchange_and_eleg_side_by_side(tmp_path):
+    """`make bench-realtime`'s serial half, shortened (no root: a pty): the bare exchange with
+    every tick it ran, eleg's run, and eleg's ratios to that floor."""
+    repo = Path(__file__).resolve().parent.parent
+    shipped = (repo / "configs" / "hardware" / "eleg-serial.toml").read_text()
+    hw = tmp_path / "eleg-serial.toml"
+    hw.write_text(shipped.replace("/tmp/eleg-serial", str(tmp_path / "link")))
+    bench = [sys.executable, str(repo / "benchmarks" / "bench_realtime.py"), "0.3", str(hw)]
+    done = subprocess.run(bench, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    rows = [line.split("|")[1:-1] for line in done.stdout.splitlines() if line.startswith("| ")]
+    table = rows[1:]
+    assert [r[0].strip() for r in table] == ["pty, bare exchange", "eleg"]
+    assert int(table[0][1]) == 300 and int(table[1][1]) > 0
+    assert all(0.0 <= float(r[5]) <= 100.0 for r in table)
+    assert re.search(
+        r"eleg / floor: lateness p50 [\d.]+, p99 [\d.]+, late ticks [\d.]+", done.stdout
+    )

@@ -78,7 +78,7 @@ def test_record_measured_fills_every_measured_column_in_names_order():
     cols = names.columns(slots, with_truth=False)[: -len(names.TIMING)]
     row = np.full(len(cols), np.nan)
     end = record_measured(
-        row, 1.5, np.array([0.01, 0.6]), sp, meas, out, np.array([0.03, 0.04]), applied, ap
+        row, 1.5, np.array([0.01, 0.6]), sp, meas, out, applied, np.array([0.03, 0.04]), ap
     )
     assert end == len(cols)
     v = dict(zip(cols, row, strict=True))

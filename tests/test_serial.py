@@ -17,7 +17,7 @@ import pytest
 from click.testing import CliRunner
 from cobs import cobs
 from conftest import assert_logged_pitch_is_the_simulated_foot, config_and_profile
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 from pydantic import ValidationError
 
@@ -418,3 +418,91 @@ def test_the_bridges_imu_gives_the_controller_the_foot_pitch(tmp_path):
     assert outcome.exit_code == EXIT_COMMUNICATION and "no fresh feedback from imu" in (
         outcome.failure
     )
+
+
+# --- the compiled tick's frames ---------------------------------------------------------------
+@settings(deadline=None)  # the first example loads (or compiles) the kernels
+@given(st.binary(max_size=600))
+def test_the_compiled_cobs_and_crc_are_the_libraries(data):
+    """The tick's framing without Python: the bytes of `cobs` and `binascii.crc_hqx`."""
+    from eleg_cli.hardware.serial_frames import cobs_decode, cobs_encode, crc16
+
+    src = np.frombuffer(data, np.uint8) if data else np.zeros(1, np.uint8)
+    wire = np.zeros(len(data) + len(data) // 254 + 3, np.uint8)
+    n = cobs_encode(src, len(data), wire)
+    assert bytes(wire[:n]) == cobs.encode(data) + b"\x00"
+    back = np.zeros(max(len(data), 1), np.uint8)
+    assert bytes(back[: cobs_decode(wire, 0, n - 1, back)]) == data
+    assert crc16(src, 0, len(data)) == binascii.crc_hqx(data, 0xFFFF)
+
+
+@given(
+    st.integers(0, 0xFFFF),
+    st.integers(0, 0xFFFF),
+    st.lists(st.integers(-32768, 32767), min_size=5, max_size=5),
+)
+def test_the_compiled_cycle_is_the_documented_frame(seq, controlword, torques):
+    from eleg_cli.hardware.serial_frames import write_cycle
+
+    raw, tx = np.zeros(64, np.uint8), np.zeros(64, np.uint8)
+    n = write_cycle(seq, controlword, np.array(torques, np.int64), raw, tx)
+    assert bytes(tx[:n]) == encode(CYCLE, seq, controlword, *torques)
+
+
+def test_the_compiled_state_reader_takes_only_the_answer_it_waits_for():
+    """Garbage is counted, a STATE of another sequence number is dropped, an unfinished frame
+    waits for its end, and the counts land in the host's rows as the Python decoder reads them."""
+    from eleg_cli.hardware.host_tick import EMCY_CHANNEL, EMCY_CODE, new_host_state
+    from eleg_cli.hardware.serial_frames import WIDTHS, take_state
+
+    fields = a_state(7)
+    frame = encode(STATE, *fields)
+    data = b"\x07garbage\x00" + encode(STATE, *a_state(6)) + frame + frame[:10]
+    rx, raw = np.zeros(4096, np.uint8), np.zeros(256, np.uint8)
+    rx[: len(data)] = np.frombuffer(data, np.uint8)
+    h = new_host_state([3, 4], True, (1.0,) * 8, (3.0,) * 8)
+    kept, taken, errors = take_state(rx, len(data), raw, 7, h)
+    assert (kept, taken, errors) == (10, 1, 1) and bytes(rx[:10]) == frame[:10]
+    assert list(h.fresh) == [1, 1, 1, 1, 1, 0] and list(h.status[:5]) == list(fields[2:7])
+    assert (h.flags[EMCY_CODE], h.flags[EMCY_CHANNEL]) == fields[7:9]
+    rows = [v for c in range(6) for v in h.counts[c, : WIDTHS[c]]]
+    assert rows == list(fields[9:])
+
+
+def test_the_emulated_bridges_compiled_counts_are_drive_counts(rng):
+    from eleg_cli.control.records import Applied, Measurements
+    from eleg_cli.hardware.emulator import counts_into, drive_counts
+
+    hw, _ = serial_hardware()
+    s = hw.scaling
+    per_unit = np.array(
+        [
+            s.joint_counts_per_rad,
+            s.motor_counts_per_rad,
+            s.velocity_counts_per_radps,
+            s.slider_counts_per_m,
+            s.force_counts_per_N,
+            s.slider_velocity_counts_per_mps,
+            s.current_counts_per_A,
+            s.imu_counts_per_rad,
+        ]
+    )
+    for _ in range(200):
+        m = Measurements(*(rng.normal(0, 10, k) for k in (3, 3, 3, 3, 2, 2, 2)), rng.normal(0, 1))
+        m = m._replace(slider_m=rng.normal(0, 0.05, 2), tendon_force_N=rng.normal(0, 5e3, 2))
+        a = Applied(*(rng.normal(0, 40, k) for k in (3, 3, 2, 2)))
+        rows = np.zeros((6, 5), np.int64)
+        counts_into(m, a, per_unit, np.array([-1, -1, -1, 0, 1, -1]), rows)
+        for c, role in enumerate(serial_frames.CHANNELS):
+            expected = drive_counts(role, m, a, s, ("ankle", "knee"))
+            assert tuple(rows[c, : len(expected)]) == expected, role
+
+
+def test_every_hardware_tick_records_the_hosts_own_work(serial_run):
+    """`host_work_s`: from feedback in hand to commands written, per tick and in the summary."""
+    _, outcome = serial_run
+    df = pd.read_parquet(outcome.run.path / "samples.parquet")
+    work = df["host_work_s"].to_numpy()
+    assert np.all(work > 0) and np.all(work < df["tick_period_s"].to_numpy().max() + 1.0)
+    timing = outcome.summary["timing"]["host_work_s"]
+    assert 0 < timing["p50"] <= timing["p99"] <= timing["max"]

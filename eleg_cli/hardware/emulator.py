@@ -35,9 +35,11 @@ from eleg_cli.control.records import Applied, ControlOutput, Measurements
 from eleg_cli.errors import ConfigError
 from eleg_cli.hardware import cia402, protocol
 from eleg_cli.hardware.can_bus import HOST_NODE_ID, open_buses
+from eleg_cli.hardware.channels import CHANNELS, FIRST_ESB, IMU_CHANNEL, N_CHANNELS, VALUES, WIDTHS
 from eleg_cli.hardware.cia402 import State
 from eleg_cli.hardware.realtime import check_cpu, pin_thread, without_gc_pauses
 from eleg_cli.hardware.slcan_adapter import AdapterError, SlcanAdapter
+from eleg_cli.kernel_cache import compiled_call
 from eleg_cli.names import JOINTS
 
 EMCY_GENERIC = 0x1000
@@ -178,6 +180,38 @@ def counts_into(meas, applied, per_unit, esb_index, counts):
     counts[5, 0] = _saturated(meas.foot_pitch_rad * per_unit[7], 32)
 
 
+class SensorCounts:
+    """What the channels of an emulated leg report, in counts: `counts_into` for a tick at
+    once (per channel a tuple of its counts, None for an ESB drive without a tendon here)."""
+
+    def __init__(self, scaling: Scaling, esb_slots: tuple[str, ...]):
+        s = scaling
+        self.per_unit = np.array(
+            [s.joint_counts_per_rad, s.motor_counts_per_rad, s.velocity_counts_per_radps]
+            + [s.slider_counts_per_m, s.force_counts_per_N, s.slider_velocity_counts_per_mps]
+            + [s.current_counts_per_A, s.imu_counts_per_rad]
+        )
+        self.esb_index = np.full(N_CHANNELS, -1, np.int64)
+        for e, slot in enumerate(esb_slots):
+            self.esb_index[CHANNELS.index(f"{slot}_esb")] = e
+        self.rows = np.zeros((N_CHANNELS, VALUES), np.int64)
+        self.present = [
+            c < FIRST_ESB or c == IMU_CHANNEL or e >= 0 for c, e in enumerate(self.esb_index)
+        ]
+        self._call = None
+
+    def __call__(self, meas: Measurements, applied: Applied) -> list[tuple[int, ...] | None]:
+        if self._call is None:  # its types stay those of the first call: skip numba's dispatch
+            self._call = compiled_call(
+                counts_into, meas, applied, self.per_unit, self.esb_index, self.rows
+            )
+        self._call(meas, applied, self.per_unit, self.esb_index, self.rows)
+        return [
+            tuple(row[: WIDTHS[c]]) if self.present[c] else None
+            for c, row in enumerate(self.rows.tolist())
+        ]
+
+
 def plant_commands(
     drives: dict[str, Cia402Drive], scaling: Scaling, esb_slots: tuple[str, ...]
 ) -> ControlOutput:
@@ -301,6 +335,7 @@ class Emulator:
         self.last_tick_time: float | None = None
         self.last_host_heartbeat: float | None = None
         self.applied: Applied | None = None
+        self.sensor_counts = SensorCounts(hw.scaling, esb_slots)
         self.prepared: dict | None = None  # the next SYNC's readings, once computed
         self.expected: set[str] = set()  # drives commanded in the last tick
         self.commanded: set[str] = set()  # drives commanded so far in this tick
@@ -494,12 +529,14 @@ class Emulator:
         statusword and the SYNC echo are added at the SYNC); the IMU's pitch."""
         f, k = self.faults, self.ticks
         out = {}
+        rows = self.sensor_counts(meas, self.applied)
         for d in self.drives.values():
+            counts = rows[CHANNELS.index(d.role)]
             spike_tick, spike = f.spike.get(d.role, (-1, 0.0))
-            offset = spike if spike_tick == k else 0.0
-            counts = drive_counts(
-                d.role, meas, self.applied, self.hw.scaling, self.esb_slots, offset
-            )
+            if spike_tick == k:
+                counts = drive_counts(
+                    d.role, meas, self.applied, self.hw.scaling, self.esb_slots, spike
+                )
             if counts is None:  # no tendon here: the drive stays unused
                 continue
             if d.role == IMU:

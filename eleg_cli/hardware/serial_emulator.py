@@ -19,12 +19,10 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-import numpy as np
-
 from eleg_cli.config.hardware import IMU, Hardware
 from eleg_cli.errors import ConfigError
 from eleg_cli.hardware import serial_frames
-from eleg_cli.hardware.channels import CHANNELS, DRIVES, FIRST_ESB, IMU_CHANNEL, WIDTHS
+from eleg_cli.hardware.channels import CHANNELS, DRIVES, WIDTHS
 from eleg_cli.hardware.cia402 import State
 from eleg_cli.hardware.emulator import (
     EMCY_GENERIC,
@@ -32,7 +30,7 @@ from eleg_cli.hardware.emulator import (
     Cia402Drive,
     Faults,
     Plant,
-    counts_into,
+    SensorCounts,
     drive_counts,
     plant_commands,
     refuse_unknown,
@@ -40,7 +38,6 @@ from eleg_cli.hardware.emulator import (
 from eleg_cli.hardware.pty_link import claim_link, raw_pty, release_link
 from eleg_cli.hardware.realtime import check_cpu, pin_thread, without_gc_pauses
 from eleg_cli.hardware.serial_frames import NO_EMCY_CHANNEL, SERIAL_BUS, FrameReader
-from eleg_cli.kernel_cache import compiled_call
 
 BRIDGE = "bridge"  # the --fault target of the bridge itself (identity, reject-mapping)
 FIRMWARE = 1
@@ -88,24 +85,7 @@ class SerialEmulator:
         self.applied = None  # the currents of the last period
         self.meas = None  # the sensors at the last CYCLE's answer
         self.counts: list[tuple[int, ...] | None] = []  # the same in counts, per channel
-        sc = hw.scaling
-        self.per_unit = np.array(
-            [
-                sc.joint_counts_per_rad,
-                sc.motor_counts_per_rad,
-                sc.velocity_counts_per_radps,
-                sc.slider_counts_per_m,
-                sc.force_counts_per_N,
-                sc.slider_velocity_counts_per_mps,
-                sc.current_counts_per_A,
-                sc.imu_counts_per_rad,
-            ]
-        )
-        self.esb_index = np.full(len(CHANNELS), -1, np.int64)
-        for e, slot in enumerate(esb_slots):
-            self.esb_index[CHANNELS.index(f"{slot}_esb")] = e
-        self.count_rows = np.zeros((len(CHANNELS), 5), np.int64)
-        self._counts_into = None
+        self.sensor_counts = SensorCounts(hw.scaling, esb_slots)
         self.emcy = (0, NO_EMCY_CHANNEL)  # reported once, in the next STATE
         self.running = True
 
@@ -216,17 +196,7 @@ class SerialEmulator:
     def _sample(self) -> None:
         """The sensors now, in counts, for the STATE (compiled: this is every cycle's work)."""
         self.meas = self.plant.observe()
-        if self._counts_into is None:
-            args = (self.meas, self.applied, self.per_unit, self.esb_index, self.count_rows)
-            self._counts_into = compiled_call(counts_into, *args)
-        self._counts_into(self.meas, self.applied, self.per_unit, self.esb_index, self.count_rows)
-        rows = self.count_rows.tolist()
-        self.counts = [
-            tuple(row[: WIDTHS[c]])
-            if c < FIRST_ESB or self.esb_index[c] >= 0 or c == IMU_CHANNEL
-            else None
-            for c, row in enumerate(rows)
-        ]
+        self.counts = self.sensor_counts(self.meas, self.applied)
 
     def _counts(self, role: str, offset: float = 0.0) -> tuple[int, ...] | None:
         return drive_counts(role, self.meas, self.applied, self.hw.scaling, self.esb_slots, offset)
