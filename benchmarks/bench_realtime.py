@@ -215,15 +215,17 @@ def bridge(master: int, ready, stop) -> None:
                 os.write(master, state)
 
 
-def pty_host(fd: int, hw, seconds: float) -> np.ndarray:
+def pty_host(fd: int, hw, seconds: float) -> tuple[np.ndarray, np.ndarray]:
     """The serial host's loop, scheduled as CyclicBackend schedules it: take the STATE that
-    answers the last CYCLE (up to the feedback timeout), write the next; every tick's lateness."""
+    answers the last CYCLE (up to the feedback timeout, then one last look, as eleg's host
+    does), write the next; every tick's lateness, and whether its answer was missing."""
     t = hw.timing
     if t.loop_cpu is not None:
         os.sched_setaffinity(0, {t.loop_cpu})
     cycle = serial_frames.encode(serial_frames.CYCLE, 1, 0x0F, 0, 0, 0, 0, 0)
     period = 1.0 / t.rate_Hz
     lateness = np.empty(int(seconds * t.rate_Hz))
+    missing = np.zeros(lateness.size, bool)
     deadline = time.perf_counter() + 0.1
     pending = b""
     for k in range(lateness.size):
@@ -235,18 +237,35 @@ def pty_host(fd: int, hw, seconds: float) -> np.ndarray:
         give_up = deadline + t.feedback_timeout_s
         while k and serial_frames.DELIMITER not in pending:
             left = give_up - time.perf_counter()
-            if left <= 0 or not select.select([fd], [], [], left)[0]:
+            if not select.select([fd], [], [], max(left, 0.0))[0]:
                 break
             pending += os.read(fd, 4096)
+        missing[k] = k > 0 and serial_frames.DELIMITER not in pending
         pending = pending.rpartition(serial_frames.DELIMITER)[2]
         os.write(fd, cycle)
         sent = time.perf_counter()
         lateness[k] = max(0.0, sent - deadline)
         deadline = max(deadline + period, time.perf_counter())
-    return lateness
+    return lateness, missing
 
 
-def pty_floor(hw, seconds: float) -> np.ndarray:
+def first_stale_trip(missing: np.ndarray, ticks_max: int, period: float) -> str:
+    """When `ticks_max` missing answers in a row (run-hardware's stale-feedback trip) first
+    happened in a loop, and the longest such run."""
+    run, longest, first = 0, 0, None
+    for k, m in enumerate(missing):
+        run = run + 1 if m else 0
+        longest = max(longest, run)
+        if run == ticks_max and first is None:
+            first = k * period
+    where = "never" if first is None else f"first at t = {first:.3f} s"
+    return (
+        f"answers missing {int(missing.sum())}, longest run {longest}; "
+        f"{ticks_max} in a row (the stale-feedback trip): {where}"
+    )
+
+
+def pty_floor(hw, seconds: float) -> tuple[np.ndarray, np.ndarray]:
     master, slave = raw_pty()
     ready, stop = Event(), Event()
     peer = Process(target=bridge, args=(master, ready, stop))
@@ -295,7 +314,7 @@ TABLE_HEAD = (
 
 def serial_main(hw, hw_name: str, seconds: float) -> None:
     period = 1.0 / hw.timing.rate_Hz
-    bare = pty_floor(hw, seconds)
+    bare, missing = pty_floor(hw, seconds)
     ours, outcome = eleg_run(hw_name, seconds)
     sizes = [serial_frames.wire_bytes(k) for k in (serial_frames.CYCLE, serial_frames.STATE)]
     print(
@@ -304,7 +323,8 @@ def serial_main(hw, hw_name: str, seconds: float) -> None:
     )
     print(TABLE_HEAD)
     floor_p50 = np.percentile(bare, 50) * 1e6
-    print(row("pty, bare exchange", bare, period, floor_p50))
+    note = first_stale_trip(missing, hw.timing.stale_ticks_max, period)
+    print(row("pty, bare exchange", bare, period, floor_p50, note))
     print(row("eleg", ours, period, floor_p50, outcome))
     print(ratios(ours, bare, period))
 

@@ -294,6 +294,7 @@ def emulate_command(
       eleg emulate --config bi --hardware eleg-udp --fault emcy:knee_esb@5000
     """
     from eleg_cli.hardware.emulator import Faults
+    from eleg_cli.hardware.realtime import pin_thread
     from eleg_cli.pipelines.emulate import build_emulator
 
     with signal_stop() as stop:
@@ -330,6 +331,8 @@ def emulate_command(
             f"{'step-locked' if step_locked else 'real-time'}; Ctrl-C to stop",
             err=True,
         )
+        # this thread too: holding the GIL on the host's CPU, it would stall the serving thread
+        pin_thread(hw.timing.emulator_cpu)
         worker = threading.Thread(target=emulator.run, args=(stop,), daemon=True)
         worker.start()
         while worker.is_alive():
