@@ -249,19 +249,18 @@ def pty_host(fd: int, hw, seconds: float) -> tuple[np.ndarray, np.ndarray]:
     return lateness, missing
 
 
-def first_stale_trip(missing: np.ndarray, ticks_max: int, period: float) -> str:
-    """When `ticks_max` missing answers in a row (run-hardware's stale-feedback trip) first
-    happened in a loop, and the longest such run."""
+def first_run(events: np.ndarray, ticks_max: int, period: float, what: str, trip: str) -> str:
+    """How many ticks had `what`, the longest run of them, and when `ticks_max` in a row
+    (run-hardware's `trip`) first happened: where a floor itself would have stopped the leg."""
     run, longest, first = 0, 0, None
-    for k, m in enumerate(missing):
-        run = run + 1 if m else 0
+    for k, happened in enumerate(events):
+        run = run + 1 if happened else 0
         longest = max(longest, run)
         if run == ticks_max and first is None:
             first = k * period
     where = "never" if first is None else f"first at t = {first:.3f} s"
     return (
-        f"answers missing {int(missing.sum())}, longest run {longest}; "
-        f"{ticks_max} in a row (the stale-feedback trip): {where}"
+        f"{what} {int(events.sum())}, longest run {longest}; {ticks_max} in a row ({trip}): {where}"
     )
 
 
@@ -323,7 +322,8 @@ def serial_main(hw, hw_name: str, seconds: float) -> None:
     )
     print(TABLE_HEAD)
     floor_p50 = np.percentile(bare, 50) * 1e6
-    note = first_stale_trip(missing, hw.timing.stale_ticks_max, period)
+    stale = hw.timing.stale_ticks_max
+    note = first_run(missing, stale, period, "answers missing", "the stale-feedback trip")
     print(row("pty, bare exchange", bare, period, floor_p50, note))
     print(row("eleg", ours, period, floor_p50, outcome))
     print(ratios(ours, bare, period))
@@ -359,8 +359,10 @@ def main() -> None:
     frames = f"{len(hw.buses)} SYNC, {2 * len(hw.nodes)} TPDO, {len(hw.nodes)} RPDO a tick"
     print(f"{hw_name}: {frames} at {hw.timing.rate_Hz:.0f} Hz, up to {seconds:g} s each")
     print(TABLE_HEAD.replace("p50 / floor", "p50 / raw sockets"))
-    print(row("raw sockets", raw, period, raw_p50))
-    print(row("python-can", pycan, period, raw_p50))
+    late = hw.timing.missed_deadlines_max
+    for name, floor_ in (("raw sockets", raw), ("python-can", pycan)):
+        note = first_run(floor_ > 0.5 * period, late, period, "late", "the missed-deadlines trip")
+        print(row(name, floor_, period, raw_p50, note))
     print(row("eleg", ours, period, raw_p50, outcome))
     print(ratios(ours, pycan, period).replace("floor", "python-can"))
 
