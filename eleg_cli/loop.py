@@ -181,16 +181,6 @@ def describe_outcome(
     return describe_fault(outcome.code, outcome.index, meas, ctl.limits, slots)
 
 
-def record_tick(backend, ctl, row, t, hip, sp, meas, out, applied) -> tuple[int, int]:
-    """One row from the generic path: the measured columns, then the backend's own. Returns
-    the safety trip (code, index) of these measurements."""
-    c, code, index = check_and_record(
-        row, t, hip, sp, meas, out, applied, ctl.state.pretension_ref, ctl.actuators, ctl.limits
-    )
-    backend.record_truth(row[c:])
-    return code, index
-
-
 def _generic_chunk(backend, ctl, refs, rows, stop):
     """The ticks of one chunk of references through the Backend interface, one call per step.
     Returns (ticks done, fault code, index)."""
@@ -203,9 +193,11 @@ def _generic_chunk(backend, ctl, refs, rows, stop):
         sp = Setpoint(refs.q_ref_rad[k], refs.qd_ref_radps[k])
         out = control_tick(meas, sp, ctl.params, ctl.state)
         applied = backend.actuate(out)
-        trip, trip_index = record_tick(
-            backend, ctl, rows[k], refs.t_s[k], refs.hip_m[k], sp, meas, out, applied
-        )
+        c, trip, trip_index = check_and_record(
+            rows[k], refs.t_s[k], refs.hip_m[k], sp, meas, out, applied,
+            ctl.state.pretension_ref, ctl.actuators, ctl.limits,
+        )  # fmt: skip
+        backend.record_truth(rows[k, c:])  # then the backend's own columns
         if code == OK:
             code, index = trip, trip_index
         if code != OK:

@@ -9,6 +9,7 @@ import re
 import threading
 import uuid
 from contextlib import contextmanager
+from dataclasses import replace
 from pathlib import Path
 
 import can
@@ -27,7 +28,7 @@ from eleg_cli.config.loader import load_hardware
 from eleg_cli.errors import ConfigError
 from eleg_cli.hardware.budget import BusBudgetError, bits_per_tick, check_budget
 from eleg_cli.hardware.cyclic import CommissioningError
-from eleg_cli.hardware.emulator import Faults
+from eleg_cli.hardware.emulated_drive import Faults
 from eleg_cli.hardware.host_tick import ENABLE_TICKS_MAX
 from eleg_cli.loop import StopRequest
 from eleg_cli.pipelines.analyze import profile_samples
@@ -36,6 +37,8 @@ from eleg_cli.pipelines.run_hardware import (
     EXIT_COMMUNICATION,
     EXIT_DRIVE,
     EXIT_SAFETY,
+    HardwareOptions,
+    RunSettings,
     run_hardware,
 )
 from eleg_cli.pipelines.simulate import simulate_one
@@ -81,11 +84,13 @@ def emulated_leg(name="mono", faults=None, hw=None, start_offset_rad=(0.0, 0.0, 
         thread.join(timeout=5)
 
 
-def run(leg, tmp_path, duration_s, **kw):
+def run(leg, tmp_path, duration_s, stop=None, on_start=None, dry_run=False, buses=None):
+    """run-hardware step-locked on an emulated leg."""
     config, profile, hw, path = leg
-    return run_hardware(
-        config, profile, hw, path, tmp_path, ["test"], duration_s, step_locked=True, **kw
-    )
+    settings = RunSettings(tmp_path, ["test"], duration_s, stop=stop or StopRequest())
+    settings = replace(settings, on_start=on_start)
+    options = HardwareOptions(dry_run=dry_run, step_locked=True, buses=buses)
+    return run_hardware(config, profile, hw, path, settings, options)
 
 
 def test_the_shipped_configs_fit_their_buses_and_six_drives_on_one_bus_do_not():
@@ -127,7 +132,7 @@ def test_a_missing_node_is_named(tmp_path):
         with pytest.raises(
             CommissioningError, match=r"knee_esb \(node 9 on bus b\) does not answer"
         ):
-            run_hardware(config, profile, host, path, tmp_path, ["t"], 1.0, step_locked=True)
+            run((config, profile, host, path), tmp_path, 1.0)
 
 
 @pytest.fixture(scope="module")

@@ -106,6 +106,7 @@ def test_a_dask_worker_of_a_non_editable_install_runs_sweep_points(installed, tm
     from distributed import Client
 
     from eleg_cli.pipelines import sweep as S
+    from eleg_cli.pipelines.recording import RunSettings
 
     env = {"PYTHONPATH": str(installed), "PATH": "/usr/bin:/bin", "HOME": str(tmp_path)}
     address_file = tmp_path / "scheduler.json"
@@ -129,7 +130,9 @@ def test_a_dask_worker_of_a_non_editable_install_runs_sweep_points(installed, tm
             address = client.scheduler.address
         assert all(w.startswith(str(installed)) for w in where.values()), where
         plan = S.plan_sweep(["mono"], ["control.pretension.gain=[1e-7, 1e-6]"], [], duration_s=0.5)
-        outcome = S.run_sweep(plan, tmp_path / "runs", ["test"], scheduler=address)
+        outcome = S.run_sweep(
+            plan, RunSettings(tmp_path / "runs", ["test"]), S.SweepOptions(scheduler=address)
+        )
         assert (outcome.status, outcome.completed) == ("completed", 2)
         rows = S.read_results(outcome.run.path).to_pandas().set_index("point")
         for p in plan.points:

@@ -9,6 +9,7 @@ import threading
 import time
 import uuid
 from contextlib import contextmanager
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -29,15 +30,18 @@ from eleg_cli.hardware import cia402, serial_frames
 from eleg_cli.hardware.budget import BusBudgetError, check_budget
 from eleg_cli.hardware.cia402 import State
 from eleg_cli.hardware.cyclic import CommissioningError
-from eleg_cli.hardware.emulator import EMCY_SYNC_LOST, Faults
+from eleg_cli.hardware.emulated_drive import EMCY_SYNC_LOST, Faults
 from eleg_cli.hardware.pty_link import AdapterError
 from eleg_cli.hardware.serial_backend import EMCY_CODE, STATUS
 from eleg_cli.hardware.serial_frames import CYCLE, STATE, FrameError, FrameReader, decode, encode
+from eleg_cli.loop import StopRequest
 from eleg_cli.pipelines.emulate import build_emulator
 from eleg_cli.pipelines.run_hardware import (
     EXIT_COMMUNICATION,
     EXIT_DRIVE,
     EXIT_SAFETY,
+    HardwareOptions,
+    RunSettings,
     run_hardware,
 )
 from eleg_cli.store.mcap_log import read_events
@@ -166,11 +170,13 @@ def emulated_bridge(name="mono", faults=None, foot="flat", **timing):
     assert not os.path.lexists(hw.serial.port)  # the emulator removes its link
 
 
-def run(leg, tmp_path, duration_s, **kw):
+def run(leg, tmp_path, duration_s, stop=None, on_start=None, dry_run=False, buses=None):
+    """run-hardware step-locked on an emulated leg."""
     config, profile, hw, path = leg
-    return run_hardware(
-        config, profile, hw, path, tmp_path, ["test"], duration_s, step_locked=True, **kw
-    )
+    settings = RunSettings(tmp_path, ["test"], duration_s, stop=stop or StopRequest())
+    settings = replace(settings, on_start=on_start)
+    options = HardwareOptions(dry_run=dry_run, step_locked=True, buses=buses)
+    return run_hardware(config, profile, hw, path, settings, options)
 
 
 @pytest.mark.parametrize(
@@ -469,33 +475,42 @@ def test_the_compiled_state_reader_takes_only_the_answer_it_waits_for():
     assert rows == list(fields[9:])
 
 
-def test_the_emulated_bridges_compiled_counts_are_drive_counts(rng):
+def test_the_emulated_channels_report_the_documented_counts(rng):
+    """The emulators' compiled counts against the scaling as the README and the EDS give it:
+    SI × counts per unit, rounded half to even, saturated to the field (int32 or int16); a
+    spike adds to the position of its channel only."""
     from eleg_cli.control.records import Applied, Measurements
-    from eleg_cli.hardware.emulator import counts_into, drive_counts
+    from eleg_cli.hardware import protocol
+    from eleg_cli.hardware.emulated_drive import SensorCounts
 
     hw, _ = serial_hardware()
     s = hw.scaling
-    per_unit = np.array(
-        [
-            s.joint_counts_per_rad,
-            s.motor_counts_per_rad,
-            s.velocity_counts_per_radps,
-            s.slider_counts_per_m,
-            s.force_counts_per_N,
-            s.slider_velocity_counts_per_mps,
-            s.current_counts_per_A,
-            s.imu_counts_per_rad,
-        ]
-    )
+    counts = SensorCounts(s, ("ankle", "knee"))
+    i32, i16 = protocol.int32, protocol.int16
     for _ in range(200):
         m = Measurements(*(rng.normal(0, 10, k) for k in (3, 3, 3, 3, 2, 2, 2)), rng.normal(0, 1))
         m = m._replace(slider_m=rng.normal(0, 0.05, 2), tendon_force_N=rng.normal(0, 5e3, 2))
         a = Applied(*(rng.normal(0, 40, k) for k in (3, 3, 2, 2)))
-        rows = np.zeros((6, 5), np.int64)
-        counts_into(m, a, per_unit, np.array([-1, -1, -1, 0, 1, -1]), rows)
-        for c, role in enumerate(serial_frames.CHANNELS):
-            expected = drive_counts(role, m, a, s, ("ankle", "knee"))
-            assert tuple(rows[c, : len(expected)]) == expected, role
+        rows = counts(m, a)
+        for j in range(3):
+            assert rows[j] == (
+                i32(m.q_rad[j] * s.joint_counts_per_rad),
+                i32(m.motor_rad[j] * s.motor_counts_per_rad),
+                i16(m.qd_radps[j] * s.velocity_counts_per_radps),
+                i16(m.motor_radps[j] * s.velocity_counts_per_radps),
+                i16(a.i_pb_A[j] * s.current_counts_per_A),
+            )
+        for e in range(2):
+            assert rows[3 + e] == (
+                i32(m.slider_m[e] * s.slider_counts_per_m),
+                i32(m.tendon_force_N[e] * s.force_counts_per_N),
+                i16(m.slider_mps[e] * s.slider_velocity_counts_per_mps),
+                i16(a.i_esb_A[e] * s.current_counts_per_A),
+            )
+        assert rows[5] == (i32(m.foot_pitch_rad * s.imu_counts_per_rad),)
+        spiked = counts.spiked(m, a, "knee_pb", 0.3)
+        assert spiked == (i32((m.q_rad[1] + 0.3) * s.joint_counts_per_rad), *rows[1][1:])
+    assert SensorCounts(s, ("knee",))(m, a._replace(i_esb_A=a.i_esb_A[:1]))[3] is None
 
 
 def test_every_hardware_tick_records_the_hosts_own_work(serial_run):

@@ -18,6 +18,7 @@ from eleg_cli.cli.main import cli
 from eleg_cli.config.grid import Axis, parse_axis, plan_points
 from eleg_cli.errors import ConfigError
 from eleg_cli.pipelines import sweep as S
+from eleg_cli.pipelines.recording import RunSettings
 
 ELEG = [str(Path(sys.executable).with_name("eleg"))]
 GAIN = "control.pretension.gain"
@@ -138,7 +139,7 @@ METRICS = ["energy_consumed_J", "energy_net_J", "peak_electrical_power_instantan
 
 def test_a_two_worker_sweep_equals_running_its_points_one_by_one(tmp_path):
     plan = S.plan_sweep(["sea", "bi"], [f"{GAIN}=[1e-7, 3e-6]"], [], duration_s=0.3)
-    outcome = S.run_sweep(plan, tmp_path, ["test"], workers=2)
+    outcome = S.run_sweep(plan, RunSettings(tmp_path, ["test"]), S.SweepOptions(workers=2))
     assert (outcome.status, outcome.total, outcome.completed) == ("completed", 4, 4)
     df = pd.read_parquet(outcome.run.path / S.RESULTS).set_index("point").sort_index()
     assert list(df.index) == [0, 1, 2, 3]
@@ -175,7 +176,10 @@ def test_a_worker_killed_mid_sweep_costs_nothing(tmp_path):
                     killed.append(pids[0])
 
             outcome = S.run_sweep(
-                plan, tmp_path, ["test"], scheduler=cluster.scheduler_address, on_result=kill_one
+                plan,
+                RunSettings(tmp_path, ["test"]),
+                S.SweepOptions(scheduler=cluster.scheduler_address),
+                on_result=kill_one,
             )
     assert killed
     df = pd.read_parquet(outcome.run.path / S.RESULTS)
@@ -187,7 +191,7 @@ def test_a_worker_killed_mid_sweep_costs_nothing(tmp_path):
 
 def test_a_failed_point_is_recorded_with_its_reason_and_the_sweep_goes_on(tmp_path):
     plan = S.plan_sweep(["mono"], ["leg.trunk.mass_kg=[20, 2000]"], [], duration_s=0.5)
-    outcome = S.run_sweep(plan, tmp_path, ["test"], workers=1)
+    outcome = S.run_sweep(plan, RunSettings(tmp_path, ["test"]), S.SweepOptions(workers=1))
     df = pd.read_parquet(outcome.run.path / S.RESULTS).set_index("point")
     assert outcome.status == "completed" and (outcome.completed, outcome.failed) == (1, 1)
     assert df.loc[1, "status"] == "failed" and "limits" in df.loc[1, "failure_reason"]
@@ -308,7 +312,7 @@ def test_report_heat_map_over_two_keys(tmp_path):
         [],
         duration_s=0.2,
     )
-    outcome = S.run_sweep(plan, tmp_path / "runs", ["test"], workers=1)
+    outcome = S.run_sweep(plan, RunSettings(tmp_path / "runs", ["test"]), S.SweepOptions(workers=1))
     result = CliRunner().invoke(
         cli, ["report", str(outcome.run.path), "--out", str(tmp_path / "r")]
     )

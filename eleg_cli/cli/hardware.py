@@ -113,7 +113,7 @@ def run_hardware_command(
       eleg run-hardware --config mono --hardware eleg-udp --yes
       eleg run-hardware --config mono --hardware eleg-serial --yes   # a serial bridge
     """
-    from eleg_cli.pipelines.run_hardware import run_hardware
+    from eleg_cli.pipelines.run_hardware import HardwareOptions, RunSettings, run_hardware
 
     with signal_stop(as_json) as stop:
         try:
@@ -122,73 +122,73 @@ def run_hardware_command(
             profile_def = load_profile(
                 resolve_profile_path(config, config_path, profile, config_dirs)
             )
-
-            def confirm() -> bool:
-                if yes or not hw.confirm_before_enable:
-                    return True
-                if not sys.stdin.isatty():
-                    raise ConfigError(
-                        "--yes",
-                        "the drives ask for confirmation: no terminal "
-                        "to ask on, pass --yes to enable them",
-                    )
-                return click.confirm(f"Enable the drives of {hw.name} and run?", err=True)
-
-            outcome = run_hardware(
-                config,
-                profile_def,
-                hw,
-                hw_path,
-                out_root,
-                sys.argv,
-                duration,
-                stop,
-                dry_run=dry_run,
-                confirm=confirm,
-                step_locked=step_locked,
-                on_start=lambda run, n: stop.arm(),
-                label=label,
-                log_rate_hz=log_rate_hz,
-            )
+            arm = lambda run, n: stop.arm()  # noqa: E731 - signals now ask for a controlled stop
+            settings = RunSettings(out_root, sys.argv, duration, label, log_rate_hz, stop, arm)
+            options = HardwareOptions(dry_run, confirmation(hw, yes), step_locked)
+            outcome = run_hardware(config, profile_def, hw, hw_path, settings, options)
         except ElegError as e:
             raise CliError(e) from None
-    if as_json:
-        click.echo(
-            json.dumps(
-                {
-                    "run_dir": str(outcome.run.path) if outcome.run else None,
-                    "status": outcome.status,
-                    "commissioning": outcome.report,
-                    **outcome.summary,
-                }
-            )
-        )
-    else:
-        for b in outcome.report.get("buses", []):
-            click.echo(f"bus {b['bus']}: {b['drives']} drives, load {100 * b['load']:.1f} %")
-        if outcome.run is None:
-            click.echo("dry run: every drive found, checked and configured; nothing enabled")
-        else:
-            t = outcome.summary.get("timing", {})
-            click.echo(f"run       {outcome.run.path}  ({outcome.status})")
-            energy = outcome.summary.get("energy_consumed_J")
-            click.echo(f"energy    {'n/a' if energy is None else f'{energy:.1f}'} J consumed")
-            period = t.get("period_s", {})  # none in a run of one tick
-            if t and step_locked:  # not paced: its deadlines mean nothing
-                click.echo(
-                    f"timing    step-locked, not paced: {t['ticks']} ticks, "
-                    f"period p50 {1e3 * period.get('p50', math.nan):.3f} ms"
-                )
-            elif t:
-                click.echo(
-                    f"timing    {t['missed_deadlines']} missed deadlines of {t['ticks']} "
-                    f"ticks; period p99 {1e3 * period.get('p99', math.nan):.3f} ms"
-                )
+    print_outcome(outcome, as_json, step_locked)
     if stop.signum is not None:
         raise click.exceptions.Exit(stop.exit_code)
     if outcome.exit_code:
         click.echo(f"Error: run {outcome.status}: {outcome.failure}", err=True)
         raise click.exceptions.Exit(outcome.exit_code)
+
+
+def confirmation(hw, yes: bool):
+    """The question asked before the drives are enabled (none with --yes, or for a config
+    that does not ask); without a terminal to ask on, a refusal that names --yes."""
+
+    def confirm() -> bool:
+        if yes or not hw.confirm_before_enable:
+            return True
+        if not sys.stdin.isatty():
+            raise ConfigError(
+                "--yes",
+                "the drives ask for confirmation: no terminal to ask on, pass --yes to enable them",
+            )
+        return click.confirm(f"Enable the drives of {hw.name} and run?", err=True)
+
+    return confirm
+
+
+def print_outcome(outcome, as_json: bool, step_locked: bool) -> None:
+    """The run's JSON object (`--json`), or its buses, run directory, energy and timing."""
+    if as_json:
+        record = {"run_dir": str(outcome.run.path) if outcome.run else None}
+        record |= {"status": outcome.status, "commissioning": outcome.report}
+        click.echo(json.dumps(record | outcome.summary))
+        return
+    for b in outcome.report.get("buses", []):
+        click.echo(f"bus {b['bus']}: {b['drives']} drives, load {100 * b['load']:.1f} %")
+    if outcome.run is None:
+        click.echo("dry run: every drive found, checked and configured; nothing enabled")
+        return
+    t = outcome.summary.get("timing", {})
+    click.echo(f"run       {outcome.run.path}  ({outcome.status})")
+    energy = outcome.summary.get("energy_consumed_J")
+    click.echo(f"energy    {'n/a' if energy is None else f'{energy:.1f}'} J consumed")
+    period = t.get("period_s", {})  # none in a run of one tick
+    work = t.get("host_work_s", {}).get("p99", math.nan)
+    if t and step_locked:  # not paced: its deadlines mean nothing
+        click.echo(
+            f"timing    step-locked, not paced: {t['ticks']} ticks, "
+            f"period p50 {1e3 * period.get('p50', math.nan):.3f} ms"
+        )
+    elif t:
+        click.echo(
+            f"timing    {t['missed_deadlines']} missed deadlines of {t['ticks']} ticks; "
+            f"period p99 {1e3 * period.get('p99', math.nan):.3f} ms; "
+            f"host work p99 {1e6 * work:.0f} µs"
+        )
+
+
+def start_offset_rad(degrees: tuple[float, ...]) -> tuple[float, ...]:
+    """--start-offset-deg in radians; ConfigError unless three finite angles within ±90°."""
+    if not all(math.isfinite(x) and abs(x) <= 90 for x in degrees):
+        raise ConfigError("--start-offset-deg", "three finite angles within ±90°")
+    return tuple(math.radians(x) for x in degrees)
 
 
 def parse_fault(text: str, faults) -> None:
@@ -293,7 +293,7 @@ def emulate_command(
       eleg emulate --config mono --hardware eleg-udp &
       eleg emulate --config bi --hardware eleg-udp --fault emcy:knee_esb@5000
     """
-    from eleg_cli.hardware.emulator import Faults
+    from eleg_cli.hardware.emulated_drive import Faults
     from eleg_cli.hardware.realtime import pin_thread
     from eleg_cli.pipelines.emulate import build_emulator
 
@@ -307,16 +307,9 @@ def emulate_command(
             faults = Faults()
             for spec in fault_specs:
                 parse_fault(spec, faults)
-            if not all(math.isfinite(x) and abs(x) <= 90 for x in start_offset_deg):
-                raise ConfigError("--start-offset-deg", "three finite angles within ±90°")
+            offset = start_offset_rad(start_offset_deg)
             emulator = build_emulator(
-                config,
-                profile_def,
-                hw,
-                hw_path,
-                step_locked,
-                faults,
-                start_offset_rad=tuple(math.radians(x) for x in start_offset_deg),
+                config, profile_def, hw, hw_path, step_locked, faults, None, offset
             )
         except ElegError as e:
             raise CliError(e) from None
@@ -326,10 +319,9 @@ def emulate_command(
             if hw.serial is not None
             else f"{len(hw.nodes)} drives on {len(hw.buses)} buses"
         )
+        pace = "step-locked" if step_locked else "real-time"
         click.echo(
-            f"emulating {hw.name} ({config.name}): {where}, "
-            f"{'step-locked' if step_locked else 'real-time'}; Ctrl-C to stop",
-            err=True,
+            f"emulating {hw.name} ({config.name}): {where}, {pace}; Ctrl-C to stop", err=True
         )
         # this thread too: holding the GIL on the host's CPU, it would stall the serving thread
         pin_thread(hw.timing.emulator_cpu)

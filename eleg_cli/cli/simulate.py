@@ -22,6 +22,34 @@ from eleg_cli.config.loader import load_config, load_profile, resolve_profile_pa
 from eleg_cli.errors import ElegError
 
 
+class RunProgress:
+    """A progress bar over a run's ticks on a terminal (none with --json or off a terminal),
+    from the moment the run directory exists, which is also when signals start asking for a
+    stop at the next chunk instead of ending the command at once."""
+
+    def __init__(self, stop, hidden: bool):
+        self.stop, self.hidden, self.bar = stop, hidden, None
+
+    def start(self, run, n_ticks: int) -> None:
+        self.stop.arm()
+        self.bar = tqdm(
+            total=n_ticks,
+            unit="tick",
+            unit_scale=True,
+            desc=run.path.name,
+            leave=False,
+            disable=self.hidden or not sys.stderr.isatty(),
+            file=sys.stderr,
+        )
+
+    def update(self, ticks: int) -> None:
+        self.bar.update(ticks - self.bar.n)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
 @click.command()
 @config_options("control.pretension.gain=1e-6")
 @click.option(
@@ -66,43 +94,19 @@ def simulate(
       eleg simulate --config configs/my-leg.toml --profile configs/profiles/eleg140.toml --out runs/
     """
     bar = None
-
-    def on_start(run, n_ticks):
-        nonlocal bar
-        stop.arm()
-        bar = tqdm(
-            total=n_ticks,
-            unit="tick",
-            unit_scale=True,
-            desc=run.path.name,
-            leave=False,
-            disable=as_json or not sys.stderr.isatty(),
-            file=sys.stderr,
-        )
-
-    def on_progress(k):
-        bar.update(k - bar.n)
-
     with signal_stop(as_json) as stop:
         try:
             config, config_path = load_config(config_name, overrides, esb_file, config_dirs)
             profile_def = load_profile(
                 resolve_profile_path(config, config_path, profile, config_dirs)
             )
-            from eleg_cli.pipelines.simulate import run_simulation  # imported when it runs
+            from eleg_cli.pipelines.simulate import RunSettings, run_simulation  # when it runs
 
-            outcome = run_simulation(
-                config,
-                profile_def,
-                out_root,
-                sys.argv,
-                duration,
-                stop,
-                on_start,
-                on_progress,
-                label,
-                log_rate_hz,
+            bar = RunProgress(stop, hidden=as_json)
+            settings = RunSettings(
+                out_root, sys.argv, duration, label, log_rate_hz, stop, bar.start, bar.update
             )
+            outcome = run_simulation(config, profile_def, settings)
         except ElegError as e:
             raise CliError(e) from None
         finally:

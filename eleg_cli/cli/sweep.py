@@ -152,6 +152,7 @@ def sweep(
     with signal_stop(as_json) as stop:
         try:
             from eleg_cli.pipelines import sweep as S  # imported when it runs
+            from eleg_cli.pipelines.recording import RunSettings
 
             if resume is not None:
                 plan = S.load_plan(resume)
@@ -166,18 +167,9 @@ def sweep(
                     duration,
                     list(config_dirs),
                 )
-            outcome = S.run_sweep(
-                plan,
-                out_root,
-                sys.argv,
-                scheduler,
-                workers,
-                stop,
-                resume,
-                on_start,
-                on_result,
-                keep_runs,
-            )
+            settings = RunSettings(out_root, sys.argv, stop=stop, on_start=on_start)
+            options = S.SweepOptions(scheduler, workers, resume, keep_runs)
+            outcome = S.run_sweep(plan, settings, options, on_result)
             written = _write_best(S, plan, outcome, best_config)
         except ElegError as e:
             raise CliError(e) from None

@@ -12,31 +12,25 @@ import contextlib
 import struct
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
 import can
 import canopen
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 from numba import njit
 
-from eleg_cli.config.hardware import IMU, Hardware, eds_path
-from eleg_cli.config.schema import Config
+from eleg_cli.config.hardware import IMU, eds_path
 from eleg_cli.hardware import cia402, protocol
-from eleg_cli.hardware.budget import check_budget
 from eleg_cli.hardware.can_bus import HOST_NODE_ID, open_buses
 from eleg_cli.hardware.channels import CHANNELS
 from eleg_cli.hardware.cia402 import State
 from eleg_cli.hardware.cyclic import BUS_ERROR, EMCY, CommissioningError, CyclicBackend
 from eleg_cli.hardware.host_tick import ENABLED, host_tick
-from eleg_cli.hardware.realtime import check_cpu
-from eleg_cli.names import JOINTS
 
 
 @dataclass
 class Drive:
     role: str
     branch: str  # pb | esb | imu (the foot's IMU: it only reports)
-    slot: str  # joint (pb), ESB slot (esb) or "foot" (imu)
     index: int  # into the joint or ESB arrays
     bus: str
     node_id: int
@@ -57,36 +51,19 @@ def can_tick(k, refs, scale, now_s, h, ctl, out, row):
 class CanopenBackend(CyclicBackend):
     """A leg of five CiA 402 drives on one or more CAN buses (real, or `eleg emulate`)."""
 
-    def __init__(
-        self,
-        hw: Hardware,
-        hw_file: Path,
-        config: Config,
-        esb_slots: tuple[str, ...],
-        step_locked: bool = False,
-        buses: dict[str, can.BusABC] | None = None,
-    ):
-        super().__init__(hw, hw_file, config, esb_slots, step_locked)
-        self.loads = check_budget(hw, str(hw_file))
-        check_cpu(hw.timing.loop_cpu, f"{hw_file}: timing.loop_cpu")
-        self.drives: list[Drive] = []
-        for j, joint in enumerate(JOINTS):
-            self.drives.append(self._drive(f"{joint}_pb", "pb", joint, j))
-        for e, slot in enumerate(esb_slots):
-            self.drives.append(self._drive(f"{slot}_esb", "esb", slot, e))
-        if hw.foot_pitch.source == "imu":  # read like a drive, commanded never
-            self.drives.append(self._drive(IMU, IMU, "foot", 0))
+    def _setup(self, buses: dict[str, can.BusABC] | None = None) -> None:
+        """`buses`: opened by the caller (tests), else from the config at `open`."""
         self.own_buses = buses is None
         self.buses = buses or {}
         self.networks: dict[str, canopen.Network] = {}
         self.counter = 0
         self.heartbeat_due = 0.0
 
-    def _drive(self, role, branch, slot, index) -> Drive:
+    def _drive(self, role: str, branch: str, index: int) -> Drive:
         node = self.hw.node(role)
         if node is None:
             raise CommissioningError(f"{self.hw_file}: no node has role {role!r} in [[nodes]]")
-        return Drive(role, branch, slot, index, node.bus, node.node_id, CHANNELS.index(role))
+        return Drive(role, branch, index, node.bus, node.node_id, CHANNELS.index(role))
 
     # --- commissioning ----------------------------------------------------------------------
     def open(self) -> None:

@@ -10,12 +10,13 @@ from pathlib import Path
 
 import numpy as np
 
-from eleg_cli.config.hardware import Hardware
+from eleg_cli.config.hardware import IMU, Hardware
 from eleg_cli.config.schema import Config
 from eleg_cli.control.records import Applied, ControlOutput, Measurements
 from eleg_cli.control.safety import OK
 from eleg_cli.errors import ElegError
 from eleg_cli.hardware import cia402
+from eleg_cli.hardware.budget import check_budget
 from eleg_cli.hardware.channels import CHANNELS, FIRST_ESB, N_CHANNELS, channel_name
 from eleg_cli.hardware.host_tick import (
     BUS_ERROR,
@@ -39,7 +40,7 @@ from eleg_cli.hardware.host_tick import (
     measurements_of,
     new_host_state,
 )
-from eleg_cli.hardware.realtime import pin_thread, tight_timer_slack
+from eleg_cli.hardware.realtime import check_cpu, pin_thread, tight_timer_slack
 from eleg_cli.kernel_cache import compiled_call
 from eleg_cli.names import JOINTS
 
@@ -72,7 +73,9 @@ class CyclicBackend:
         config: Config,
         esb_slots: tuple[str, ...],
         step_locked: bool = False,
+        **link,
     ):
+        """`link`: what the transport's `_setup` takes (CAN: buses already open)."""
         self.hw, self.hw_file, self.config = hw, hw_file, config
         self.name = "emulated" if hw.emulated else "hw"
         self.step_locked = step_locked
@@ -106,6 +109,21 @@ class CyclicBackend:
         )
         self._measure = compiled_call(measure, self.host)
         self._tick = None  # the compiled tick, once `prepare` knows the controller
+        self.loads = check_budget(hw, str(hw_file))
+        check_cpu(hw.timing.loop_cpu, f"{hw_file}: timing.loop_cpu")
+        roles = [(f"{j}_pb", "pb", k) for k, j in enumerate(JOINTS)]
+        roles += [(f"{slot}_esb", "esb", e) for e, slot in enumerate(esb_slots)]
+        if imu:  # read like a drive, commanded never
+            roles.append((IMU, IMU, 0))
+        self.drives = [self._drive(role, branch, index) for role, branch, index in roles]
+        self._setup(**link)
+
+    def _drive(self, role: str, branch: str, index: int):
+        """The transport's record of one drive (or the IMU): role, bus, node_id, channel."""
+        raise NotImplementedError
+
+    def _setup(self, **link) -> None:
+        """The transport's own state, before anything is opened."""
 
     @property
     def enabled(self) -> bool:

@@ -20,206 +20,30 @@ import select
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Protocol
 
 import can
 import canopen
-import numpy as np
 from canopen.sdo import SdoAbortedError
-from numba import njit
 
-from eleg_cli.config.hardware import IMU, Hardware, Node, Scaling, eds_path
-from eleg_cli.control.records import Applied, ControlOutput, Measurements
-from eleg_cli.errors import ConfigError
-from eleg_cli.hardware import cia402, protocol
+from eleg_cli.config.hardware import IMU, Node, eds_path
+from eleg_cli.control.records import ControlOutput, Measurements
+from eleg_cli.hardware import protocol
 from eleg_cli.hardware.can_bus import HOST_NODE_ID, open_buses
-from eleg_cli.hardware.channels import CHANNELS, FIRST_ESB, IMU_CHANNEL, N_CHANNELS, VALUES, WIDTHS
+from eleg_cli.hardware.channels import CHANNELS
 from eleg_cli.hardware.cia402 import State
-from eleg_cli.hardware.realtime import check_cpu, pin_thread, without_gc_pauses
+from eleg_cli.hardware.emulated_drive import (
+    EMCY_GENERIC,
+    EMCY_HEARTBEAT,
+    EMCY_SYNC_LOST,
+    Cia402Drive,
+    EmulatedLeg,
+    Faults,
+    check_faults,
+    plant_commands,
+)
+from eleg_cli.hardware.realtime import pin_thread, without_gc_pauses
 from eleg_cli.hardware.slcan_adapter import AdapterError, SlcanAdapter
-from eleg_cli.kernel_cache import compiled_call
-from eleg_cli.names import JOINTS
-
-EMCY_GENERIC = 0x1000
-EMCY_HEARTBEAT = 0x8130  # life guard / heartbeat error
-EMCY_SYNC_LOST = 0x8240  # unexpected SYNC data length / SYNC lost (manufacturer use)
-
-
-class Plant(Protocol):
-    """What the emulator drives (the simulation backend fits): sensors, drives, integration."""
-
-    def observe(self) -> Measurements: ...
-
-    def actuate(self, out: ControlOutput) -> Applied: ...
-
-    def advance(self) -> None: ...
-
-
-@dataclass
-class Faults:
-    """Faults on demand, by role and tick (ticks counted from the first SYNC)."""
-
-    silent: dict[str, int] = field(default_factory=dict)  # role → tick it stops answering
-    drop_every: int = 0  # drop every n-th TPDO2 of every drive (0: never)
-    late_s: float = 0.0  # delay every TPDO by this long (real-time soak tests)
-    emcy: dict[str, int] = field(default_factory=dict)  # role → tick it sends an EMCY
-    drive_fault: dict[str, int] = field(default_factory=dict)  # role → tick it enters FAULT
-    spike: dict[str, tuple[int, float]] = field(default_factory=dict)  # role → (tick, rad or m)
-    bus_silent: dict[str, int] = field(default_factory=dict)  # bus → tick it goes quiet
-    bus_off: dict[str, int] = field(default_factory=dict)  # bus → tick its controller reports
-    error_warning: dict[str, int] = field(default_factory=dict)  # bus → tick of an error warning
-    no_heartbeat: dict[str, int] = field(default_factory=dict)  # role → tick its heartbeat stops
-    reject_mapping: set[str] = field(default_factory=set)  # roles whose PDO mapping is refused
-    stuck_in_fault: set[str] = field(default_factory=set)  # roles that start in FAULT for good
-    refuse_enable: set[str] = field(default_factory=set)  # roles that never enable operation
-    identity: dict[str, int] = field(default_factory=dict)  # role → wrong product code
-    corrupt_every: int = 0  # serial bridge: change a byte of every n-th STATE frame
-    truncate_every: int = 0  # serial bridge: cut every n-th STATE frame short
-
-
-def refuse_unknown(targets: dict[str, dict], known: list[str], what: str, hw_file: Path) -> None:
-    """A ConfigError for a fault aimed at a bus or node the hardware config does not have."""
-    for kind, target in targets.items():
-        for name in target:
-            if name not in known:
-                raise ConfigError(
-                    "--fault", f"{kind}: {name!r} is not a {what} of {hw_file}: {', '.join(known)}"
-                )
-
-
-class Cia402Drive:
-    """An emulated drive's CiA 402 state machine and torque command (‰ of rated current),
-    with the faults that concern it: stuck in FAULT, refusing to enable."""
-
-    def __init__(self, role: str, faults: Faults):
-        self.role = role
-        self.stuck = role in faults.stuck_in_fault
-        self.state = State.FAULT if self.stuck else State.SWITCH_ON_DISABLED
-        self.refuses_enable = role in faults.refuse_enable
-        self.controlword = 0
-        self.torque_permille = 0
-
-    def command(self, controlword: int) -> None:
-        new = cia402.next_state(self.state, controlword, self.controlword)
-        if self.refuses_enable and new == State.OPERATION_ENABLED:
-            new = self.state
-        if not (self.stuck and self.state == State.FAULT):
-            self.state = new
-        self.controlword = controlword
-
-    def current_A(self, rated_A: float) -> float:
-        if self.state != State.OPERATION_ENABLED:
-            return 0.0
-        return self.torque_permille * rated_A / 1000.0
-
-
-def drive_counts(
-    role: str,
-    meas: Measurements,
-    applied: Applied,
-    scaling: Scaling,
-    esb_slots: tuple[str, ...],
-    offset: float = 0.0,
-) -> tuple[int, ...] | None:
-    """What a drive reports, in counts (protocol.py and the EDS give the scaling): PB joint,
-    motor, joint rate, motor rate, current; ESB slider, tendon force, slider rate, current; the
-    IMU its pitch. `offset` (rad or m) is added to the position (a sensor spike). None for an
-    ESB drive without a tendon in this config."""
-    s = scaling
-    if role == IMU:
-        return (protocol.int32((meas.foot_pitch_rad + offset) * s.imu_counts_per_rad),)
-    slot, branch = role.split("_")
-    if branch == "pb":
-        j = JOINTS.index(slot)
-        return (
-            protocol.int32((meas.q_rad[j] + offset) * s.joint_counts_per_rad),
-            protocol.int32(meas.motor_rad[j] * s.motor_counts_per_rad),
-            protocol.int16(meas.qd_radps[j] * s.velocity_counts_per_radps),
-            protocol.int16(meas.motor_radps[j] * s.velocity_counts_per_radps),
-            protocol.int16(applied.i_pb_A[j] * s.current_counts_per_A),
-        )
-    if slot not in esb_slots:
-        return None
-    e = esb_slots.index(slot)
-    return (
-        protocol.int32((meas.slider_m[e] + offset) * s.slider_counts_per_m),
-        protocol.int32(meas.tendon_force_N[e] * s.force_counts_per_N),
-        protocol.int16(meas.slider_mps[e] * s.slider_velocity_counts_per_mps),
-        protocol.int16(applied.i_esb_A[e] * s.current_counts_per_A),
-    )
-
-
-@njit(cache=True, inline="always")
-def _saturated(value, bits):
-    """A count rounded half to even and saturated to a signed field of `bits` (protocol.int16,
-    protocol.int32)."""
-    top = (1 << (bits - 1)) - 1
-    return max(-top - 1, min(top, int(np.rint(value))))
-
-
-@njit(cache=True)
-def counts_into(meas, applied, per_unit, esb_index, counts):
-    """What every channel reports, in counts, one row per channel (channels.py; `drive_counts`
-    compiled, for a tick's worth at once): `per_unit` the counts per SI unit in the order of
-    channels.JOINT ..., `esb_index` each channel's ESB slot (−1: none)."""
-    for j in range(3):
-        counts[j, 0] = _saturated(meas.q_rad[j] * per_unit[0], 32)
-        counts[j, 1] = _saturated(meas.motor_rad[j] * per_unit[1], 32)
-        counts[j, 2] = _saturated(meas.qd_radps[j] * per_unit[2], 16)
-        counts[j, 3] = _saturated(meas.motor_radps[j] * per_unit[2], 16)
-        counts[j, 4] = _saturated(applied.i_pb_A[j] * per_unit[6], 16)
-    for c in range(3, 5):
-        e = esb_index[c]
-        if e >= 0:
-            counts[c, 0] = _saturated(meas.slider_m[e] * per_unit[3], 32)
-            counts[c, 1] = _saturated(meas.tendon_force_N[e] * per_unit[4], 32)
-            counts[c, 2] = _saturated(meas.slider_mps[e] * per_unit[5], 16)
-            counts[c, 3] = _saturated(applied.i_esb_A[e] * per_unit[6], 16)
-    counts[5, 0] = _saturated(meas.foot_pitch_rad * per_unit[7], 32)
-
-
-class SensorCounts:
-    """What the channels of an emulated leg report, in counts: `counts_into` for a tick at
-    once (per channel a tuple of its counts, None for an ESB drive without a tendon here)."""
-
-    def __init__(self, scaling: Scaling, esb_slots: tuple[str, ...]):
-        s = scaling
-        self.per_unit = np.array(
-            [s.joint_counts_per_rad, s.motor_counts_per_rad, s.velocity_counts_per_radps]
-            + [s.slider_counts_per_m, s.force_counts_per_N, s.slider_velocity_counts_per_mps]
-            + [s.current_counts_per_A, s.imu_counts_per_rad]
-        )
-        self.esb_index = np.full(N_CHANNELS, -1, np.int64)
-        for e, slot in enumerate(esb_slots):
-            self.esb_index[CHANNELS.index(f"{slot}_esb")] = e
-        self.rows = np.zeros((N_CHANNELS, VALUES), np.int64)
-        self.present = [
-            c < FIRST_ESB or c == IMU_CHANNEL or e >= 0 for c, e in enumerate(self.esb_index)
-        ]
-        self._call = None
-
-    def __call__(self, meas: Measurements, applied: Applied) -> list[tuple[int, ...] | None]:
-        if self._call is None:  # its types stay those of the first call: skip numba's dispatch
-            self._call = compiled_call(
-                counts_into, meas, applied, self.per_unit, self.esb_index, self.rows
-            )
-        self._call(meas, applied, self.per_unit, self.esb_index, self.rows)
-        return [
-            tuple(row[: WIDTHS[c]]) if self.present[c] else None
-            for c, row in enumerate(self.rows.tolist())
-        ]
-
-
-def plant_commands(
-    drives: dict[str, Cia402Drive], scaling: Scaling, esb_slots: tuple[str, ...]
-) -> ControlOutput:
-    """The currents the drives deliver to the plant (none unless Operation Enabled)."""
-    s = scaling
-    i_pb = np.array([drives[f"{j}_pb"].current_A(s.pb_rated_current_A) for j in JOINTS])
-    i_esb = np.array([drives[f"{e}_esb"].current_A(s.esb_rated_current_A) for e in esb_slots])
-    return ControlOutput(i_pb, i_esb, np.zeros(3), np.zeros(3))
 
 
 class EmulatedDrive(Cia402Drive):
@@ -270,41 +94,15 @@ class EmulatedDrive(Cia402Drive):
             self.state = State.SWITCH_ON_DISABLED
 
 
-class Emulator:
+class Emulator(EmulatedLeg):
     """The emulated leg on the buses of a hardware config; `run()` until `stop()` is true."""
 
-    def __init__(
-        self,
-        hw: Hardware,
-        hw_file: Path,
-        plant: Plant,
-        esb_slots: tuple[str, ...],
-        step_locked: bool = True,
-        faults: Faults | None = None,
-        buses: dict[str, can.BusABC] | None = None,
-    ):
-        self.hw = hw
-        self.plant = plant
-        self.esb_slots = esb_slots
-        self.step_locked = step_locked
-        self.faults = faults or Faults()
-        f = self.faults
-        by_bus = {
-            "bus-silent": f.bus_silent,
-            "bus-off": f.bus_off,
-            "error-warning": f.error_warning,
-        }
-        refuse_unknown(by_bus, [b.name for b in hw.buses], "bus", hw_file)
-        by_role = {
-            "silent": f.silent,
-            "emcy": f.emcy,
-            "drive-fault": f.drive_fault,
-            "spike": f.spike,
-            "no-heartbeat": f.no_heartbeat,
-        }
-        refuse_unknown(by_role, [n.role for n in hw.nodes], "node", hw_file)
-        self.period_s = 1.0 / hw.timing.rate_Hz
-        check_cpu(hw.timing.emulator_cpu, f"{hw_file}: timing.emulator_cpu")
+    def _check_faults(self, hw_file: Path) -> None:
+        check_faults(self.faults, self.hw, hw_file)
+
+    def _setup(self, hw_file: Path, buses: dict[str, can.BusABC] | None = None) -> None:
+        """`buses`: opened by the caller (tests), else from the config now."""
+        hw = self.hw
         self.own_buses = buses is None
         # an slcan bus is an emulated adapter on a pty: the host opens its link, we the other end
         slcan = [b for b in hw.buses if b.interface == "slcan"] if buses is None else []
@@ -331,15 +129,11 @@ class Emulator:
         self.by_id = {(d.bus, d.node_id): d for d in self.drives.values()}
         self.inbox: queue.Queue = queue.Queue()
         self.sync_seen: dict[str, int | None] = {name: None for name in self.buses}
-        self.ticks = 0
         self.last_tick_time: float | None = None
         self.last_host_heartbeat: float | None = None
-        self.applied: Applied | None = None
-        self.sensor_counts = SensorCounts(hw.scaling, esb_slots)
         self.prepared: dict | None = None  # the next SYNC's readings, once computed
         self.expected: set[str] = set()  # drives commanded in the last tick
         self.commanded: set[str] = set()  # drives commanded so far in this tick
-        self.running = True
         self._readers = [
             threading.Thread(target=self._read, args=(name, bus), daemon=True)
             for name, bus in self.buses.items()
@@ -534,9 +328,7 @@ class Emulator:
             counts = rows[CHANNELS.index(d.role)]
             spike_tick, spike = f.spike.get(d.role, (-1, 0.0))
             if spike_tick == k:
-                counts = drive_counts(
-                    d.role, meas, self.applied, self.hw.scaling, self.esb_slots, spike
-                )
+                counts = self.sensor_counts.spiked(meas, self.applied, d.role, spike)
             if counts is None:  # no tendon here: the drive stays unused
                 continue
             if d.role == IMU:

@@ -16,21 +16,17 @@ import os
 import select
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import serial
 from numba import njit
 
-from eleg_cli.config.hardware import IMU, Hardware
-from eleg_cli.config.schema import Config
+from eleg_cli.config.hardware import IMU
 from eleg_cli.hardware import cia402, serial_frames
-from eleg_cli.hardware.budget import check_budget
 from eleg_cli.hardware.cia402 import State
 from eleg_cli.hardware.cyclic import BUS_ERROR, CommissioningError, CyclicBackend
 from eleg_cli.hardware.host_tick import EMCY_CODE as EMCY_FLAG
 from eleg_cli.hardware.host_tick import host_tick
-from eleg_cli.hardware.realtime import check_cpu
 from eleg_cli.hardware.serial_frames import (  # noqa: F401 - the STATE's fields, re-exported
     CHANNELS,
     EMCY_CHANNEL,
@@ -42,7 +38,6 @@ from eleg_cli.hardware.serial_frames import (  # noqa: F401 - the STATE's fields
     write_cycle,
 )
 from eleg_cli.kernel_cache import compiled_call
-from eleg_cli.names import JOINTS
 
 RX_BYTES = 1 << 16  # the host's receive buffer: a STATE is 87 bytes
 SEQUENCE, LENGTH, CONTROLWORD = range(3)  # SerialBackend.cycle
@@ -81,23 +76,10 @@ def serial_tick(cycle, raw, tx, k, refs, scale, now_s, h, ctl, out, row):
 class SerialBackend(CyclicBackend):
     """A leg whose five drives (and IMU) sit behind one serial bridge (real, or `eleg emulate`)."""
 
-    def __init__(
-        self,
-        hw: Hardware,
-        hw_file: Path,
-        config: Config,
-        esb_slots: tuple[str, ...],
-        step_locked: bool = False,
-    ):
-        super().__init__(hw, hw_file, config, esb_slots, step_locked)
-        self.loads = check_budget(hw, str(hw_file))
-        check_cpu(hw.timing.loop_cpu, f"{hw_file}: timing.loop_cpu")
-        self.drives = [Channel(f"{j}_pb", "pb", k, k) for k, j in enumerate(JOINTS)]
-        for e, slot in enumerate(esb_slots):
-            role = f"{slot}_esb"
-            self.drives.append(Channel(role, "esb", e, CHANNELS.index(role)))
-        if hw.foot_pitch.source == "imu":
-            self.drives.append(Channel(IMU, IMU, 0, CHANNELS.index(IMU)))
+    def _drive(self, role: str, branch: str, index: int) -> Channel:
+        return Channel(role, branch, index, CHANNELS.index(role))
+
+    def _setup(self) -> None:
         self.port: serial.Serial | None = None
         self.reader = serial_frames.FrameReader()  # commissioning's frames (HELLO, SETUP)
         self.rx = np.zeros(RX_BYTES, np.uint8)  # the tick's bytes in, decoded compiled

@@ -19,24 +19,21 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from eleg_cli.config.hardware import IMU, Hardware
+from eleg_cli.config.hardware import IMU
 from eleg_cli.errors import ConfigError
 from eleg_cli.hardware import serial_frames
 from eleg_cli.hardware.channels import CHANNELS, DRIVES, WIDTHS
 from eleg_cli.hardware.cia402 import State
-from eleg_cli.hardware.emulator import (
+from eleg_cli.hardware.emulated_drive import (
     EMCY_GENERIC,
     EMCY_SYNC_LOST,
     Cia402Drive,
-    Faults,
-    Plant,
-    SensorCounts,
-    drive_counts,
+    EmulatedLeg,
     plant_commands,
     refuse_unknown,
 )
 from eleg_cli.hardware.pty_link import claim_link, raw_pty, release_link
-from eleg_cli.hardware.realtime import check_cpu, pin_thread, without_gc_pauses
+from eleg_cli.hardware.realtime import pin_thread, without_gc_pauses
 from eleg_cli.hardware.serial_frames import NO_EMCY_CHANNEL, SERIAL_BUS, FrameReader
 
 BRIDGE = "bridge"  # the --fault target of the bridge itself (identity, reject-mapping)
@@ -44,21 +41,11 @@ FIRMWARE = 1
 CAN_ONLY = ("bus-off", "error-warning", "no-heartbeat")
 
 
-class SerialEmulator:
+class SerialEmulator(EmulatedLeg):
     """The emulated bridge at `hw.serial.port`; `run()` until `stop()` is true."""
 
-    def __init__(
-        self,
-        hw: Hardware,
-        hw_file: Path,
-        plant: Plant,
-        esb_slots: tuple[str, ...],
-        step_locked: bool = True,
-        faults: Faults | None = None,
-    ):
-        self.hw, self.plant, self.esb_slots = hw, plant, esb_slots
-        self.step_locked = step_locked
-        self.faults = f = faults or Faults()
+    def _check_faults(self, hw_file: Path) -> None:
+        f = self.faults
         for kind, target in zip(
             CAN_ONLY, (f.bus_off, f.error_warning, f.no_heartbeat), strict=True
         ):
@@ -67,27 +54,23 @@ class SerialEmulator:
         refuse_unknown({"bus-silent": f.bus_silent}, [SERIAL_BUS], "bus", hw_file)
         by_role = {"silent": f.silent, "emcy": f.emcy, "drive-fault": f.drive_fault}
         refuse_unknown(by_role | {"spike": f.spike}, list(CHANNELS), "channel", hw_file)
-        check_cpu(hw.timing.emulator_cpu, f"{hw_file}: timing.emulator_cpu")
-        self.period_s = 1.0 / hw.timing.rate_Hz
-        self.link = Path(hw.serial.port)
+
+    def _setup(self, hw_file: Path) -> None:
+        self.link = Path(self.hw.serial.port)
         self.master, self.slave = raw_pty()
         try:
             claim_link(self.link, self.slave)
         except BaseException:
             self._close_fds()
             raise
-        self.drives = {role: Cia402Drive(role, f) for role in CHANNELS[:DRIVES]}
+        self.drives = {role: Cia402Drive(role, self.faults) for role in CHANNELS[:DRIVES]}
         self.reader = FrameReader()
         self.frame_errors = 0  # frames from the host that did not decode
-        self.ticks = 0
         self.watchdog_s: float | None = None  # from SETUP
         self.last_cycle_time: float | None = None
-        self.applied = None  # the currents of the last period
         self.meas = None  # the sensors at the last CYCLE's answer
         self.counts: list[tuple[int, ...] | None] = []  # the same in counts, per channel
-        self.sensor_counts = SensorCounts(hw.scaling, esb_slots)
         self.emcy = (0, NO_EMCY_CHANNEL)  # reported once, in the next STATE
-        self.running = True
 
     def run(self, stop: Callable[[], bool] = lambda: False) -> None:
         """Serve until `stop()`; then remove the link."""
@@ -198,9 +181,6 @@ class SerialEmulator:
         self.meas = self.plant.observe()
         self.counts = self.sensor_counts(self.meas, self.applied)
 
-    def _counts(self, role: str, offset: float = 0.0) -> tuple[int, ...] | None:
-        return drive_counts(role, self.meas, self.applied, self.hw.scaling, self.esb_slots, offset)
-
     def _state(self, k: int) -> tuple:
         """A STATE frame's fields after the sequence: fresh channels, statuses, EMCY, values."""
         f = self.faults
@@ -209,7 +189,7 @@ class SerialEmulator:
             counts = self.counts[c]
             spike_tick, spike = f.spike.get(role, (-1, 0.0))
             if spike_tick == k:
-                counts = self._counts(role, spike)
+                counts = self.sensor_counts.spiked(self.meas, self.applied, role, spike)
             answers = k < f.silent.get(role, 1 << 62)
             if counts is not None and answers:
                 fresh |= 1 << c

@@ -10,7 +10,8 @@ import numpy as np
 from eleg_cli.config.hardware import Hardware
 from eleg_cli.config.schema import Config, Profile
 from eleg_cli.control.profile import references_for
-from eleg_cli.hardware.emulator import Emulator, Faults
+from eleg_cli.hardware.emulated_drive import Faults
+from eleg_cli.hardware.emulator import Emulator
 from eleg_cli.hardware.serial_emulator import SerialEmulator
 from eleg_cli.model.params import esb_slots
 from eleg_cli.sim.backend import SimBackend
@@ -33,7 +34,7 @@ def build_emulator(
     plant.warm_up()
     if hw.serial is not None:
         return SerialEmulator(hw, hw_file, plant, esb_slots(config), step_locked, faults)
-    return Emulator(hw, hw_file, plant, esb_slots(config), step_locked, faults, buses)
+    return Emulator(hw, hw_file, plant, esb_slots(config), step_locked, faults, buses=buses)
 
 
 def emulate(

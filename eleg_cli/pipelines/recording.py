@@ -1,24 +1,236 @@
-"""What `simulate` and `run-hardware` share once their run directory exists: the streaming
-recorder with the run's identity, config texts and consumers, and the per-chunk callback that
-puts each profile segment's start event in the log before the chunk that reaches it."""
+"""One recorded run, whatever runs inside it (`simulate`, `run-hardware`, a sweep point that
+keeps its run): the settings a user chose, the run directory and its metadata, the streaming
+recorder (a thread, or a process for a loop that must keep a deadline) with the run's identity,
+config texts and summary consumers, the per-chunk callback that puts each profile segment's
+start event in the log before the chunk that reaches it, the summary and the final status."""
 
+import contextlib
 import math
 from collections.abc import Callable
+from dataclasses import dataclass, field
+from functools import partial
+from pathlib import Path
 
 import numpy as np
 
 from eleg_cli import __version__, names
+from eleg_cli.analysis.accumulate import RunAccumulator
+from eleg_cli.config.loader import dump_toml
 from eleg_cli.config.schema import Config, Profile
 from eleg_cli.control.profile import ReferenceStream
+from eleg_cli.errors import ElegError
+from eleg_cli.loop import CHUNK_TICKS
 from eleg_cli.model.params import leg_params
 from eleg_cli.model.urdf import leg_urdf
 from eleg_cli.names import Group
+from eleg_cli.stop import StopRequest
 from eleg_cli.store import layout
 from eleg_cli.store.layout import SIGNALS_RATE_HZ
 from eleg_cli.store.mcap_log import Robot
-from eleg_cli.store.recorder import Recorder
+from eleg_cli.store.recorder import Recorder, RecorderError, describe_os_error
 from eleg_cli.store.recorder_process import RecorderProcess
 from eleg_cli.store.rundir import RunDir
+
+SQUAT_WINDOW_S = (80.0, 120.0)
+
+
+@dataclass(frozen=True)
+class RunSettings:
+    """What a user chose about a run besides its config and profile: where it goes, what it
+    is called, how much of the profile, how often the log's signals, and the CLI's hooks (a
+    stop request, armed by `on_start(run, ticks)`; progress in ticks)."""
+
+    out_root: Path
+    command: list[str]
+    duration_s: float | None = None
+    label: str | None = None
+    log_rate_hz: float = SIGNALS_RATE_HZ  # of the log's /eleg/* topics; inf: every tick
+    stop: StopRequest = field(default_factory=StopRequest)
+    on_start: Callable[[RunDir, int], None] | None = None
+    on_progress: Callable[[int], None] | None = None
+
+
+@dataclass(frozen=True)
+class HardwareRecord:
+    """What a hardware run adds to its record: its hardware config's TOML, what commissioning
+    found (for metadata.json) and the CPUs its writer process may use (None: any)."""
+
+    hardware_toml: str
+    report: dict
+    writer_cpus: set[int] | None = None
+
+
+def finite_or_none(value):
+    """JSON-safe numbers: NaN and ±inf become None (null), containers recursively."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: finite_or_none(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [finite_or_none(v) for v in value]
+    return value
+
+
+def new_accumulator(esb_slots: tuple[str, ...], period_s: float) -> RunAccumulator:
+    """The summary accumulator of a run with these ESBs at this control period."""
+    return RunAccumulator(names.motors(esb_slots), period_s, SQUAT_WINDOW_S)
+
+
+def summary_consumers(slots, period_s: float, index: dict[str, int], timing: bool):
+    """What the recorder computes from every chunk: the energy summary, and a hardware run's
+    tick timing statistics. Returns (consumers, finisher); the finisher gives {"summary": …,
+    "timing": …}. A `partial` of it is the factory a writer process builds them with."""
+    acc = new_accumulator(slots, period_s)
+    stats = TimingStats(index) if timing else None
+    consumers = [lambda rows: acc.feed_rows(rows, index)]
+    if stats is not None:
+        consumers.append(stats.feed)
+    return tuple(consumers), lambda: {
+        "summary": acc.summary(),
+        "timing": stats.summary() if stats is not None else {},
+    }
+
+
+class TimingStats:
+    """Per-tick period, lateness, round trip and host work: percentiles and missed deadlines."""
+
+    def __init__(self, column_index: dict[str, int]):
+        self.cols = [column_index[c] for c in names.TIMING]
+        self.chunks: list[np.ndarray] = []  # four float32 per tick: small even for hours
+
+    def feed(self, rows: np.ndarray) -> None:
+        self.chunks.append(rows[:, self.cols].astype(np.float32))
+
+    def summary(self) -> dict:
+        if not self.chunks:
+            return {}
+        t = np.concatenate(self.chunks)
+        period = t[1:, 0]
+        nominal = float(np.median(period)) if period.size else float("nan")
+        out = {"ticks": int(len(t)), "missed_deadlines": int(np.sum(t[:, 1] > 0.5 * nominal))}
+        out["missed_deadlines_fraction"] = out["missed_deadlines"] / max(len(t), 1)
+        series = (period, t[:, 1], t[:, 2], t[:, 3])
+        for name, x in zip(
+            ("period_s", "lateness_s", "round_trip_s", "host_work_s"), series, strict=True
+        ):
+            if x.size:
+                out[name] = {
+                    "p50": float(np.percentile(x, 50)),
+                    "p99": float(np.percentile(x, 99)),
+                    "max": float(np.max(x)),
+                }
+        return out
+
+
+class RecordedRun:
+    """A run directory from its creation to its final status, around whatever runs the ticks:
+
+        with RecordedRun(config, profile, backend, settings, n_ticks) as rec:
+            ...  # the loop, recording through rec.recorder_for(refs)
+            rec.end(status, reason, t_s)
+
+    On entering: the directory (`running`), config, profile (and hardware) TOML, URDF, the
+    recorder, then `settings.on_start`. `end` closes the recorder, writes `summary.json` and
+    the status. A recorder error (a full disk) inside ends the run `failed` with its cause and
+    is not raised again (`status` says so); any other exception ends it `failed` naming it,
+    with every chunk sent so far written, and goes on."""
+
+    def __init__(
+        self, config, profile, backend, settings: RunSettings, n_ticks: int, hardware=None
+    ):
+        self.config, self.profile, self.backend = config, profile, backend
+        self.settings, self.n_ticks, self.hardware = settings, n_ticks, hardware
+        self.columns = names.columns(backend.esb_slots, backend.with_truth)
+        self.groups = names.signal_groups(backend.esb_slots, backend.with_truth)
+        self.run: RunDir | None = None
+        self.recorder: Recorder | RecorderProcess | None = None
+        self.summary: dict = {}
+        self.status, self.reason = "running", None
+        self.recorder_failed = False  # the run ended on a recorder error (a full disk)
+        self.extra: dict = {}  # more of summary.json and metadata.json (bus errors), kept live
+
+    def __enter__(self) -> "RecordedRun":
+        s, config, hw = self.settings, self.config, self.hardware
+        self.run = run = RunDir.create(
+            s.out_root, config.name, self.backend.name, s.command, s.label
+        )
+        texts = {"config.toml": dump_toml(config), "profile.toml": dump_toml(self.profile)}
+        run.write(layout.CONFIG, texts["config.toml"])
+        run.write(layout.PROFILE, texts["profile.toml"])
+        if hw is not None:
+            texts["hardware.toml"] = hw.hardware_toml
+            run.write("hardware.toml", hw.hardware_toml)
+            run.metadata["hardware"] = hw.report
+            run.save_metadata()
+        kwargs = recorder_kwargs(
+            run, config, self.profile, self.backend.name, self.columns, self.groups, texts,
+            s.log_rate_hz,
+        )  # fmt: skip
+        run.write(layout.URDF, kwargs["robot"].urdf)
+        index = {c: i for i, c in enumerate(self.columns)}
+        period = config.simulation.control_period_s
+        factory = partial(summary_consumers, self.backend.esb_slots, period, index, hw is not None)
+        if hw is None:
+            consumers, self._finisher = factory()
+            self.recorder = Recorder(**kwargs, consumers=consumers)
+        else:  # the writer in a process of its own: its GIL is not the loop's
+            self.recorder = RecorderProcess(
+                CHUNK_TICKS, len(self.columns), kwargs, factory, cpus=hw.writer_cpus
+            )
+            self._finisher = None
+        if s.on_start is not None:
+            s.on_start(run, self.n_ticks)
+        return self
+
+    def recorder_for(self, refs: ReferenceStream) -> Callable[[np.ndarray], None]:
+        """The loop's `record` for a run through `refs` (its segment events, its progress)."""
+        return chunk_recorder(self.recorder, refs, self.settings.on_progress)
+
+    def add_events(self, events: list[dict]) -> None:
+        self.recorder.add_events(events)
+
+    def end(self, status: str, reason: str | None, t_s: float, **meta) -> None:
+        """The run's status event at `t_s`, then the recorder closed, `summary.json` and the
+        final status written (with `meta` in metadata.json)."""
+        self.add_events([{"t_s": t_s, "kind": "status", "message": status}])
+        try:
+            self.recorder.close()
+        except RecorderError as e:
+            status, reason, self.recorder_failed = "failed", str(e), True
+        self._finish(status, reason, meta)
+
+    def _finish(self, status: str, reason: str | None, meta: dict) -> None:
+        results = self._finisher() if self._finisher else self.recorder.results
+        results = results or {"summary": {}, "timing": {}}
+        summary = {**results["summary"], "status": status, "failure_reason": reason}
+        if self.hardware is not None:
+            summary |= {"timing": results["timing"], **self.extra}
+        self.summary = finite_or_none(summary)
+        if self.hardware is not None:
+            extra = {k: self.summary[k] for k in ("timing", *self.extra)}
+            meta = extra | meta
+        run = self.run
+        run.release_reserve()  # the summary and the final metadata fit even on a full disk
+        try:
+            run.write_json(layout.SUMMARY, self.summary)
+        except OSError as e:
+            status, reason = "failed", f"writing {layout.SUMMARY} failed: {describe_os_error(e)}"
+        run.finish(status, reason, ticks=self.recorder.rows_written, **meta)
+        self.status, self.reason = status, reason
+
+    def __exit__(self, kind, error, traceback) -> bool:
+        if error is None or self.status != "running":
+            return False
+        with contextlib.suppress(RecorderError):
+            self.recorder.close()  # what was sent is still written
+        if isinstance(error, RecorderError):
+            self.recorder_failed = True
+            self._finish("failed", str(error), {})
+            return True
+        reason = str(error) if isinstance(error, ElegError) else f"{type(error).__name__}: {error}"
+        self.run.finish("failed", reason, ticks=self.recorder.rows_written)
+        self.status, self.reason = "failed", reason
+        return False
 
 
 def segment_events(refs: ReferenceStream, until_s: float, after_s: float = -math.inf) -> list:

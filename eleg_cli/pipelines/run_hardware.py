@@ -2,10 +2,8 @@
 through the backend of its transport (CANopen, or the serial bridge), recorded into the same
 run directory as a simulation."""
 
-import contextlib
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -27,20 +25,14 @@ from eleg_cli.hardware.cyclic import (
 )
 from eleg_cli.hardware.realtime import cpus_except, without_gc_pauses
 from eleg_cli.loop import (
-    CHUNK_TICKS,
     Controller,
-    StopRequest,
     controlled_stop,
     describe_outcome,
     run_loop,
 )
 from eleg_cli.model.params import actuator_params, esb_slots
-from eleg_cli.pipelines.recording import chunk_recorder, recorder_kwargs
-from eleg_cli.pipelines.simulate import finite_or_none, new_accumulator
-from eleg_cli.store import layout
-from eleg_cli.store.layout import SIGNALS_RATE_HZ
-from eleg_cli.store.recorder import RecorderError, describe_os_error
-from eleg_cli.store.recorder_process import RecorderProcess
+from eleg_cli.pipelines.recording import HardwareRecord, RecordedRun, RunSettings
+from eleg_cli.store.recorder import RecorderError
 from eleg_cli.store.rundir import RunDir
 
 EXIT_SAFETY, EXIT_COMMUNICATION, EXIT_DRIVE = 3, 4, 5
@@ -92,58 +84,56 @@ def commissioning_report(backend: CyclicBackend) -> dict:
     }
 
 
+@dataclass(frozen=True)
+class HardwareOptions:
+    """How run-hardware meets the leg: stop after commissioning (`dry_run`), ask before
+    enabling (`confirm`), one period per exchange (`step_locked`: tests, commissioning), buses
+    already opened by the caller (tests)."""
+
+    dry_run: bool = False
+    confirm: Callable[[], bool] = lambda: True
+    step_locked: bool = False
+    buses: dict | None = None
+
+
+def new_controller(config: Config, hw: Hardware, pretension_m: np.ndarray) -> Controller:
+    """The controller of `simulate` with the hardware's limits, p_ref(0) = `pretension_m`."""
+    return Controller(
+        control_params(config),
+        initial_controller_state(pretension_m),
+        hardware_limits(config, hw),
+        actuator_params(config),
+    )
+
+
 def run_hardware(
     config: Config,
     profile: Profile,
     hw: Hardware,
     hw_file: Path,
-    out_root: Path,
-    command: list[str],
-    duration_s: float | None = None,
-    stop: StopRequest | None = None,
-    dry_run: bool = False,
-    confirm: Callable[[], bool] = lambda: True,
-    step_locked: bool = False,
-    buses: dict | None = None,
-    on_start: Callable[[RunDir, int], None] | None = None,
-    label: str | None = None,
-    log_rate_hz: float = SIGNALS_RATE_HZ,
+    settings: RunSettings,
+    options: HardwareOptions = HardwareOptions(),  # noqa: B008 - frozen
 ) -> HardwareOutcome:
-    """Commission, check, run the profile, stop under control, and write the run directory
-    (`label`: how tables and figures name it; `log_rate_hz`: of the log's /eleg/* topics)."""
-    stop = stop if stop is not None else StopRequest()
-    slots = esb_slots(config)
-    refs = references_for(config, profile, duration_s)
-    backend = hardware_backend(hw, hw_file, config, step_locked, buses)
-    controller = Controller(
-        control_params(config),
-        initial_controller_state(np.zeros(len(slots))),
-        hardware_limits(config, hw),
-        actuator_params(config),
-    )
-    backend.prepare(controller, len(names.columns(slots, with_truth=False)))
+    """Commission, check, run the profile, stop under control, and write the run directory."""
+    refs = references_for(config, profile, settings.duration_s)
+    backend = hardware_backend(hw, hw_file, config, options.step_locked, options.buses)
+    n_columns = len(names.columns(backend.esb_slots, with_truth=False))
+    backend.prepare(new_controller(config, hw, np.zeros(len(backend.esb_slots))), n_columns)
     try:
         backend.open()
         backend.commission()
         report = commissioning_report(backend)
-        if dry_run:
+        if options.dry_run:
             return HardwareOutcome(None, {}, "commissioned", None, 0, report)
+        record = HardwareRecord(
+            dump_toml(hw), {"name": hw.name, **report}, cpus_except(hw.timing.loop_cpu)
+        )
+        exit_code = 1  # a recorder error (a full disk) ends the run inside
         with without_gc_pauses():  # from before enabling: a collection takes ~ the watchdog
-            return _run(
-                config,
-                profile,
-                hw,
-                backend,
-                refs,
-                out_root,
-                command,
-                stop,
-                on_start,
-                report,
-                confirm,
-                label,
-                log_rate_hz,
-            )
+            with RecordedRun(config, profile, backend, settings, refs.n_ticks, record) as rec:
+                rec.extra["bus_errors"] = backend.bus_errors  # error frames recovered from
+                exit_code = _run(backend, config, hw, refs, rec, options.confirm)
+        return HardwareOutcome(rec.run, rec.summary, rec.status, rec.reason, exit_code, report)
     finally:
         backend.close()
 
@@ -169,177 +159,53 @@ def _start_check(
     )
 
 
-def _run(
-    config,
-    profile,
-    hw,
-    backend,
-    refs,
-    out_root,
-    command,
-    stop,
-    on_start,
-    report,
-    confirm,
-    label,
-    log_rate_hz,
-):
-    slots = backend.esb_slots
-    groups = names.signal_groups(slots, with_truth=False)
-    columns = names.columns(slots, with_truth=False)
-    index = {c: i for i, c in enumerate(columns)}
-    run = RunDir.create(out_root, config.name, backend.name, command, label)
-    config_toml, profile_toml = dump_toml(config), dump_toml(profile)
-    hw_toml = dump_toml(hw)
-    run.write(layout.CONFIG, config_toml)
-    run.write(layout.PROFILE, profile_toml)
-    run.write("hardware.toml", hw_toml)
-    run.metadata["hardware"] = {"name": hw.name, **report}
-    run.save_metadata()
-    texts = {"config.toml": config_toml, "profile.toml": profile_toml, "hardware.toml": hw_toml}
-    # the writer runs in a process of its own: its GIL is not the loop's (recorder_process.py)
-    kwargs = recorder_kwargs(
-        run, config, profile, backend.name, columns, groups, texts, log_rate_hz
-    )
-    run.write(layout.URDF, kwargs["robot"].urdf)
-    recorder = RecorderProcess(
-        CHUNK_TICKS,
-        len(columns),
-        kwargs,
-        partial(hardware_consumers, slots, refs.period_s, index),
-        cpus=cpus_except(hw.timing.loop_cpu),
-    )
-    if on_start is not None:
-        on_start(run, refs.n_ticks)  # signals now ask for a controlled stop
+def _run(backend, config: Config, hw: Hardware, refs, rec: RecordedRun, confirm) -> int:
+    """Enable; run the profile (after a start ramp, for a leg off its first pose); stop under
+    control, disable and end the record. Returns the exit code. If the recorder fails (a full
+    disk), the leg is still stopped under control before the error ends the run."""
+    backend.enable(confirm)
+    leg = (refs.shank_m, refs.thigh_m)
+    ramp = _start_check(backend, refs.chunk(0, 1), hw, leg)  # the loop follows: no SYNC gap
+    controller = new_controller(config, hw, backend.meas.slider_m.copy())  # p_ref(0) = p
+    stop, ramp_ticks, ran = rec.settings.stop, 0, refs
+    n_columns, record = len(rec.columns), rec.recorder_for(refs)
     try:
-        backend.enable(confirm)
-        leg = (refs.shank_m, refs.thigh_m)
-        ramp = _start_check(backend, refs.chunk(0, 1), hw, leg)  # the loop follows: no SYNC gap
-    except BaseException as e:
-        recorder.close()
-        run.finish("failed", str(e), ticks=0)
-        raise
-    controller = Controller(
-        control_params(config),
-        initial_controller_state(backend.meas.slider_m.copy()),  # p_ref(0) = measured p
-        hardware_limits(config, hw),
-        actuator_params(config),
-    )
-    record = chunk_recorder(recorder, refs)
-
-    try:
-        outcome, ramp_ticks, ran = None, 0, refs
+        outcome = None
         if ramp is not None:  # t < 0: into the first pose, recorded, then the profile
-            outcome = run_loop(
-                backend,
-                controller,
-                ramp,
-                chunk_recorder(recorder, ramp),
-                len(columns),
-                stop,
-            )
+            outcome = run_loop(backend, controller, ramp, rec.recorder_for(ramp), n_columns, stop)
             ramp_ticks, ran = outcome.ticks, ramp
             if outcome.code == OK and not outcome.stopped:
                 outcome, ran = None, refs
         if outcome is None:
-            outcome = run_loop(backend, controller, refs, record, len(columns), stop)
-        exit_code, status, reason = 0, "completed", None
-        last_t = ran.chunk(max(outcome.ticks - 1, 0), max(outcome.ticks, 1)).t_s
-        end_t = float(last_t[0]) if outcome.ticks else 0.0
-        if outcome.code != OK:
-            status, exit_code = "failed", exit_code_of(outcome.code)
-            reason = f"t = {end_t:.3f} s: " + describe_outcome(
-                backend, outcome, controller, slots, backend.meas
-            )
-        elif outcome.stopped:
-            status, exit_code = "aborted", 0
-            reason = f"interrupted by {stop.reason} at t = {end_t:.3f} s"
-        if status != "completed":
-            recorder.add_events([{"t_s": end_t, "kind": "fault", "message": reason}])
-        last = ran.chunk(max(outcome.ticks - 1, 0), max(outcome.ticks, 1))
-        hold = replace(last, q_ref_rad=backend.meas.q_rad.reshape(1, 3).copy())
-        stop_ticks = controlled_stop(
-            backend, controller, hold, hw.safety.stop_ramp_s, record, len(columns)
-        )
+            outcome = run_loop(backend, controller, refs, record, n_columns, stop)
+    except RecorderError:  # nothing more can be recorded (`len`: rows go nowhere)
+        hold = replace(refs.chunk(0, 1), q_ref_rad=backend.meas.q_rad.reshape(1, 3).copy())
+        controlled_stop(backend, controller, hold, hw.safety.stop_ramp_s, len, n_columns)
         backend.disable()
-        recorder.add_events(
-            [{"t_s": end_t + stop_ticks * refs.period_s, "kind": "status", "message": status}]
-        )
-        recorder.close()
-    except RecorderError as e:
-        status, reason, exit_code = "failed", str(e), 1
-        with contextlib.suppress(RecorderError):
-            recorder.close()
-    except BaseException as e:
-        with contextlib.suppress(RecorderError):
-            recorder.close()  # what was sent is still written
-        run.finish("failed", f"{type(e).__name__}: {e}", ticks=recorder.rows_written)
         raise
-    results = recorder.results or {"summary": {}, "timing": {}}
-    summary = finite_or_none(
-        {
-            **results["summary"],
-            "status": status,
-            "failure_reason": reason,
-            "timing": results["timing"],
-            "bus_errors": dict(backend.bus_errors),  # error frames recovered from, per bus
-        }
+    status, reason, exit_code, end_t = _ending(backend, controller, outcome, ran, stop)
+    if status != "completed":
+        rec.add_events([{"t_s": end_t, "kind": "fault", "message": reason}])
+    last = ran.chunk(max(outcome.ticks - 1, 0), max(outcome.ticks, 1))
+    hold = replace(last, q_ref_rad=backend.meas.q_rad.reshape(1, 3).copy())
+    stop_ticks = controlled_stop(
+        backend, controller, hold, hw.safety.stop_ramp_s, record, n_columns
     )
-    run.release_reserve()  # the summary and the final metadata fit even on a full disk
-    try:
-        run.write_json(layout.SUMMARY, summary)
-    except OSError as e:
-        status, reason = "failed", f"writing {layout.SUMMARY} failed: {describe_os_error(e)}"
-    run.metadata["timing"] = summary["timing"]
-    run.metadata["bus_errors"] = summary["bus_errors"]
+    backend.disable()
     # profile_ticks: the ticks of the profile proper; the controlled stop follows them
-    run.finish(
-        status,
-        reason,
-        ticks=recorder.rows_written,
-        start_ramp_ticks=ramp_ticks,
-        profile_ticks=outcome.ticks if ran is refs else 0,
-    )
-    return HardwareOutcome(run, summary, status, reason, exit_code, report)
+    profile_ticks = outcome.ticks if ran is refs else 0
+    t_end = end_t + stop_ticks * refs.period_s
+    rec.end(status, reason, t_end, start_ramp_ticks=ramp_ticks, profile_ticks=profile_ticks)
+    return 1 if rec.recorder_failed else exit_code
 
 
-def hardware_consumers(slots, period_s: float, index: dict[str, int]):
-    """What the recorder's process computes from every chunk: the energy summary and the
-    timing statistics (returned by the finisher when the recorder closes)."""
-    acc = new_accumulator(slots, period_s)
-    timing = TimingStats(index)
-    consumers = (lambda rows: acc.feed_rows(rows, index), timing.feed)
-    return consumers, lambda: {"summary": acc.summary(), "timing": timing.summary()}
-
-
-class TimingStats:
-    """Per-tick period, lateness and round trip: percentiles and missed deadlines of a run."""
-
-    def __init__(self, column_index: dict[str, int]):
-        self.cols = [column_index[c] for c in names.TIMING]
-        self.chunks: list[np.ndarray] = []  # three float32 per tick: small even for hours
-
-    def feed(self, rows: np.ndarray) -> None:
-        self.chunks.append(rows[:, self.cols].astype(np.float32))
-
-    def summary(self) -> dict:
-        if not self.chunks:
-            return {}
-        t = np.concatenate(self.chunks)
-        period, late, trip, work = t[1:, 0], t[:, 1], t[:, 2], t[:, 3]
-        nominal = float(np.median(period)) if period.size else float("nan")
-        out = {"ticks": int(len(t)), "missed_deadlines": int(np.sum(late > 0.5 * nominal))}
-        out["missed_deadlines_fraction"] = out["missed_deadlines"] / max(len(t), 1)
-        for name, x in (
-            ("period_s", period),
-            ("lateness_s", late),
-            ("round_trip_s", trip),
-            ("host_work_s", work),
-        ):
-            if x.size:
-                out[name] = {
-                    "p50": float(np.percentile(x, 50)),
-                    "p99": float(np.percentile(x, 99)),
-                    "max": float(np.max(x)),
-                }
-        return out
+def _ending(backend, controller, outcome, ran, stop) -> tuple[str, str | None, int, float]:
+    """(status, reason, exit code, time of the last tick) of the profile's loop."""
+    last_t = ran.chunk(max(outcome.ticks - 1, 0), max(outcome.ticks, 1)).t_s
+    end_t = float(last_t[0]) if outcome.ticks else 0.0
+    if outcome.code != OK:
+        cause = describe_outcome(backend, outcome, controller, backend.esb_slots, backend.meas)
+        return "failed", f"t = {end_t:.3f} s: {cause}", exit_code_of(outcome.code), end_t
+    if outcome.stopped:
+        return "aborted", f"interrupted by {stop.reason} at t = {end_t:.3f} s", 0, end_t
+    return "completed", None, 0, end_t

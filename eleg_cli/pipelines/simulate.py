@@ -1,25 +1,19 @@
 """One simulated experiment from validated inputs to a finished run directory, and the pure
 `simulate_one` (inputs → summary, no files) that sweeps run on their workers."""
 
-import math
-from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 
-from eleg_cli import names
-from eleg_cli.analysis.accumulate import RunAccumulator
-from eleg_cli.config.loader import dump_toml
 from eleg_cli.config.schema import Config, Profile
 from eleg_cli.control.safety import OK
 from eleg_cli.loop import LoopOutcome, StopRequest
-from eleg_cli.pipelines.recording import chunk_recorder, recorder_kwargs
+from eleg_cli.pipelines.recording import (  # noqa: F401 - re-exported
+    RecordedRun,
+    RunSettings,
+    finite_or_none,
+    new_accumulator,
+)
 from eleg_cli.sim.simulator import Simulation
-from eleg_cli.store import layout
-from eleg_cli.store.layout import SIGNALS_RATE_HZ
-from eleg_cli.store.recorder import Recorder, RecorderError, describe_os_error
 from eleg_cli.store.rundir import RunDir
-
-SQUAT_WINDOW_S = (80.0, 120.0)
 
 
 @dataclass
@@ -28,22 +22,6 @@ class SimulationOutcome:
     summary: dict
     status: str  # completed | failed | aborted
     failure: str | None
-
-
-def finite_or_none(value):
-    """JSON-safe numbers: NaN and ±inf become None (null), containers recursively."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: finite_or_none(v) for k, v in value.items()}
-    if isinstance(value, list):
-        return [finite_or_none(v) for v in value]
-    return value
-
-
-def new_accumulator(esb_slots: tuple[str, ...], period_s: float) -> RunAccumulator:
-    """The summary accumulator of a run with these ESBs at this control period."""
-    return RunAccumulator(names.motors(esb_slots), period_s, SQUAT_WINDOW_S)
 
 
 def end_of_run(sim: Simulation, outcome: LoopOutcome, failure: str | None, stop: StopRequest):
@@ -56,60 +34,17 @@ def end_of_run(sim: Simulation, outcome: LoopOutcome, failure: str | None, stop:
     return "completed", None
 
 
-def run_simulation(
-    config: Config,
-    profile: Profile,
-    out_root: Path,
-    command: list[str],
-    duration_s: float | None = None,
-    stop: StopRequest | None = None,
-    on_start: Callable[[RunDir, int], None] | None = None,
-    on_progress: Callable[[int], None] | None = None,
-    label: str | None = None,
-    log_rate_hz: float = SIGNALS_RATE_HZ,
-) -> SimulationOutcome:
-    """Set up (fails before any directory exists on bad input), run, record while running
-    (`log_rate_hz`: of the log's /eleg/* topics; inf: every tick)."""
-    stop = stop if stop is not None else StopRequest()
-    sim = Simulation(config, profile, duration_s)
-    run = RunDir.create(out_root, config.name, sim.backend.name, command, label)
-    config_toml, profile_toml = dump_toml(config), dump_toml(profile)
-    run.write(layout.CONFIG, config_toml)
-    run.write(layout.PROFILE, profile_toml)
-    acc = new_accumulator(sim.esb_slots, sim.config.simulation.control_period_s)
-    index = {c: i for i, c in enumerate(sim.columns)}
-    texts = {"config.toml": config_toml, "profile.toml": profile_toml}
-    consumers = (lambda rows: acc.feed_rows(rows, index),)
-    kwargs = recorder_kwargs(
-        run, config, profile, sim.backend.name, sim.columns, sim.groups, texts, log_rate_hz
-    )
-    run.write(layout.URDF, kwargs["robot"].urdf)
-    recorder = Recorder(**kwargs, consumers=consumers)
-    if on_start is not None:
-        on_start(run, sim.n_ticks)
-    record = chunk_recorder(recorder, sim.refs, on_progress)
-
-    try:
-        result = sim.run(record, stop)
-        status, reason = end_of_run(sim, result.outcome, result.failure, stop)
+def run_simulation(config: Config, profile: Profile, settings: RunSettings) -> SimulationOutcome:
+    """Set up (fails before any directory exists on bad input), run, record while running."""
+    sim = Simulation(config, profile, settings.duration_s)
+    with RecordedRun(config, profile, sim.backend, settings, sim.n_ticks) as rec:
+        result = sim.run(rec.recorder_for(sim.refs), settings.stop)
+        status, reason = end_of_run(sim, result.outcome, result.failure, settings.stop)
         end_t = sim.time_of_tick(max(result.outcome.ticks - 1, 0))
         if result.failure:
-            recorder.add_events([{"t_s": end_t, "kind": "fault", "message": result.failure}])
-        recorder.add_events([{"t_s": end_t, "kind": "status", "message": status}])
-        recorder.close()
-    except RecorderError as e:
-        status, reason = "failed", str(e)
-    except BaseException as e:
-        run.finish("failed", f"{type(e).__name__}: {e}", ticks=recorder.rows_written)
-        raise
-    summary = finite_or_none({**acc.summary(), "status": status, "failure_reason": reason})
-    run.release_reserve()  # the summary and the final metadata fit even on a full disk
-    try:
-        run.write_json(layout.SUMMARY, summary)
-    except OSError as e:
-        status, reason = "failed", f"writing {layout.SUMMARY} failed: {describe_os_error(e)}"
-    run.finish(status, reason, ticks=recorder.rows_written)
-    return SimulationOutcome(run, summary, status, reason)
+            rec.add_events([{"t_s": end_t, "kind": "fault", "message": result.failure}])
+        rec.end(status, reason, end_t)
+    return SimulationOutcome(rec.run, rec.summary, rec.status, rec.reason)
 
 
 def simulate_one(

@@ -21,7 +21,7 @@ from eleg_cli.model.actuators import tendon_force
 from eleg_cli.model.electrical import drive_output
 from eleg_cli.model.equilibrium import rest_state
 from eleg_cli.model.leg import N_JOINTS, N_Q, contact_force, contact_point
-from eleg_cli.model.params import actuator_params, leg_params
+from eleg_cli.model.params import actuator_params, esb_slots, leg_params
 from eleg_cli.model.plant import (
     SCHEME_RK4,
     SCHEME_SEMI_IMPLICIT,
@@ -186,6 +186,7 @@ class SimBackend:
     def __init__(self, config: Config, initial_q_rad: np.ndarray):
         self.lp = leg_params(config)
         self.ap = actuator_params(config)
+        self.esb_slots = esb_slots(config)
         sim = config.simulation
         self.period_s = sim.control_period_s
         self.scheme = SCHEME_RK4 if sim.integrator == "rk4" else SCHEME_SEMI_IMPLICIT

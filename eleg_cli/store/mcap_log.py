@@ -216,26 +216,20 @@ class McapLog:
         for name, record in metadata.items():
             self.writer.write_metadata(name, record)
         for name, text in attachments.items():
-            self.writer.attach(
-                log_time=self.start_ns,
-                create_time=self.start_ns,
-                name=name,
-                media_type="application/toml",
-                data=text.encode(),
-            )
+            self._attach(name, "application/toml", text)
         if robot is not None:
-            self.writer.attach(
-                log_time=self.start_ns,
-                create_time=self.start_ns,
-                name="robot.urdf",
-                media_type="application/xml",
-                data=robot.urdf.encode(),
-            )
+            self._attach("robot.urdf", "application/xml", robot.urdf)
             description = self._channel("/robot_description", ros2.STRING_TYPE, ros2.STRING)
             description.log(ros2.string_message(robot.urdf), log_time=self.start_ns)
         self._flush()
         self.pending: list[tuple[int, dict]] = []  # (log time ns, event), sorted
         self.last_t = -np.inf  # time of the last row written (s)
+
+    def _attach(self, name: str, media_type: str, text: str) -> None:
+        t = self.start_ns
+        self.writer.attach(
+            log_time=t, create_time=t, name=name, media_type=media_type, data=text.encode()
+        )
 
     def _channel(self, topic: str, type_name: str, definition: str) -> Channel:
         schema = Schema(name=type_name, encoding="ros2msg", data=definition.encode())

@@ -29,6 +29,7 @@ from eleg_cli.pipelines.sweep.results import (
     sweep_table,
 )
 from eleg_cli.pipelines.sweep.run import (
+    SweepOptions,
     SweepOutcome,
     default_workers,
     open_client,
@@ -56,6 +57,7 @@ __all__ = [
     "read_results",
     "results_schema",
     "run_point",
+    "SweepOptions",
     "run_sweep",
     "sweep_table",
     "write_best_config",

@@ -12,6 +12,7 @@ from typing import Any
 
 from eleg_cli.config.schema import Config, Profile
 from eleg_cli.errors import ElegError
+from eleg_cli.pipelines.recording import RunSettings
 from eleg_cli.pipelines.sweep.plan import SweepError, SweepPlan, read_metadata, write_definition
 from eleg_cli.pipelines.sweep.results import (
     OBJECTIVE,
@@ -22,7 +23,6 @@ from eleg_cli.pipelines.sweep.results import (
     read_results,
     results_schema,
 )
-from eleg_cli.stop import StopRequest
 from eleg_cli.store.rundir import RunDir
 
 KEPT_RUNS = "runs"  # --keep-runs: one run directory per point
@@ -44,7 +44,7 @@ def run_point(
     directory if it writes one into `runs_dir`. Metrics of a failed point are null (a run cut
     short by a fault would look cheap), except how far it got. Never raises for a bad point:
     one point must not stop a sweep."""
-    from eleg_cli.pipelines.simulate import run_simulation, simulate_one
+    from eleg_cli.pipelines.simulate import RunSettings, run_simulation, simulate_one
 
     start = time.perf_counter()
     run_dir = None
@@ -52,7 +52,8 @@ def run_point(
         if runs_dir is None:
             summary, reason = simulate_one(config, profile, duration_s)
         else:
-            outcome = run_simulation(config, profile, Path(runs_dir), ["eleg sweep"], duration_s)
+            settings = RunSettings(Path(runs_dir), ["eleg sweep"], duration_s)
+            outcome = run_simulation(config, profile, settings)
             summary, reason, run_dir = outcome.summary, outcome.failure, str(outcome.run.path)
         status = summary["status"]
         metrics = flatten_summary(summary)
@@ -108,48 +109,50 @@ class SweepOutcome:
     reason: str | None = None
 
 
+@dataclass(frozen=True)
+class SweepOptions:
+    """Where a sweep's points run and what it keeps: the address of a Dask scheduler (None: a
+    local cluster of `workers`), a sweep directory to finish (`resume`), and every point's own
+    run directory under the sweep's `runs/` (`keep_runs`; on a cluster, a path the workers
+    share)."""
+
+    scheduler: str | None = None
+    workers: int | None = None
+    resume: Path | None = None
+    keep_runs: bool = False
+
+
 def run_sweep(
     plan: SweepPlan,
-    out_root: Path | None,
-    command: list[str],
-    scheduler: str | None = None,
-    workers: int | None = None,
-    stop: StopRequest | None = None,
-    resume: Path | None = None,
-    on_start: Callable[[RunDir, int], None] | None = None,
+    settings: RunSettings,
+    options: SweepOptions = SweepOptions(),  # noqa: B008 - frozen
     on_result: Callable[[dict], None] | None = None,
-    keep_runs: bool = False,
 ) -> SweepOutcome:
     """Run every point not yet in the results (all of them, unless resuming) and gather the
-    results into the sweep run directory as they arrive. `keep_runs`: every point also writes
-    its own run directory under the sweep's `runs/` (on a cluster, a path the workers share)."""
-    stop = stop if stop is not None else StopRequest()
+    results into the sweep run directory as they arrive (`settings.out_root`, unless
+    resuming; `on_result` gets each point's row)."""
     schema = results_schema(plan)
     done: set[int] = set()
-    if resume is not None:
-        metadata = read_metadata(resume)
-        previous = read_results(resume)
+    metadata = None
+    if options.resume is not None:
+        metadata = read_metadata(options.resume)
+        previous = read_results(options.resume)
         done = set(previous.column("point").to_pylist()) if previous is not None else set()
     todo = [p for p in plan.points if p.index not in done]
     # the cluster first: a scheduler out of reach leaves nothing behind
-    client, cluster = open_client(scheduler, workers) if todo else (None, None)
+    client, cluster = open_client(options.scheduler, options.workers) if todo else (None, None)
     try:
-        if resume is None:
-            run = RunDir.create(out_root, plan.name, "sweep", command)
-            write_definition(run, plan)
-        else:
-            run = RunDir(resume, metadata)
-            run.metadata.update(status="running", ended_utc=None, failure_reason=None)
-            run.metadata.setdefault("resumed", []).append(command)
-            run.save_metadata()
+        run = _sweep_dir(plan, settings, options.resume, metadata)
         writer = ResultsWriter(run.path / RESULTS, schema)
-        if on_start is not None:
-            on_start(run, len(todo))
+        if settings.on_start is not None:
+            settings.on_start(run, len(todo))
         status, reason = "completed", None
         started = time.perf_counter()
         if todo:
             try:
-                status, reason = _gather(client, plan, todo, writer, stop, on_result, keep_runs)
+                status, reason = _gather(
+                    client, plan, todo, writer, settings.stop, on_result, options.keep_runs
+                )
             except BaseException as e:
                 writer.flush()
                 run.finish("failed", f"{type(e).__name__}: {e}")
@@ -160,6 +163,25 @@ def run_sweep(
             client.close()
         if cluster is not None:
             cluster.close()
+    return _finish(run, plan, status, reason, time.perf_counter() - started)
+
+
+def _sweep_dir(plan: SweepPlan, settings: RunSettings, resume: Path | None, metadata) -> RunDir:
+    """A new sweep run directory with the sweep's definition, or the one to finish (with its
+    `metadata`)."""
+    if resume is None:
+        run = RunDir.create(settings.out_root, plan.name, "sweep", settings.command)
+        write_definition(run, plan)
+        return run
+    run = RunDir(resume, metadata)
+    run.metadata.update(status="running", ended_utc=None, failure_reason=None)
+    run.metadata.setdefault("resumed", []).append(settings.command)
+    run.save_metadata()
+    return run
+
+
+def _finish(run: RunDir, plan: SweepPlan, status: str, reason, wall_s: float) -> SweepOutcome:
+    """The sweep's status, point counts and best points in its metadata; its outcome."""
     table = read_results(run.path)
     statuses = table.column("status").to_pylist() if table is not None else []
     completed = statuses.count("completed")
@@ -170,7 +192,7 @@ def run_sweep(
         points=len(plan.points),
         points_completed=completed,
         points_failed=len(statuses) - completed,
-        wall_s=time.perf_counter() - started,
+        wall_s=wall_s,
         best={
             name: {k: row[k] for k in ("point", *plan.keys, OBJECTIVE)}
             for name, row in best.items()

@@ -1,0 +1,231 @@
+"""What both emulators are made of (the CAN emulator, emulator.py, and the serial bridge,
+serial_emulator.py): the plant they are given, faults on demand and their checks, a CiA 402
+drive's state machine and torque, the counts their channels report, and the currents their
+drives deliver. No physics: the plant is injected."""
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+from numba import njit
+
+from eleg_cli.config.hardware import Hardware, Scaling
+from eleg_cli.control.records import Applied, ControlOutput, Measurements
+from eleg_cli.errors import ConfigError
+from eleg_cli.hardware import cia402
+from eleg_cli.hardware.channels import CHANNELS, FIRST_ESB, IMU_CHANNEL, N_CHANNELS, VALUES, WIDTHS
+from eleg_cli.hardware.cia402 import State
+from eleg_cli.hardware.realtime import check_cpu
+from eleg_cli.kernel_cache import compiled_call
+from eleg_cli.names import JOINTS
+
+EMCY_GENERIC = 0x1000
+EMCY_HEARTBEAT = 0x8130  # life guard / heartbeat error
+EMCY_SYNC_LOST = 0x8240  # unexpected SYNC data length / SYNC lost (manufacturer use)
+
+
+class Plant(Protocol):
+    """What the emulator drives (the simulation backend fits): sensors, drives, integration."""
+
+    def observe(self) -> Measurements: ...
+
+    def actuate(self, out: ControlOutput) -> Applied: ...
+
+    def advance(self) -> None: ...
+
+
+@dataclass
+class Faults:
+    """Faults on demand, by role and tick (ticks counted from the first SYNC)."""
+
+    silent: dict[str, int] = field(default_factory=dict)  # role → tick it stops answering
+    drop_every: int = 0  # drop every n-th TPDO2 of every drive (0: never)
+    late_s: float = 0.0  # delay every TPDO by this long (real-time soak tests)
+    emcy: dict[str, int] = field(default_factory=dict)  # role → tick it sends an EMCY
+    drive_fault: dict[str, int] = field(default_factory=dict)  # role → tick it enters FAULT
+    spike: dict[str, tuple[int, float]] = field(default_factory=dict)  # role → (tick, rad or m)
+    bus_silent: dict[str, int] = field(default_factory=dict)  # bus → tick it goes quiet
+    bus_off: dict[str, int] = field(default_factory=dict)  # bus → tick its controller reports
+    error_warning: dict[str, int] = field(default_factory=dict)  # bus → tick of an error warning
+    no_heartbeat: dict[str, int] = field(default_factory=dict)  # role → tick its heartbeat stops
+    reject_mapping: set[str] = field(default_factory=set)  # roles whose PDO mapping is refused
+    stuck_in_fault: set[str] = field(default_factory=set)  # roles that start in FAULT for good
+    refuse_enable: set[str] = field(default_factory=set)  # roles that never enable operation
+    identity: dict[str, int] = field(default_factory=dict)  # role → wrong product code
+    corrupt_every: int = 0  # serial bridge: change a byte of every n-th STATE frame
+    truncate_every: int = 0  # serial bridge: cut every n-th STATE frame short
+
+
+def refuse_unknown(targets: dict[str, dict], known: list[str], what: str, hw_file: Path) -> None:
+    """A ConfigError for a fault aimed at a bus or node the hardware config does not have."""
+    for kind, target in targets.items():
+        for name in target:
+            if name not in known:
+                raise ConfigError(
+                    "--fault", f"{kind}: {name!r} is not a {what} of {hw_file}: {', '.join(known)}"
+                )
+
+
+class Cia402Drive:
+    """An emulated drive's CiA 402 state machine and torque command (‰ of rated current),
+    with the faults that concern it: stuck in FAULT, refusing to enable."""
+
+    def __init__(self, role: str, faults: Faults):
+        self.role = role
+        self.stuck = role in faults.stuck_in_fault
+        self.state = State.FAULT if self.stuck else State.SWITCH_ON_DISABLED
+        self.refuses_enable = role in faults.refuse_enable
+        self.controlword = 0
+        self.torque_permille = 0
+
+    def command(self, controlword: int) -> None:
+        new = cia402.next_state(self.state, controlword, self.controlword)
+        if self.refuses_enable and new == State.OPERATION_ENABLED:
+            new = self.state
+        if not (self.stuck and self.state == State.FAULT):
+            self.state = new
+        self.controlword = controlword
+
+    def current_A(self, rated_A: float) -> float:
+        if self.state != State.OPERATION_ENABLED:
+            return 0.0
+        return self.torque_permille * rated_A / 1000.0
+
+
+@njit(cache=True, inline="always")
+def _saturated(value, bits):
+    """A count rounded half to even and saturated to a signed field of `bits` (protocol.int16,
+    protocol.int32)."""
+    top = (1 << (bits - 1)) - 1
+    return max(-top - 1, min(top, int(np.rint(value))))
+
+
+@njit(cache=True)
+def counts_into(meas, applied, per_unit, esb_index, counts):
+    """What every channel reports, in counts (protocol.py and the EDS give the scaling), one
+    row per channel (channels.py: PB joint, motor, joint rate, motor rate, current; ESB slider,
+    tendon force, slider rate, current; the IMU its pitch), for a tick at once: `per_unit` the
+    counts per SI unit in the order of channels.JOINT ..., `esb_index` each channel's ESB slot
+    (−1: none)."""
+    for j in range(3):
+        counts[j, 0] = _saturated(meas.q_rad[j] * per_unit[0], 32)
+        counts[j, 1] = _saturated(meas.motor_rad[j] * per_unit[1], 32)
+        counts[j, 2] = _saturated(meas.qd_radps[j] * per_unit[2], 16)
+        counts[j, 3] = _saturated(meas.motor_radps[j] * per_unit[2], 16)
+        counts[j, 4] = _saturated(applied.i_pb_A[j] * per_unit[6], 16)
+    for c in range(3, 5):
+        e = esb_index[c]
+        if e >= 0:
+            counts[c, 0] = _saturated(meas.slider_m[e] * per_unit[3], 32)
+            counts[c, 1] = _saturated(meas.tendon_force_N[e] * per_unit[4], 32)
+            counts[c, 2] = _saturated(meas.slider_mps[e] * per_unit[5], 16)
+            counts[c, 3] = _saturated(applied.i_esb_A[e] * per_unit[6], 16)
+    counts[5, 0] = _saturated(meas.foot_pitch_rad * per_unit[7], 32)
+
+
+class SensorCounts:
+    """What the channels of an emulated leg report, in counts: `counts_into` for a tick at
+    once (per channel a tuple of its counts, None for an ESB drive without a tendon here)."""
+
+    def __init__(self, scaling: Scaling, esb_slots: tuple[str, ...]):
+        s = scaling
+        self.per_unit = np.array(
+            [s.joint_counts_per_rad, s.motor_counts_per_rad, s.velocity_counts_per_radps]
+            + [s.slider_counts_per_m, s.force_counts_per_N, s.slider_velocity_counts_per_mps]
+            + [s.current_counts_per_A, s.imu_counts_per_rad]
+        )
+        self.esb_index = np.full(N_CHANNELS, -1, np.int64)
+        for e, slot in enumerate(esb_slots):
+            self.esb_index[CHANNELS.index(f"{slot}_esb")] = e
+        self.rows = np.zeros((N_CHANNELS, VALUES), np.int64)
+        self.present = [
+            c < FIRST_ESB or c == IMU_CHANNEL or e >= 0 for c, e in enumerate(self.esb_index)
+        ]
+        self._call = None
+
+    def __call__(self, meas: Measurements, applied: Applied) -> list[tuple[int, ...] | None]:
+        if self._call is None:  # its types stay those of the first call: skip numba's dispatch
+            self._call = compiled_call(
+                counts_into, meas, applied, self.per_unit, self.esb_index, self.rows
+            )
+        self._call(meas, applied, self.per_unit, self.esb_index, self.rows)
+        return [
+            tuple(row[: WIDTHS[c]]) if self.present[c] else None
+            for c, row in enumerate(self.rows.tolist())
+        ]
+
+    def spiked(self, meas: Measurements, applied: Applied, role: str, offset: float):
+        """What `role` reports with `offset` (rad or m) added to its position: a sensor glitch."""
+        c = CHANNELS.index(role)
+        if c == IMU_CHANNEL:
+            meas = meas._replace(foot_pitch_rad=meas.foot_pitch_rad + offset)
+        elif c < FIRST_ESB:
+            q = meas.q_rad.copy()
+            q[c] += offset
+            meas = meas._replace(q_rad=q)
+        elif self.esb_index[c] >= 0:
+            p = meas.slider_m.copy()
+            p[self.esb_index[c]] += offset
+            meas = meas._replace(slider_m=p)
+        return self(meas, applied)[c]
+
+
+def plant_commands(
+    drives: dict[str, Cia402Drive], scaling: Scaling, esb_slots: tuple[str, ...]
+) -> ControlOutput:
+    """The currents the drives deliver to the plant (none unless Operation Enabled)."""
+    s = scaling
+    i_pb = np.array([drives[f"{j}_pb"].current_A(s.pb_rated_current_A) for j in JOINTS])
+    i_esb = np.array([drives[f"{e}_esb"].current_A(s.esb_rated_current_A) for e in esb_slots])
+    return ControlOutput(i_pb, i_esb, np.zeros(3), np.zeros(3))
+
+
+def check_faults(faults: Faults, hw: Hardware, hw_file: Path) -> None:
+    """ConfigError for a CAN fault aimed at a bus or node the hardware config does not have."""
+    f = faults
+    by_bus = {"bus-silent": f.bus_silent, "bus-off": f.bus_off, "error-warning": f.error_warning}
+    refuse_unknown(by_bus, [b.name for b in hw.buses], "bus", hw_file)
+    by_role = {
+        "silent": f.silent,
+        "emcy": f.emcy,
+        "drive-fault": f.drive_fault,
+        "spike": f.spike,
+        "no-heartbeat": f.no_heartbeat,
+    }
+    refuse_unknown(by_role, [n.role for n in hw.nodes], "node", hw_file)
+
+
+class EmulatedLeg:
+    """What both emulators hold: the hardware config, the plant, the ESB slots, the pace
+    (step-locked or real time), the faults on demand (checked against the config), the period,
+    the CPU, the ticks served and the sensors in counts. A subclass adds `_check_faults` and
+    `_setup` (its link), and serves with `run`."""
+
+    def __init__(
+        self,
+        hw: Hardware,
+        hw_file: Path,
+        plant: Plant,
+        esb_slots: tuple[str, ...],
+        step_locked: bool = True,
+        faults: Faults | None = None,
+        **link,
+    ):
+        self.hw, self.plant, self.esb_slots = hw, plant, esb_slots
+        self.step_locked = step_locked
+        self.faults = faults or Faults()
+        self._check_faults(hw_file)
+        self.period_s = 1.0 / hw.timing.rate_Hz
+        check_cpu(hw.timing.emulator_cpu, f"{hw_file}: timing.emulator_cpu")
+        self.ticks = 0
+        self.applied: Applied | None = None  # the currents of the last period
+        self.sensor_counts = SensorCounts(hw.scaling, esb_slots)
+        self.running = True
+        self._setup(hw_file, **link)
+
+    def _check_faults(self, hw_file: Path) -> None:
+        """ConfigError for a fault this emulator cannot have."""
+
+    def _setup(self, hw_file: Path, **link) -> None:
+        """The emulator's link, opened now (a refusal leaves nothing open)."""
