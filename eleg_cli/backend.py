@@ -1,13 +1,18 @@
-"""The Backend protocol every leg speaks, and a name → implementation registry.
+"""The Backend protocol every leg speaks, with its whole lifecycle, and a name → implementation
+registry.
 
-A backend gives `Measurements`, takes the controller's `ControlOutput` and returns what the
-drives `Applied`, reports its own faults (a diverged plant, a lost drive) and moves to the next
-tick (`advance`: integrate one period, or wait for the next SYNC). Like python-can's interface
-table, the registry names modules, imported only when that backend is built, so `eleg --help`
-loads no physics and the simulator loads no CAN stack.
+A backend is opened, commissioned and enabled (a simulation has nothing to do there; a hardware
+backend opens its link, checks and configures every drive, and switches them on), then ticks:
+it gives `Measurements`, takes the controller's `ControlOutput` and returns what the drives
+`Applied`, reports its own faults (a diverged plant, a lost drive) and moves to the next tick
+(`advance`: integrate one period, or wait for the next deadline) — or runs a chunk of ticks at
+once (`run_chunk`, the compiled path both kinds take); then it is disabled and closed. Like
+python-can's interface table, the registry names modules, imported only when that backend is
+built, so `eleg --help` loads no physics and the simulator loads no CAN stack.
 """
 
 import importlib
+from collections.abc import Callable
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -26,7 +31,31 @@ BACKENDS: dict[str, str] = {
 class Backend(Protocol):
     name: str  # what the run directory is named after: sim, hw, emulated (not the key)
     with_truth: bool  # whether rows carry the plant-truth columns (names.TRUTH)
+    esb_slots: tuple[str, ...]  # the ESB slots of the leg, in row order
 
+    # --- the lifecycle (ElegError subclasses with exit code 2: nothing was enabled) ----------
+    def open(self) -> None:
+        """Open the link (a bus, a port); an error naming the config key if it cannot."""
+
+    def commission(self) -> None:
+        """Find, check and configure every drive, up to Switched On; nothing moves yet."""
+
+    def prepare(self, ctl, n_columns: int) -> None:
+        """Compile (or load) the tick for this controller and row width before anything moves."""
+
+    def enable(self, confirm: Callable[[], bool]) -> None:
+        """Ask `confirm()`, then switch the drives on; refused (nothing enabled) if it says no."""
+
+    def first_feedback(self) -> np.ndarray:
+        """The joint angles (rad) once every drive has answered; refused if one never does."""
+
+    def disable(self) -> None:
+        """Quick stop, then disable the drives (after the controlled stop)."""
+
+    def close(self) -> None:
+        """Close the link; safe to call at any point of the lifecycle, and twice."""
+
+    # --- the tick --------------------------------------------------------------------------
     def observe(self) -> Measurements:
         """The sensors' readings for this tick."""
 
@@ -41,6 +70,9 @@ class Backend(Protocol):
 
     def advance(self) -> None:
         """Move to the next tick."""
+
+    def run_chunk(self, refs, ctl, rows: np.ndarray, stop: Callable[[], bool]) -> tuple:
+        """The ticks of a chunk of references, rows[k] each: (ticks done, fault code, index)."""
 
     def describe_fault(self, code: int, index: int) -> str:
         """A sentence for a fault code this backend returned."""

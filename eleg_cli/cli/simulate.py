@@ -5,7 +5,6 @@ import sys
 from pathlib import Path
 
 import click
-from tqdm import tqdm
 
 from eleg_cli import names
 from eleg_cli.cli.errors import CliError
@@ -17,37 +16,10 @@ from eleg_cli.cli.options import (
     log_rate_option,
     output_options,
 )
+from eleg_cli.cli.progress import Progress
 from eleg_cli.cli.signals import signal_stop
 from eleg_cli.config.loader import load_config, load_profile, resolve_profile_path
 from eleg_cli.errors import ElegError
-
-
-class RunProgress:
-    """A progress bar over a run's ticks on a terminal (none with --json or off a terminal),
-    from the moment the run directory exists, which is also when signals start asking for a
-    stop at the next chunk instead of ending the command at once."""
-
-    def __init__(self, stop, hidden: bool):
-        self.stop, self.hidden, self.bar = stop, hidden, None
-
-    def start(self, run, n_ticks: int) -> None:
-        self.stop.arm()
-        self.bar = tqdm(
-            total=n_ticks,
-            unit="tick",
-            unit_scale=True,
-            desc=run.path.name,
-            leave=False,
-            disable=self.hidden or not sys.stderr.isatty(),
-            file=sys.stderr,
-        )
-
-    def update(self, ticks: int) -> None:
-        self.bar.update(ticks - self.bar.n)
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
 
 
 @click.command()
@@ -93,8 +65,7 @@ def simulate(
       eleg simulate --config sea --set control.pretension.gain=0 --json
       eleg simulate --config configs/my-leg.toml --profile configs/profiles/eleg140.toml --out runs/
     """
-    bar = None
-    with signal_stop(as_json) as stop:
+    with signal_stop(as_json) as stop, Progress(stop, as_json, "tick", True, False) as bar:
         try:
             config, config_path = load_config(config_name, overrides, esb_file, config_dirs)
             profile_def = load_profile(
@@ -102,16 +73,12 @@ def simulate(
             )
             from eleg_cli.pipelines.simulate import RunSettings, run_simulation  # when it runs
 
-            bar = RunProgress(stop, hidden=as_json)
             settings = RunSettings(
                 out_root, sys.argv, duration, label, log_rate_hz, stop, bar.start, bar.update
             )
             outcome = run_simulation(config, profile_def, settings)
         except ElegError as e:
             raise CliError(e) from None
-        finally:
-            if bar is not None:
-                bar.close()
     if as_json:
         click.echo(json.dumps({"run_dir": str(outcome.run.path), **outcome.summary}))
     else:

@@ -5,10 +5,10 @@ import sys
 from pathlib import Path
 
 import click
-from tqdm import tqdm
 
 from eleg_cli.cli.errors import CliError
 from eleg_cli.cli.options import complete_config, complete_profile, duration_option
+from eleg_cli.cli.progress import Progress
 from eleg_cli.cli.signals import signal_stop
 from eleg_cli.errors import ElegError
 
@@ -129,27 +129,14 @@ def sweep(
     """
     if resume is not None and (config_names or grid or zipped or overrides or duration):
         raise click.UsageError("--resume reads the sweep from its directory: give only --resume")
-    bar = None
     counts = {"done": 0, "failed": 0}
-
-    def on_start(run, n_points):
-        nonlocal bar
-        stop.arm()
-        bar = tqdm(
-            total=n_points,
-            unit="point",
-            desc=run.path.name,
-            disable=as_json or not sys.stderr.isatty(),
-            file=sys.stderr,
-        )
 
     def on_result(row):
         counts["done"] += 1
         counts["failed"] += row["status"] != "completed"
-        bar.set_postfix(failed=counts["failed"], refresh=False)
-        bar.update(1)
+        bar.update(counts["done"], failed=counts["failed"])
 
-    with signal_stop(as_json) as stop:
+    with signal_stop(as_json) as stop, Progress(stop, as_json, "point") as bar:
         try:
             from eleg_cli.pipelines import sweep as S  # imported when it runs
             from eleg_cli.pipelines.recording import RunSettings
@@ -167,15 +154,12 @@ def sweep(
                     duration,
                     list(config_dirs),
                 )
-            settings = RunSettings(out_root, sys.argv, stop=stop, on_start=on_start)
+            settings = RunSettings(out_root, sys.argv, stop=stop, on_start=bar.start)
             options = S.SweepOptions(scheduler, workers, resume, keep_runs)
             outcome = S.run_sweep(plan, settings, options, on_result)
             written = _write_best(S, plan, outcome, best_config)
         except ElegError as e:
             raise CliError(e) from None
-        finally:
-            if bar is not None:
-                bar.close()
     if as_json:
         click.echo(
             json.dumps(

@@ -103,7 +103,10 @@ class Contact(Strict):
     viscous_per_load_s_per_m: NonNegative
 
 
-class PowerBranch(Strict):
+class Motor(Strict):
+    """A motor and its drive: the winding (v = R i + kₜ ω, eleg_cli/motor.py), the rotor,
+    the limits; a branch adds its gear and what it drives."""
+
     motor: str
     gear_ratio: Positive
     torque_constant_Nm_per_A: Positive
@@ -112,20 +115,15 @@ class PowerBranch(Strict):
     motor_damping_Nms_per_rad: NonNegative
     current_max_A: Positive
     voltage_max_V: Positive
+
+
+class PowerBranch(Motor):
     spring_stiffness_Nm_per_rad: Positive
     spring_damping_Nms_per_rad: NonNegative
 
 
-class EsbMotor(Strict):
-    motor: str
-    gear_ratio: Positive
+class EsbMotor(Motor):
     screw_lead_m: Positive
-    torque_constant_Nm_per_A: Positive
-    resistance_ohm: Positive
-    rotor_inertia_kgm2: Positive
-    motor_damping_Nms_per_rad: NonNegative
-    current_max_A: Positive
-    voltage_max_V: Positive
 
     @property
     def ratio_rad_per_m(self) -> float:

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from eleg_cli import names
-from eleg_cli.backend import create_backend
+from eleg_cli.backend import Backend, create_backend
 from eleg_cli.config.hardware import Hardware
 from eleg_cli.config.loader import dump_toml
 from eleg_cli.config.schema import Config, Profile
@@ -21,7 +21,6 @@ from eleg_cli.hardware.cyclic import (
     COMMUNICATION_FAULTS,
     DRIVE_FAULTS,
     CommissioningError,
-    CyclicBackend,
 )
 from eleg_cli.hardware.realtime import cpus_except, without_gc_pauses
 from eleg_cli.loop import (
@@ -66,7 +65,7 @@ def exit_code_of(code: int) -> int:
 
 def hardware_backend(
     hw: Hardware, hw_file: Path, config: Config, step_locked: bool, buses: dict | None
-) -> CyclicBackend:
+) -> Backend:
     """The backend of the config's transport: CAN buses, or the serial bridge."""
     kwargs = {"hw": hw, "hw_file": hw_file, "config": config, "step_locked": step_locked}
     kwargs["esb_slots"] = esb_slots(config)
@@ -75,7 +74,7 @@ def hardware_backend(
     return create_backend("canopen", **kwargs, buses=buses)
 
 
-def commissioning_report(backend: CyclicBackend) -> dict:
+def commissioning_report(backend: Backend) -> dict:
     return {
         "buses": [
             {"bus": b.bus, "drives": b.drives, "load": round(b.load, 4)} for b in backend.loads
@@ -139,7 +138,7 @@ def run_hardware(
 
 
 def _start_check(
-    backend: CyclicBackend, first: References, hw: Hardware, leg: tuple[float, float]
+    backend: Backend, first: References, hw: Hardware, leg: tuple[float, float]
 ) -> StartRamp | None:
     """Every drive must answer. A leg within 3° of the profile's first pose starts at once; one
     farther off but within `safety.start_ramp_max_deg` is first ramped there from where it is
@@ -159,7 +158,7 @@ def _start_check(
     )
 
 
-def _run(backend, config: Config, hw: Hardware, refs, rec: RecordedRun, confirm) -> int:
+def _run(backend: Backend, config: Config, hw: Hardware, refs, rec: RecordedRun, confirm) -> int:
     """Enable; run the profile (after a start ramp, for a leg off its first pose); stop under
     control, disable and end the record. Returns the exit code. If the recorder fails (a full
     disk), the leg is still stopped under control before the error ends the run."""

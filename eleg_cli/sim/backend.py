@@ -203,6 +203,28 @@ class SimBackend:
             ) from None
         self._buffers = new_tick_buffers(self.ap.topology.shape[0])
 
+    # a simulated leg has no link to open and no drives to switch on or off
+    def open(self) -> None:
+        pass
+
+    def commission(self) -> None:
+        pass
+
+    def prepare(self, ctl, n_columns: int) -> None:
+        pass  # Simulation loads the fused loop when it is built
+
+    def enable(self, confirm=lambda: True) -> None:
+        pass
+
+    def first_feedback(self) -> np.ndarray:
+        return self.observe().q_rad.copy()
+
+    def disable(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
     @property
     def pretension_m(self) -> np.ndarray:
         return split_state(self.pos, self.vel)[4]
