@@ -33,9 +33,9 @@ def configure() -> None:
 
 def compiled_call(dispatcher, *args):
     """`dispatcher` compiled (or loaded from the cache) for the types of `args`, as a callable
-    that skips numba's type dispatch: for calls made every tick with arguments whose types
-    never change, since dispatching a tuple of ~80 arrays costs ~10 µs where the call costs ~1.
-    Only call it with arguments of those same types."""
+    that skips numba's type dispatch, which for a tuple of many arrays costs several times the
+    call itself: for calls made every tick with arguments whose types never change. Only call
+    it with arguments of those same types."""
     from numba import typeof
 
     signature = tuple(typeof(a) for a in args)

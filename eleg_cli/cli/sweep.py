@@ -138,13 +138,13 @@ def sweep(
 
     with signal_stop(as_json) as stop, Progress(stop, as_json, "point") as bar:
         try:
-            from eleg_cli.pipelines import sweep as S  # imported when it runs
+            from eleg_cli.pipelines import sweep as pipeline  # imported when it runs
             from eleg_cli.pipelines.recording import RunSettings
 
             if resume is not None:
-                plan = S.load_plan(resume)
+                plan = pipeline.load_plan(resume)
             else:
-                plan = S.plan_sweep(
+                plan = pipeline.plan_sweep(
                     list(config_names) or ["mono"],
                     list(grid),
                     list(zipped),
@@ -155,9 +155,9 @@ def sweep(
                     list(config_dirs),
                 )
             settings = RunSettings(out_root, sys.argv, stop=stop, on_start=bar.start)
-            options = S.SweepOptions(scheduler, workers, resume, keep_runs)
-            outcome = S.run_sweep(plan, settings, options, on_result)
-            written = _write_best(S, plan, outcome, best_config)
+            options = pipeline.SweepOptions(scheduler, workers, resume, keep_runs)
+            outcome = pipeline.run_sweep(plan, settings, options, on_result)
+            written = _write_best(pipeline, plan, outcome, best_config)
         except ElegError as e:
             raise CliError(e) from None
     if as_json:
@@ -188,13 +188,13 @@ def _jsonable(row: dict) -> dict:
     return {k: v for k, v in row.items() if not isinstance(v, float) or v == v}
 
 
-def _write_best(S, plan, outcome, path: Path | None) -> list[Path]:
+def _write_best(pipeline, plan, outcome, path: Path | None) -> list[Path]:
     if path is None:
         return []
     written = []
     for name, row in outcome.best.items():
         target = _best_path(path, name, len(plan.configs) > 1)
-        S.write_best_config(plan, row["point"], target)
+        pipeline.write_best_config(plan, row["point"], target)
         written.append(target)
     return written
 

@@ -4,8 +4,8 @@ the motor model's power and the samples row out (HARDWARE.md, "The run loop").
 
 Every transport decodes its frames into the same `HostState.counts` rows (channels.py), so
 counts → SI, the checks and the motor model are written once, here. The state is a tuple of
-arrays allocated once per run, which the compiled code updates in place: calling it costs a
-microsecond, where a tick of Python costs hundreds.
+arrays allocated once per run, which the compiled code updates in place, so that a call
+passes plain arrays and allocates nothing (README, "Real time" has what it costs).
 """
 
 from typing import NamedTuple

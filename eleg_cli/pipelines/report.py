@@ -13,8 +13,7 @@ from eleg_cli import __version__
 from eleg_cli.analysis.power_flows import spanned_joints
 from eleg_cli.pipelines.analyze import RunAnalysis, analyze_runs, profile_samples, run_tendons
 from eleg_cli.pipelines.sweep import is_sweep, sweep_table
-from eleg_cli.report import figures as F
-from eleg_cli.report import sweep_figures as SF
+from eleg_cli.report import figures, sweep_figures
 from eleg_cli.report.landscapes import torque_landscapes
 from eleg_cli.report.output import Figure, Section, render_html, save_figure
 from eleg_cli.store.layout import write_atomic
@@ -99,14 +98,14 @@ def build_report(paths: list[Path], out_dir: Path) -> ReportOutcome:
 def _run_sections(results: list[RunAnalysis], baseline: str, add) -> list[Section]:
     frames = {r.label: profile_samples(r.run) for r in results}
     configs = [r.run.name for r in results]
-    colours = F.colours_for(list(frames), configs)
+    colours = figures.colours_for(list(frames), configs)
     first = results[0]
     sections = [
         Section(
             "Motion profile",
             figures=(
                 add(
-                    F.profile_figure(frames[first.label], "motion profile"),
+                    figures.profile_figure(frames[first.label], "motion profile"),
                     "profile",
                     "Joint references over time and the hip path relative to the ankle (Fig. 12)",
                 ),
@@ -125,23 +124,23 @@ def _run_sections(results: list[RunAnalysis], baseline: str, add) -> list[Sectio
             "Per configuration",
             figures=(
                 add(
-                    F.tracking_figure(frames, colours),
+                    figures.tracking_figure(frames, colours),
                     "tracking",
                     "Joint tracking error (Fig. 14/17)",
                 ),
                 add(
-                    F.torque_figure(frames, colours),
+                    figures.torque_figure(frames, colours),
                     "torques",
                     "Ankle, knee and hip torque split into SEA and ESB contributions (Fig. 14/17)",
                 ),
                 add(
-                    F.power_figure(frames, {r.label: r.averages for r in results}, colours),
+                    figures.power_figure(frames, {r.label: r.averages for r in results}, colours),
                     "power",
                     "Electrical power per branch; thick dashed: 5 s averages of positive power "
                     "(Fig. 14)",
                 ),
                 add(
-                    F.cumulative_energy_figure(frames, colours),
+                    figures.cumulative_energy_figure(frames, colours),
                     "cumulative_energy",
                     "Cumulative consumed electrical energy per configuration",
                 ),
@@ -168,7 +167,7 @@ def _run_sections(results: list[RunAnalysis], baseline: str, add) -> list[Sectio
                 f"joints (net/moved = {row.net_to_moved_ratio:.3f})."
             )
             fig = add(
-                F.tendon_work_figure(r.flow_series, name, joints, r.label, colours[r.label]),
+                figures.tendon_work_figure(r.flow_series, name, joints, r.label, colours[r.label]),
                 f"tendon_work_{r.label}_{name}",
                 f"Work of the biarticular tendon on ankle and knee and its net work "
                 f"(Fig. 15/16), {r.label}",
@@ -184,7 +183,7 @@ def _run_sections(results: list[RunAnalysis], baseline: str, add) -> list[Sectio
         measured = [r for r in group if r.run.backend != "sim"]
         for a, b in ((a, b) for a in simulated[:1] for b in measured):
             fig = add(
-                F.sim_vs_experiment_figure(
+                figures.sim_vs_experiment_figure(
                     frames[a.label],
                     frames[b.label],
                     (a.averages, b.averages),
@@ -199,7 +198,7 @@ def _run_sections(results: list[RunAnalysis], baseline: str, add) -> list[Sectio
         for a, b in zip(group, group[1:], strict=False):
             stem = f"difference_{a.label}_{b.label}"
             fig = add(
-                F.difference_figure(
+                figures.difference_figure(
                     frames[a.label],
                     frames[b.label],
                     f"{a.label} ({a.run.backend})",
@@ -213,7 +212,7 @@ def _run_sections(results: list[RunAnalysis], baseline: str, add) -> list[Sectio
 
 
 def _pretension_figures(frames: dict[str, pd.DataFrame], add) -> tuple[Figure, ...]:
-    fig = F.pretension_figure(frames)
+    fig = figures.pretension_figure(frames)
     if fig is None:
         return ()
     caption = "ESB pretension p (slider) and its gradient-descent reference p_ref (Fig. 14/17)"
@@ -225,7 +224,7 @@ def sea_torque_table(results: list[RunAnalysis]) -> pd.DataFrame:
     rows = {}
     for r in results:
         t = r.torques.set_index("joint")
-        rows[F.title_of(r.label)] = {
+        rows[figures.title_of(r.label)] = {
             f"{j} {stat}": float(t.loc[j, f"pb_{stat}_Nm"])
             for j in ("ankle", "knee", "hip")
             for stat in ("mean", "peak")
@@ -257,37 +256,39 @@ def _sweep_sections(path: Path, add) -> list[Section]:
     df, keys = sweep_table(path)
     title = path.name
     numeric = [k for k in keys if pd.api.types.is_numeric_dtype(df[k])]
-    figures = []
+    made = []
     if len(keys) == 1 and numeric:
         what = "Fig. 13: " if keys[0] == GAIN else ""
-        figures.append(
+        made.append(
             add(
-                SF.line_figure(df, keys[0], title),
+                sweep_figures.line_figure(df, keys[0], title),
                 f"sweep_{path.name}",
                 f"{what}consumed electrical energy over {keys[0]} per configuration; the star "
                 "marks the least, crosses mark failed points",
             )
         )
     elif len(keys) == 2 and len(numeric) == 2:
-        figures.append(
+        made.append(
             add(
-                SF.heatmap_figure(df, keys[0], keys[1], title),
+                sweep_figures.heatmap_figure(df, keys[0], keys[1], title),
                 f"sweep_{path.name}",
                 f"Consumed electrical energy over {keys[0]} and {keys[1]}; the star marks the "
                 "least, blank cells failed",
             )
         )
-    ok = SF.completed(df)
-    best = ok.loc[ok.groupby("config", sort=False)[SF.OBJECTIVE].idxmin()] if len(ok) else ok
-    table = best.set_index("config")[["point", *keys, SF.OBJECTIVE]]
+    ok = sweep_figures.completed(df)
+    best = (
+        ok.loc[ok.groupby("config", sort=False)[sweep_figures.OBJECTIVE].idxmin()]
+        if len(ok)
+        else ok
+    )
+    table = best.set_index("config")[["point", *keys, sweep_figures.OBJECTIVE]]
     counts = df.groupby("config", sort=False)["status"].value_counts().unstack(fill_value=0)
     done = {c: int(r.get("completed", 0)) for c, r in counts.iterrows()}
     text = "; ".join(
         f"{c}: {done[c]} completed, {int(r.sum()) - done[c]} failed" for c, r in counts.iterrows()
     )
-    return [
-        Section(f"Sweep {path.name}: best points", text=text, table=table, figures=tuple(figures))
-    ]
+    return [Section(f"Sweep {path.name}: best points", text=text, table=table, figures=tuple(made))]
 
 
 def _flat(data: dict, prefix: str = "") -> dict[str, object]:

@@ -169,10 +169,9 @@ def _raw_log(channel: Channel):
 class McapLog:
     """An open log: `write_chunk` per chunk of rows, `add_events` any time, `close` once.
 
-    Written with the foxglove SDK's MCAP writer (Rust): 3.6× less time per message than the
-    pure-Python writer, measured side by side (0.9 against 3.4 µs), which is what a whole
-    `eleg simulate` waited for. Each log has a context of its own, so runs in one process
-    (tests, sweeps) never write into each other's logs.
+    Written with the foxglove SDK's MCAP writer (Rust), which takes much less time per message
+    than the pure-Python writer (README, "Speed"). Each log has a context of its own, so runs
+    in one process (tests, sweeps) never write into each other's logs.
     """
 
     def __init__(
