@@ -173,8 +173,8 @@ def floor(kind, hw, seconds: float) -> np.ndarray:
         peer.join()
 
 
-def eleg_run(hw_name: str, seconds: float) -> tuple[np.ndarray, str]:
-    """`eleg emulate` and `eleg run-hardware` as two processes; the run's tick lateness."""
+def eleg_run(hw_name: str, seconds: float) -> tuple[pd.DataFrame, str]:
+    """`eleg emulate` and `eleg run-hardware` as two processes; the run's timing columns."""
     eleg = str(Path(sys.executable).with_name("eleg"))
     with tempfile.TemporaryDirectory() as tmp:
         err = Path(tmp) / "emulate.err"
@@ -202,7 +202,7 @@ def eleg_run(hw_name: str, seconds: float) -> tuple[np.ndarray, str]:
         outcome = summary["status"]
         if summary.get("failure_reason"):
             outcome += f": {summary['failure_reason']}"
-        return samples["tick_lateness_s"].to_numpy(), outcome
+        return samples[["tick_lateness_s", "host_work_s"]], outcome
 
 
 def bridge(master: int, ready, stop) -> None:
@@ -215,10 +215,11 @@ def bridge(master: int, ready, stop) -> None:
                 os.write(master, state)
 
 
-def pty_host(fd: int, hw, seconds: float) -> tuple[np.ndarray, np.ndarray]:
+def pty_host(fd: int, hw, seconds: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The serial host's loop, scheduled as CyclicBackend schedules it: take the STATE that
     answers the last CYCLE (up to the feedback timeout, then one last look, as eleg's host
-    does), write the next; every tick's lateness, and whether its answer was missing."""
+    does), write the next; every tick's lateness, whether its answer was missing, and the time
+    from feedback in hand to the CYCLE written (what eleg records as `host_work_s`)."""
     t = hw.timing
     if t.loop_cpu is not None:
         os.sched_setaffinity(0, {t.loop_cpu})
@@ -226,6 +227,7 @@ def pty_host(fd: int, hw, seconds: float) -> tuple[np.ndarray, np.ndarray]:
     period = 1.0 / t.rate_Hz
     lateness = np.empty(int(seconds * t.rate_Hz))
     missing = np.zeros(lateness.size, bool)
+    work = np.empty(lateness.size)
     deadline = time.perf_counter() + 0.1
     pending = b""
     for k in range(lateness.size):
@@ -242,11 +244,13 @@ def pty_host(fd: int, hw, seconds: float) -> tuple[np.ndarray, np.ndarray]:
             pending += os.read(fd, 4096)
         missing[k] = k > 0 and serial_frames.DELIMITER not in pending
         pending = pending.rpartition(serial_frames.DELIMITER)[2]
+        in_hand = time.perf_counter()
         os.write(fd, cycle)
         sent = time.perf_counter()
+        work[k] = sent - in_hand
         lateness[k] = max(0.0, sent - deadline)
         deadline = max(deadline + period, time.perf_counter())
-    return lateness, missing
+    return lateness, missing, work
 
 
 def first_run(events: np.ndarray, ticks_max: int, period: float, what: str, trip: str) -> str:
@@ -264,7 +268,7 @@ def first_run(events: np.ndarray, ticks_max: int, period: float, what: str, trip
     )
 
 
-def pty_floor(hw, seconds: float) -> tuple[np.ndarray, np.ndarray]:
+def pty_floor(hw, seconds: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     master, slave = raw_pty()
     ready, stop = Event(), Event()
     peer = Process(target=bridge, args=(master, ready, stop))
@@ -313,8 +317,9 @@ TABLE_HEAD = (
 
 def serial_main(hw, hw_name: str, seconds: float) -> None:
     period = 1.0 / hw.timing.rate_Hz
-    bare, missing = pty_floor(hw, seconds)
-    ours, outcome = eleg_run(hw_name, seconds)
+    bare, missing, bare_work = pty_floor(hw, seconds)
+    timing, outcome = eleg_run(hw_name, seconds)
+    ours, work = timing["tick_lateness_s"].to_numpy(), timing["host_work_s"].to_numpy()
     sizes = [serial_frames.wire_bytes(k) for k in (serial_frames.CYCLE, serial_frames.STATE)]
     print(
         f"{hw_name}: one {sizes[0]} B CYCLE and one {sizes[1]} B STATE a tick at "
@@ -327,6 +332,11 @@ def serial_main(hw, hw_name: str, seconds: float) -> None:
     print(row("pty, bare exchange", bare, period, floor_p50, note))
     print(row("eleg", ours, period, floor_p50, outcome))
     print(ratios(ours, bare, period))
+    us = [np.percentile(x, [50, 99]) * 1e6 for x in (bare_work, work)]
+    print(
+        f"host work (feedback in hand → commands written) p50 / p99: floor {us[0][0]:.0f} / "
+        f"{us[0][1]:.0f} µs, eleg {us[1][0]:.0f} / {us[1][1]:.0f} µs"
+    )
 
 
 def main() -> None:
@@ -354,7 +364,8 @@ def main() -> None:
     period = 1.0 / hw.timing.rate_Hz
     raw = floor(RawLink, hw, seconds)
     pycan = floor(CanLink, hw, seconds)
-    ours, outcome = eleg_run(hw_name, seconds)
+    timing, outcome = eleg_run(hw_name, seconds)
+    ours = timing["tick_lateness_s"].to_numpy()
     raw_p50 = np.percentile(raw, 50) * 1e6
     frames = f"{len(hw.buses)} SYNC, {2 * len(hw.nodes)} TPDO, {len(hw.nodes)} RPDO a tick"
     print(f"{hw_name}: {frames} at {hw.timing.rate_Hz:.0f} Hz, up to {seconds:g} s each")

@@ -137,9 +137,9 @@ def run_loop(
 
     References are computed a chunk at a time, so memory does not grow with the run. A faulty
     tick is recorded and ends the loop; `stop()` is asked between chunks (and every tick on the
-    generic path), so a signal ends the run with every tick before it recorded. `reuse_rows`:
-    every chunk is written into the same array, for a `record` that is done with its rows when
-    it returns (sweeps and tests, which keep only what their `record` computes).
+    generic path and on hardware), so a signal ends the run with every tick before it recorded.
+    `reuse_rows`: every chunk is written into the same array, for a `record` that is done with
+    its rows when it returns (sweeps and tests, which keep only what their `record` computes).
     """
     k = 0
     outcome = LoopOutcome(0)
