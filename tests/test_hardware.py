@@ -6,6 +6,7 @@ ELEG_TEST_HARDWARE names a hardware config (python-can's back-to-back pattern)."
 import json
 import os
 import re
+import shutil
 import threading
 import uuid
 from contextlib import contextmanager
@@ -24,7 +25,7 @@ from pydantic import ValidationError
 from eleg_cli import names
 from eleg_cli.cli.main import cli
 from eleg_cli.config.hardware import Hardware
-from eleg_cli.config.loader import load_hardware
+from eleg_cli.config.loader import dump_toml, load_hardware
 from eleg_cli.errors import ConfigError
 from eleg_cli.hardware.budget import BusBudgetError, bits_per_tick, check_budget
 from eleg_cli.hardware.cyclic import CommissioningError
@@ -374,14 +375,34 @@ def test_a_leg_off_its_first_pose_is_ramped_there_then_runs_the_profile(tmp_path
 
 
 @pytest.mark.skipif(bool(REAL), reason="the emulator starts the leg off its first pose")
-def test_a_leg_too_far_from_its_first_pose_is_refused(tmp_path):
+def test_a_leg_too_far_from_its_first_pose_is_refused_and_leaves_no_run(tmp_path):
     hw, _ = virtual_hardware()
     hw = hw.model_copy(update={"safety": hw.safety.model_copy(update={"start_ramp_max_deg": 5.0})})
     with emulated_leg("mono", hw=hw, start_offset_rad=(0.0, np.radians(10.0), 0.0)) as leg:
         with pytest.raises(CommissioningError, match="start_ramp_max_deg = 5"):
             run(leg, tmp_path, 1.0)
-    (run_dir,) = tmp_path.iterdir()
-    assert json.loads((run_dir / "metadata.json").read_text())["status"] == "failed"
+    assert not any(tmp_path.iterdir())  # nothing ran: no run directory that looks like one
+
+
+@pytest.mark.skipif(bool(REAL), reason="needs the emulator")
+def test_drives_that_ask_for_confirmation_without_a_terminal_are_refused_leaving_no_run(tmp_path):
+    """The shipped virtual config asks before enabling; CliRunner's stdin is no terminal."""
+    hw, _ = virtual_hardware()
+    hw = hw.model_copy(update={"confirm_before_enable": True})
+    with emulated_leg("mono", hw=hw) as (config, profile, hw, path):
+        hw_file = tmp_path / "asks.toml"
+        hw_file.write_text(dump_toml(hw))
+        for eds in path.parent.glob("*.eds"):
+            shutil.copy(eds, tmp_path)
+        out = tmp_path / "runs"
+        res = CliRunner().invoke(
+            cli,
+            ["run-hardware", "--config", "mono", "--hardware", str(hw_file), "--out", str(out)]
+            + ["--duration", "0.5", "--step-locked"],
+        )
+    assert res.exit_code == 2, res.output
+    assert "no terminal to ask on, pass --yes" in res.output
+    assert not out.exists() or not any(out.iterdir())
 
 
 @pytest.mark.skipif(bool(REAL), reason="faults are injected by the emulator")

@@ -6,6 +6,7 @@ start event in the log before the chunk that reaches it, the summary and the fin
 
 import contextlib
 import math
+import shutil
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import partial
@@ -132,8 +133,10 @@ class RecordedRun:
     On entering: the directory (`running`), config, profile (and hardware) TOML, URDF, the
     recorder, then `settings.on_start`. `end` closes the recorder, writes `summary.json` and
     the status. A recorder error (a full disk) inside ends the run `failed` with its cause and
-    is not raised again (`status` says so); any other exception ends it `failed` naming it,
-    with every chunk sent so far written, and goes on."""
+    is not raised again (`status` says so); a refusal before the first row (exit code 2: not
+    confirmed, no terminal to ask on, a leg too far from its first pose) removes the directory,
+    which holds nothing; any other exception ends it `failed` naming it, with every chunk sent
+    so far written, and goes on."""
 
     def __init__(
         self, config, profile, backend, settings: RunSettings, n_ticks: int, hardware=None
@@ -227,6 +230,11 @@ class RecordedRun:
             self.recorder_failed = True
             self._finish("failed", str(error), {})
             return True
+        refused = isinstance(error, ElegError) and error.exit_code == 2
+        if refused and self.recorder.rows_written == 0:
+            shutil.rmtree(self.run.path, ignore_errors=True)  # ours, made for this run
+            self.status, self.reason = "refused", str(error)
+            return False
         reason = str(error) if isinstance(error, ElegError) else f"{type(error).__name__}: {error}"
         self.run.finish("failed", reason, ticks=self.recorder.rows_written)
         self.status, self.reason = "failed", reason
