@@ -11,6 +11,7 @@ from click.testing import CliRunner
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
+from eleg_cli import names
 from eleg_cli.cli.main import cli
 from eleg_cli.store.mcap_log import read_events
 
@@ -81,6 +82,13 @@ def test_simulate_writes_a_complete_run_directory(tmp_path, name, motors):
     for key in ("format_version", "eleg_version", "git_revision", "started_utc", "config"):
         assert kv[f"eleg.{key}".encode()]
     assert kv[b"eleg.config.toml"].decode() == (run_dir / "config.toml").read_text()
+    # every column carries its unit in the field's metadata, as the dataset is read
+    fields = pq.read_table(run_dir / "samples.parquet").schema
+    units = {f.name: (f.metadata or {}).get(b"unit", b"").decode() for f in fields}
+    assert {c: units[c] for c in df.columns if c != "time_utc"} == {
+        c: names.unit_of(c) for c in df.columns if c != "time_utc"
+    }
+    assert units["time_utc"] == "ns since 1970 UTC"
     if name != "sea":
         assert {"v_esb_ankle_V", "force_knee_N", "p_ref_ankle_m"} <= set(df.columns)
     # consumed energy is the integral of the positive power of the logged columns
@@ -110,8 +118,8 @@ def test_simulate_writes_a_complete_run_directory(tmp_path, name, motors):
                 break
     with (run_dir / "log.mcap").open("rb") as f:
         reader = make_reader(f)
-        names = {m.name for m in reader.iter_metadata()}
-        assert "config" in names
+        records = {m.name for m in reader.iter_metadata()}
+        assert "config" in records
     events = read_events(run_dir / "log.mcap")
     assert events[0]["kind"] == "segment" and events[-1]["message"] == "completed"
 

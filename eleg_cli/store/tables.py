@@ -33,11 +33,16 @@ TIME_UTC = "time_utc"  # the absolute time of each sample: the run's UTC start p
 def samples_schema(columns: list[str], metadata: dict[str, str]) -> pa.Schema:
     """Columns with their unit as field metadata (float64 time, float32 signals), then
     `time_utc` (timestamp, ns, UTC), and the run's key-value metadata (`eleg.*`)."""
-    fields = [
-        pa.field(c, pa.float64() if c == names.TIME else pa.float32(), {"unit": names.unit_of(c)})
+    fields = [  # metadata by keyword: pa.field's third positional argument is `nullable`
+        pa.field(
+            c,
+            pa.float64() if c == names.TIME else pa.float32(),
+            metadata={"unit": names.unit_of(c)},
+        )
         for c in columns
     ]
-    fields.append(pa.field(TIME_UTC, pa.timestamp("ns", tz="UTC"), {"unit": "ns since 1970 UTC"}))
+    utc = pa.timestamp("ns", tz="UTC")
+    fields.append(pa.field(TIME_UTC, utc, metadata={"unit": "ns since 1970 UTC"}))
     return pa.schema(fields, metadata={f"eleg.{k}": v for k, v in metadata.items()})
 
 
