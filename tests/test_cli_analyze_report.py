@@ -184,6 +184,22 @@ def test_an_incomplete_run_is_analysed_and_says_so(short_runs, tmp_path):
     assert json.loads(res.output)["runs"]["sea"]["incomplete"] is None
 
 
+@pytest.mark.parametrize("status", [7, "done", None, ["completed"]])
+@pytest.mark.parametrize("command", ["analyze", "report"])
+def test_a_run_whose_status_is_none_of_the_formats_is_refused(
+    short_runs, tmp_path, command, status
+):
+    run = tmp_path / "run"
+    shutil.copytree(short_runs["sea"], run)
+    meta = json.loads((run / "metadata.json").read_text())
+    (run / "metadata.json").write_text(json.dumps({**meta, "status": status}))
+    res = invoke(command, run, *(["--out", tmp_path / "report"] if command == "report" else []))
+    lines = [line for line in res.output.splitlines() if line.strip()]
+    assert res.exit_code == 2 and len(lines) == 1, res.output
+    assert "metadata.json: status: expected one of running, completed, failed, aborted" in lines[0]
+    assert not (tmp_path / "report").exists()
+
+
 @pytest.mark.parametrize("version, words", [(99, "newer eleg"), ("one", "expected an integer")])
 def test_a_run_of_an_unknown_format_is_refused(short_runs, tmp_path, version, words):
     run = tmp_path / "run"

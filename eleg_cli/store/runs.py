@@ -19,6 +19,7 @@ from eleg_cli.config.schema import Config
 from eleg_cli.errors import ElegError
 from eleg_cli.model.params import esb_slots
 from eleg_cli.store import layout
+from eleg_cli.store.rundir import STATUSES
 from eleg_cli.store.tables import missing_columns, read_samples
 
 
@@ -105,6 +106,11 @@ def open_run(path: Path, kind: str | None = "sim") -> Run:
     if not isinstance(metadata, dict):
         raise RunError(f"{meta_path}: expected a JSON object, found {type(metadata).__name__}")
     layout.check_format_version(metadata, meta_path)
+    if metadata.get("status") not in STATUSES:
+        raise RunError(
+            f"{meta_path}: status: expected one of {', '.join(STATUSES)}, "
+            f"found {metadata.get('status')!r}"
+        )
     is_optimize = metadata.get("backend") == "optimize"
     if kind is not None and (kind == "optimize") != is_optimize:
         want = "an optimize run" if kind == "optimize" else "a simulate or run-hardware run"
