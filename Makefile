@@ -4,13 +4,21 @@ PY := $(VENV)/bin/python
 ELEG := $(VENV)/bin/eleg
 PYTHON ?= python3
 
-.PHONY: install demo test test-slow lint bench bench-realtime clean
+.PHONY: install install-dev demo test test-slow lint bench bench-realtime clean
 
+# eleg and its runtime dependencies: what `make demo` (and a user) needs
 install: $(VENV)/.installed
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e .
+	touch $@
+
+# plus the test and lint tools (the dev extra: pytest, hypothesis, Pinocchio, Playwright, ...)
+install-dev: $(VENV)/.installed-dev
+
+$(VENV)/.installed-dev: $(VENV)/.installed
 	$(PY) -m pip install -q -e '.[dev]'
 	touch $@
 
@@ -34,18 +42,18 @@ demo: install
 	@rm -f $(DEMO).runs $(DEMO)/.*.log $(DEMO)/.*.json
 	@echo "report: $(DEMO)/report/report.html"
 
-test: install
+test: install-dev
 	$(PY) -m pytest
 
-test-slow: install
+test-slow: install-dev
 	$(PY) -m pytest -m slow
 
-lint: install
+lint: install-dev
 	$(VENV)/bin/ruff check eleg_cli tests benchmarks
 	$(VENV)/bin/ruff format --check eleg_cli tests benchmarks
 	$(VENV)/bin/lint-imports
 
-bench: install
+bench: install-dev
 	$(PY) -m pip install -q -e '.[dev,bench]'
 	$(PY) benchmarks/bench_simulate.py
 	$(PY) benchmarks/bench_sweep.py

@@ -143,3 +143,17 @@ def test_a_dask_worker_of_a_non_editable_install_runs_sweep_points(installed, tm
         for proc in (worker, scheduler):
             proc.terminate()
             proc.wait(timeout=30)
+
+
+def test_make_demo_installs_the_runtime_only_and_make_test_adds_the_dev_extra(tmp_path):
+    """What each README command would install on a fresh machine (`make -n`: printed, not run)."""
+
+    def planned(target: str) -> list[str]:
+        make = ["make", "-n", "-C", str(REPO), target, f"VENV={tmp_path / 'venv'}"]
+        out = subprocess.run(make, capture_output=True, text=True, check=True).stdout
+        return [line for line in out.splitlines() if " pip install " in line]
+
+    demo, test = planned("demo"), planned("test")
+    assert demo and all("[dev" not in line for line in demo), demo
+    assert any(line.endswith("install -q -e .") for line in demo), demo
+    assert any("'.[dev]'" in line for line in test), test
