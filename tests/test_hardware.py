@@ -229,8 +229,10 @@ def test_an_emulated_run_directory_reads_like_a_simulated_one(emulated_run, tmp_
     ],
 )
 def test_every_trip_is_a_controlled_stop_with_its_exit_code(tmp_path, faults, code, words):
+    # a heartbeat is judged on the wall clock (CiA 301): the run must last 0.3 s of it after
+    # tick 300, whatever the machine's speed (a run that trips ends there)
     with emulated_leg("mono", faults) as leg:
-        outcome = run(leg, tmp_path, 2.0)
+        outcome = run(leg, tmp_path, 60.0 if "heartbeat" in words else 2.0)
     assert outcome.status == "failed" and outcome.exit_code == code
     assert words in outcome.failure, outcome.failure
     df = pd.read_parquet(outcome.run.path / "samples.parquet")
@@ -238,7 +240,7 @@ def test_every_trip_is_a_controlled_stop_with_its_exit_code(tmp_path, faults, co
     assert np.allclose(np.diff(t), 1e-3)  # no sample lost up to the trip and through the stop
     trip_tick = len(df) - 500
     # ticks counted by the emulator trip there; a heartbeat is watched on the wall clock
-    assert 300 <= trip_tick <= (2000 if "heartbeat" in words else 305)
+    assert 300 <= trip_tick <= (60_000 if "heartbeat" in words else 305)
     events = read_events(outcome.run.path / "log.mcap")
     assert any(words in e["message"] for e in events)
     assert any(e["kind"] == "fault" and e["level"] == 40 for e in events)  # ERROR

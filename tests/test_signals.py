@@ -16,16 +16,20 @@ import pyarrow.parquet as pq
 import pytest
 from mcap.reader import make_reader
 
-from eleg_cli import names
+from eleg_cli import kernel_cache, names
 from eleg_cli.store.mcap_log import read_messages
 
 ELEG = str(Path(sys.executable).with_name("eleg"))
 TICKS_140_S = 140_000
 
 
+def start_args(out: Path, *args: str) -> list[str]:
+    return [ELEG, "simulate", "--config", "mono", "--out", str(out), "--json", *args]
+
+
 def start(out: Path, *args: str, env=None) -> subprocess.Popen:
     return subprocess.Popen(
-        [ELEG, "simulate", "--config", "mono", "--out", str(out), "--json", *args],
+        start_args(out, *args),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -89,15 +93,26 @@ def test_a_signal_at_the_end_of_the_run_still_leaves_a_whole_run(tmp_path):
 
 
 def test_a_signal_while_compiling_exits_at_once_and_writes_nothing(tmp_path):
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cold-cache")}
+    """SIGINT as soon as the first kernel of a cold cache is written: the command ends there,
+    with kernels still to compile (no wait for the rest: a full compile writes more)."""
+    cold = tmp_path / "cold-cache"
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(cold)}
     out = tmp_path / "runs"
     proc = start(out, env=env)
-    time.sleep(4.0)  # imports done, kernels compiling (a cold cache takes > 20 s)
-    assert proc.poll() is None
-    t0 = time.monotonic()
+    deadline = time.monotonic() + 300
+    while not any(cold.rglob("*.nbi")):  # compiling has begun
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.01)
     proc.send_signal(signal.SIGINT)
-    stdout, stderr = proc.communicate(timeout=60)
-    assert proc.returncode == 130 and time.monotonic() - t0 < 10
+    stdout, stderr = proc.communicate(timeout=300)
+    assert proc.returncode == 130
+    # every kernel a run needs, in the usual cache (compiled now if it has not been yet)
+    subprocess.run(
+        [*start_args(tmp_path / "warm", "--duration", "0.01")], check=True, capture_output=True
+    )
+    warm = Path(os.environ.get("NUMBA_CACHE_DIR") or kernel_cache.cache_dir())
+    complete = len(list(warm.rglob("*.nbi")))
+    assert complete and len(list(cold.rglob("*.nbi"))) < complete
     assert "before the run started" in stderr and "Traceback" not in stderr
     assert json.loads(stdout)["status"] == "aborted"
     assert not out.exists() or not any(out.iterdir())
