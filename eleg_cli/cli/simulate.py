@@ -88,7 +88,7 @@ def simulate(
             f"run {outcome.status}: {outcome.failure or 'signal after the last tick'}", err=True
         )
         raise click.exceptions.Exit(stop.exit_code)
-    if outcome.status != "completed":
+    if outcome.exit_code:
         raise click.ClickException(f"run {outcome.status}: {outcome.failure}")
 
 

@@ -126,9 +126,11 @@ def counts_into(meas, applied, per_unit, esb_index, counts):
 
 class SensorCounts:
     """What the channels of an emulated leg report, in counts: `counts_into` for a tick at
-    once (per channel a tuple of its counts, None for an ESB drive without a tendon here)."""
+    once (per channel a tuple of its counts, None for an ESB drive without a tendon here),
+    compiled (or loaded) for the types of `example` (measurements, applied) when given, so that
+    an emulator does not spend its first frames in the compiler."""
 
-    def __init__(self, scaling: Scaling, esb_slots: tuple[str, ...]):
+    def __init__(self, scaling: Scaling, esb_slots: tuple[str, ...], example=None):
         s = scaling
         self.per_unit = np.array(
             [s.joint_counts_per_rad, s.motor_counts_per_rad, s.velocity_counts_per_radps]
@@ -143,12 +145,17 @@ class SensorCounts:
             c < FIRST_ESB or c == IMU_CHANNEL or e >= 0 for c, e in enumerate(self.esb_index)
         ]
         self._call = None
+        if example is not None:
+            self._compile(*example)
+
+    def _compile(self, meas: Measurements, applied: Applied) -> None:
+        """The compiled call for these types (they stay those of the first measurements)."""
+        args = (meas, applied, self.per_unit, self.esb_index, self.rows)
+        self._call = compiled_call(counts_into, *args)
 
     def __call__(self, meas: Measurements, applied: Applied) -> list[tuple[int, ...] | None]:
-        if self._call is None:  # its types stay those of the first call: skip numba's dispatch
-            self._call = compiled_call(
-                counts_into, meas, applied, self.per_unit, self.esb_index, self.rows
-            )
+        if self._call is None:
+            self._compile(meas, applied)
         self._call(meas, applied, self.per_unit, self.esb_index, self.rows)
         return [
             tuple(row[: WIDTHS[c]]) if self.present[c] else None
@@ -220,7 +227,12 @@ class EmulatedLeg:
         check_cpu(hw.timing.emulator_cpu, f"{hw_file}: timing.emulator_cpu")
         self.ticks = 0
         self.applied: Applied | None = None  # the currents of the last period
-        self.sensor_counts = SensorCounts(hw.scaling, esb_slots)
+        n = len(esb_slots)
+        at_rest = (
+            plant.observe(),
+            plant.actuate(ControlOutput(*(np.zeros(k) for k in (3, n, 3, 3)))),
+        )
+        self.sensor_counts = SensorCounts(hw.scaling, esb_slots, at_rest)  # compiled now
         self.running = True
         self._setup(hw_file, **link)
 

@@ -132,11 +132,13 @@ class RecordedRun:
 
     On entering: the directory (`running`), config, profile (and hardware) TOML, URDF, the
     recorder, then `settings.on_start`. `end` closes the recorder, writes `summary.json` and
-    the status. A recorder error (a full disk) inside ends the run `failed` with its cause and
-    is not raised again (`status` says so); a refusal before the first row (exit code 2: not
-    confirmed, no terminal to ask on, a leg too far from its first pose) removes the directory,
-    which holds nothing; any other exception ends it `failed` naming it, with every chunk sent
-    so far written, and goes on."""
+    the status, and sets the run's `exit_code` (0 unless it failed; the code given for a
+    failure, 1 by default and for a recorder error; a signal's code is the CLI's). A recorder
+    error (a full disk) inside ends the run `failed` with its cause and is not raised again
+    (`status` says so); a refusal before the first row (exit code 2: not confirmed, no terminal
+    to ask on, a leg too far from its first pose) removes the directory, which holds nothing;
+    any other exception ends it `failed` naming it, with every chunk sent so far written, and
+    goes on."""
 
     def __init__(
         self, config, profile, backend, settings: RunSettings, n_ticks: int, hardware=None
@@ -150,6 +152,7 @@ class RecordedRun:
         self.summary: dict = {}
         self.status, self.reason = "running", None
         self.recorder_failed = False  # the run ended on a recorder error (a full disk)
+        self.exit_code = 1  # until the run ends otherwise
         self.extra: dict = {}  # more of summary.json and metadata.json (bus errors), kept live
 
     def __enter__(self) -> "RecordedRun":
@@ -192,15 +195,18 @@ class RecordedRun:
     def add_events(self, events: list[dict]) -> None:
         self.recorder.add_events(events)
 
-    def end(self, status: str, reason: str | None, t_s: float, **meta) -> None:
+    def end(self, status: str, reason: str | None, t_s: float, failure_code: int = 1, **meta):
         """The run's status event at `t_s`, then the recorder closed, `summary.json` and the
-        final status written (with `meta` in metadata.json)."""
+        final status written (with `meta` in metadata.json); `failure_code`: the exit code if
+        it failed."""
         self.add_events([{"t_s": t_s, "kind": "status", "message": status}])
         try:
             self.recorder.close()
         except RecorderError as e:
             status, reason, self.recorder_failed = "failed", str(e), True
         self._finish(status, reason, meta)
+        failed = self.status == "failed"
+        self.exit_code = (1 if self.recorder_failed else failure_code) if failed else 0
 
     def _finish(self, status: str, reason: str | None, meta: dict) -> None:
         results = self._finisher() if self._finisher else self.recorder.results

@@ -127,12 +127,11 @@ def run_hardware(
         record = HardwareRecord(
             dump_toml(hw), {"name": hw.name, **report}, cpus_except(hw.timing.loop_cpu)
         )
-        exit_code = 1  # a recorder error (a full disk) ends the run inside
         with without_gc_pauses():  # from before enabling: a collection takes ~ the watchdog
             with RecordedRun(config, profile, backend, settings, refs.n_ticks, record) as rec:
                 rec.extra["bus_errors"] = backend.bus_errors  # error frames recovered from
-                exit_code = _run(backend, config, hw, refs, rec, options.confirm)
-        return HardwareOutcome(rec.run, rec.summary, rec.status, rec.reason, exit_code, report)
+                _run(backend, config, hw, refs, rec, options.confirm)
+        return HardwareOutcome(rec.run, rec.summary, rec.status, rec.reason, rec.exit_code, report)
     finally:
         backend.close()
 
@@ -158,10 +157,10 @@ def _start_check(
     )
 
 
-def _run(backend: Backend, config: Config, hw: Hardware, refs, rec: RecordedRun, confirm) -> int:
+def _run(backend: Backend, config: Config, hw: Hardware, refs, rec: RecordedRun, confirm):
     """Enable; run the profile (after a start ramp, for a leg off its first pose); stop under
-    control, disable and end the record. Returns the exit code. If the recorder fails (a full
-    disk), the leg is still stopped under control before the error ends the run."""
+    control, disable and end the record. If the recorder fails (a full disk), the leg is still
+    stopped under control before the error ends the run."""
     backend.enable(confirm)
     leg = (refs.shank_m, refs.thigh_m)
     ramp = _start_check(backend, refs.chunk(0, 1), hw, leg)  # the loop follows: no SYNC gap
@@ -194,8 +193,9 @@ def _run(backend: Backend, config: Config, hw: Hardware, refs, rec: RecordedRun,
     # profile_ticks: the ticks of the profile proper; the controlled stop follows them
     profile_ticks = outcome.ticks if ran is refs else 0
     t_end = end_t + stop_ticks * refs.period_s
-    rec.end(status, reason, t_end, start_ramp_ticks=ramp_ticks, profile_ticks=profile_ticks)
-    return 1 if rec.recorder_failed else exit_code
+    rec.end(
+        status, reason, t_end, exit_code, start_ramp_ticks=ramp_ticks, profile_ticks=profile_ticks
+    )
 
 
 def _ending(backend, controller, outcome, ran, stop) -> tuple[str, str | None, int, float]:

@@ -22,6 +22,7 @@ class SimulationOutcome:
     summary: dict
     status: str  # completed | failed | aborted
     failure: str | None
+    exit_code: int = 0  # 1 if it failed (a signal's code is the CLI's)
 
 
 def end_of_run(sim: Simulation, outcome: LoopOutcome, failure: str | None, stop: StopRequest):
@@ -44,7 +45,7 @@ def run_simulation(config: Config, profile: Profile, settings: RunSettings) -> S
         if result.failure:
             rec.add_events([{"t_s": end_t, "kind": "fault", "message": result.failure}])
         rec.end(status, reason, end_t)
-    return SimulationOutcome(rec.run, rec.summary, rec.status, rec.reason)
+    return SimulationOutcome(rec.run, rec.summary, rec.status, rec.reason, rec.exit_code)
 
 
 def simulate_one(
