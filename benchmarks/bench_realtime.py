@@ -34,8 +34,10 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from multiprocessing import Event, Process
 from pathlib import Path
+from typing import Any
 
 import can
 import numpy as np
@@ -106,6 +108,30 @@ def open_links(kind, hw) -> list:
     return [kind(b.channel, b.options.get("port", DEFAULT_PORT)) for b in hw.buses]
 
 
+def wait_until(deadline: float, spin_s: float) -> None:
+    """CyclicBackend's wait: sleep, then spin the last `spin_s`."""
+    now = time.perf_counter()
+    if deadline - now > spin_s:
+        time.sleep(deadline - now - spin_s)
+    while time.perf_counter() < deadline:
+        continue
+
+
+def beside(peer, peer_args: tuple, host: Callable[[], Any]):
+    """`host()` run here while `peer(*peer_args, ready, stop)` serves in another process."""
+    ready, stop = Event(), Event()
+    process = Process(target=peer, args=(*peer_args, ready, stop))
+    process.start()
+    ready.wait()
+    cpus = os.sched_getaffinity(0)
+    try:
+        return host()
+    finally:
+        os.sched_setaffinity(0, cpus)  # the hosts (and eleg's processes) pin themselves
+        stop.set()
+        process.join()
+
+
 def device(kind, hw, ready, stop) -> None:
     """Answer each bus's SYNC with two 8-byte TPDOs per node of that bus."""
     if hw.timing.emulator_cpu is not None:
@@ -139,11 +165,7 @@ def host(kind, hw, seconds: float) -> np.ndarray:
     lateness = np.empty(int(seconds * t.rate_Hz))
     deadline = time.perf_counter() + 0.1
     for k in range(lateness.size):
-        now = time.perf_counter()
-        if deadline - now > t.spin_s:
-            time.sleep(deadline - now - t.spin_s)
-        while time.perf_counter() < deadline:
-            continue
+        wait_until(deadline, t.spin_s)
         for link in links:
             link.send(protocol.SYNC, b"\x01")
         got, give_up = 0, deadline + t.feedback_timeout_s
@@ -160,17 +182,7 @@ def host(kind, hw, seconds: float) -> np.ndarray:
 
 
 def floor(kind, hw, seconds: float) -> np.ndarray:
-    ready, stop = Event(), Event()
-    peer = Process(target=device, args=(kind, hw, ready, stop))
-    peer.start()
-    ready.wait()
-    cpus = os.sched_getaffinity(0)
-    try:
-        return host(kind, hw, seconds)
-    finally:
-        os.sched_setaffinity(0, cpus)  # eleg's processes pin themselves
-        stop.set()
-        peer.join()
+    return beside(device, (kind, hw), lambda: host(kind, hw, seconds))
 
 
 def eleg_run(hw_name: str, seconds: float) -> tuple[pd.DataFrame, str]:
@@ -231,11 +243,7 @@ def pty_host(fd: int, hw, seconds: float) -> tuple[np.ndarray, np.ndarray, np.nd
     deadline = time.perf_counter() + 0.1
     pending = b""
     for k in range(lateness.size):
-        now = time.perf_counter()
-        if deadline - now > t.spin_s:
-            time.sleep(deadline - now - t.spin_s)
-        while time.perf_counter() < deadline:
-            continue
+        wait_until(deadline, t.spin_s)
         give_up = deadline + t.feedback_timeout_s
         while k and serial_frames.DELIMITER not in pending:
             left = give_up - time.perf_counter()
@@ -270,17 +278,9 @@ def first_run(events: np.ndarray, ticks_max: int, period: float, what: str, trip
 
 def pty_floor(hw, seconds: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     master, slave = raw_pty()
-    ready, stop = Event(), Event()
-    peer = Process(target=bridge, args=(master, ready, stop))
-    peer.start()
-    ready.wait()
-    cpus = os.sched_getaffinity(0)
     try:
-        return pty_host(slave, hw, seconds)
+        return beside(bridge, (master,), lambda: pty_host(slave, hw, seconds))
     finally:
-        os.sched_setaffinity(0, cpus)
-        stop.set()
-        peer.join()
         os.close(master)
         os.close(slave)
 
