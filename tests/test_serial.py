@@ -521,3 +521,35 @@ def test_every_hardware_tick_records_the_hosts_own_work(serial_run):
     assert np.all(work > 0) and np.all(work < df["tick_period_s"].to_numpy().max() + 1.0)
     timing = outcome.summary["timing"]["host_work_s"]
     assert 0 < timing["p50"] <= timing["p99"] <= timing["max"]
+
+
+def test_a_bridge_that_closes_the_line_mid_run_is_a_controlled_stop(tmp_path):
+    """A bridge unplugged (or its emulator killed) leaves the port readable with nothing to
+    read: the host trips on it (exit 4) instead of waiting, stops under control through ticks
+    that no longer wait for feedback, and keeps every sample."""
+    config, profile = config_and_profile("mono")
+    hw, path = serial_hardware(commissioning_timeout_s=0.2)
+    emulator = build_emulator(config, profile, hw, path, step_locked=True)
+    reply = emulator._reply
+
+    def hang_up_at_300(sequence, k):
+        if k == 300:
+            os.close(emulator.master)  # the line is gone; nothing more is answered
+            emulator.master, emulator.running = -1, False
+            return None
+        return reply(sequence, k) if emulator.master >= 0 else None
+
+    emulator._reply = hang_up_at_300
+    done = threading.Event()
+    thread = threading.Thread(target=emulator.run, args=(done.is_set,), daemon=True)
+    thread.start()
+    try:
+        outcome = run((config, profile, hw, path), tmp_path, 2.0)
+    finally:
+        done.set()
+        thread.join(timeout=5)
+    assert outcome.status == "failed" and outcome.exit_code == EXIT_COMMUNICATION
+    assert "the serial bridge closed the line" in outcome.failure, outcome.failure
+    df = pd.read_parquet(outcome.run.path / "samples.parquet")
+    assert np.allclose(np.diff(df[names.TIME].to_numpy()), 1e-3)  # every tick kept
+    assert 290 <= len(df) - 500 <= 305  # the trip, then the whole 0.5 s stop

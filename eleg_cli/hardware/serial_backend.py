@@ -213,6 +213,7 @@ class SerialBackend(CyclicBackend):
         """Read until the STATE of this sequence number is decoded (older ones are stale and
         dropped; frames that do not decode are counted as bus errors of the link)."""
         fd, view = self.port.fileno(), memoryview(self.rx)
+        last_look = False
         while True:
             kept, taken, errors = self._take(
                 self.rx, self.rx_bytes, self.raw, self.cycle[0], self.host
@@ -224,16 +225,24 @@ class SerialBackend(CyclicBackend):
                 self.bus_errors[SERIAL_BUS] = self.bus_errors.get(SERIAL_BUS, 0) + errors
             if taken:
                 return True
+            if last_look:
+                return False
             left = deadline - time.perf_counter()
+            last_look = left <= 0  # past the deadline: what is there now, then no more
             try:
                 ready, _, _ = select.select([fd], [], [], max(left, 0.0))
                 if not ready:
                     return False
-                self.rx_bytes += os.readv(fd, [view[self.rx_bytes :]])
+                read = os.readv(fd, [view[self.rx_bytes :]])
             except OSError as e:
-                self._trip(BUS_ERROR, -1, f"reading the serial bridge failed: {e}")
+                read, failure = 0, f"reading the serial bridge failed: {e}"
+            else:
+                failure = "the serial bridge closed the line" if read == 0 else None
+            if failure is not None:  # readable with nothing to read: the other end is gone
+                self._trip(BUS_ERROR, -1, failure)
                 time.sleep(max(deadline - time.perf_counter(), 0.0))
                 return False
+            self.rx_bytes += read
 
     def _frames(self, deadline: float) -> list:
         """Commissioning: the frames completed by what arrives until `deadline` (at least one
