@@ -505,3 +505,25 @@ def test_a_bus_state_without_error_frames_trips_too(tmp_path, state, words):
                 bus.shutdown()
     assert outcome.status == "failed" and outcome.exit_code == EXIT_COMMUNICATION
     assert f"{words} on bus a (its controller's state)" in outcome.failure
+
+
+@pytest.mark.parametrize("key", ["stale_ticks_max", "missed_deadlines_max"])
+@pytest.mark.parametrize("value", ["1001", "1" + "0" * 400])
+def test_a_safety_count_that_would_switch_its_check_off_is_refused_in_one_line(
+    tmp_path, key, value
+):
+    """More than 1000 ticks (1 s at 1 kHz) silent or late is no check at all; a number past
+    any float once crashed the host's limits instead of being refused."""
+    shipped = Path(__file__).resolve().parents[1] / "configs" / "hardware"
+    text = (shipped / "eleg-virtual.toml").read_text()
+    text = re.sub(rf"^{key} = \d+", f"{key} = {value}", text, flags=re.M)
+    hw = tmp_path / "eleg-virtual.toml"
+    hw.write_text(text)
+    for eds in shipped.glob("*.eds"):
+        shutil.copy(eds, tmp_path)
+    res = CliRunner().invoke(
+        cli, ["run-hardware", "--config", "mono", "--hardware", str(hw), "--dry-run"]
+    )
+    lines = [line for line in res.output.splitlines() if line.strip()]
+    assert res.exit_code == 2 and len(lines) == 1, res.output
+    assert f"timing.{key}: Input should be less than or equal to 1000" in lines[0]

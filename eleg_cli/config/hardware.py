@@ -68,8 +68,10 @@ class Scaling(Strict):
 class Timing(Strict):
     rate_Hz: Positive  # cyclic rate; must match the controller's control period
     feedback_timeout_s: Positive  # how long a tick waits for its TPDOs
-    stale_ticks_max: Annotated[int, Field(strict=True, ge=1)]  # ticks without fresh feedback
-    missed_deadlines_max: Annotated[int, Field(strict=True, ge=1)]  # consecutive late ticks
+    # a safety check must stay one: at most 1000 ticks (1 s at 1 kHz) without fresh feedback
+    # from a drive, or late in a row, before the leg is stopped
+    stale_ticks_max: Annotated[int, Field(strict=True, ge=1, le=1000)]
+    missed_deadlines_max: Annotated[int, Field(strict=True, ge=1, le=1000)]
     spin_s: Annotated[Number, Field(ge=0, le=0.01)]  # busy-wait this long before each deadline
     # CiA 301 keeps heartbeat times in 16-bit milliseconds, where 0 switches the heartbeat off:
     # 1 ms to 65.535 s, so that no value silently disables a safety check or wraps around
