@@ -62,6 +62,8 @@ class Backend(Protocol):
     def fault(self) -> tuple[int, int]:
         """(code, index) of a fault the backend itself detected, (OK, −1) if none."""
 
+    # the generic tick's two steps of its own, for a backend without `run_chunk` (the loop
+    # hands a backend that has one whole chunks: the hardware transports do not need them)
     def actuate(self, out: ControlOutput) -> Applied:
         """Send the commands; return the currents and voltages the drives delivered."""
 

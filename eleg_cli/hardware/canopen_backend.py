@@ -24,7 +24,7 @@ from eleg_cli.hardware.can_bus import HOST_NODE_ID, open_buses
 from eleg_cli.hardware.channels import CHANNELS
 from eleg_cli.hardware.cia402 import State
 from eleg_cli.hardware.cyclic import BUS_ERROR, EMCY, CommissioningError, CyclicBackend
-from eleg_cli.hardware.host_tick import ENABLED, host_tick
+from eleg_cli.hardware.host_tick import host_tick
 
 
 @dataclass
@@ -313,14 +313,6 @@ class CanopenBackend(CyclicBackend):
             if d.branch != IMU:
                 data = pack(controlword, permille[d.channel])
                 self._send_frame(self.buses[d.bus], protocol.RPDO1 + d.node_id, data)
-
-    def disable(self) -> None:
-        """Quick stop, then disable voltage, over the cyclic RPDOs (the drives hold nothing)."""
-        for controlword in (cia402.QUICK_STOP, cia402.DISABLE_VOLTAGE):
-            self.observe()
-            self.hold(controlword)
-        self.observe()  # the drives latch the last RPDO at this SYNC
-        self.host.flags[ENABLED] = 0
 
     def close(self) -> None:
         for network in self.networks.values():

@@ -12,7 +12,7 @@ import numpy as np
 
 from eleg_cli.config.hardware import IMU, Hardware
 from eleg_cli.config.schema import Config
-from eleg_cli.control.records import Applied, ControlOutput, Measurements
+from eleg_cli.control.records import ControlOutput, Measurements
 from eleg_cli.control.safety import OK
 from eleg_cli.errors import ElegError
 from eleg_cli.hardware import cia402
@@ -175,6 +175,15 @@ class CyclicBackend:
         self.meas = measurements_of(self.host)
         return self.meas
 
+    def disable(self) -> None:
+        """Quick stop, then disable voltage, in the cyclic exchange (the drives hold nothing),
+        and the exchange that carries the last command to them."""
+        for controlword in (cia402.QUICK_STOP, cia402.DISABLE_VOLTAGE):
+            self.observe()
+            self.hold(controlword)
+        self.observe()
+        self.host.flags[ENABLED] = 0
+
     def hold(self, controlword: int) -> None:
         """No current on any drive, with `controlword` (commissioning, pre-roll, disabling)."""
         self.host.permille[:] = 0
@@ -318,10 +327,3 @@ class CyclicBackend:
             time.sleep(sleep)
         while time.perf_counter() < self.deadline:
             continue  # spin: sleep() wakes up too late for the last few hundred µs
-
-    # the Backend protocol's tick, for a generic loop (run_chunk is what runs)
-    def actuate(self, out: ControlOutput, controlword: int = cia402.ENABLE_OPERATION) -> Applied:
-        raise NotImplementedError("a hardware backend runs its ticks in run_chunk")
-
-    def record_truth(self, row: np.ndarray) -> None:
-        """A hardware run has no plant truth; its own columns are filled by run_chunk."""

@@ -261,14 +261,3 @@ def host_tick(k, refs, scale, now_s, h, ctl, out, row):
     if h.flags[FAULT_CODE] != OK:
         return h.flags[FAULT_CODE], h.flags[FAULT_INDEX]
     return trip, trip_index
-
-
-@njit(cache=True, inline="always")
-def hold_commands(h, out):
-    """Zero current on every drive (commissioning, the pre-roll, disabling)."""
-    for j in range(out.i_pb_A.shape[0]):
-        out.i_pb_A[j] = 0.0
-    for e in range(out.i_esb_A.shape[0]):
-        out.i_esb_A[e] = 0.0
-    for c in range(h.permille.shape[0]):
-        h.permille[c] = 0

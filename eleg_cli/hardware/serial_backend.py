@@ -216,7 +216,7 @@ class SerialBackend(CyclicBackend):
         last_look = False
         while True:
             kept, taken, errors = self._take(
-                self.rx, self.rx_bytes, self.raw, self.cycle[0], self.host
+                self.rx, self.rx_bytes, self.raw, self.cycle[SEQUENCE], self.host
             )
             self.rx_bytes = kept
             if kept == RX_BYTES:  # a buffer of bytes without a delimiter: no frame of ours
@@ -289,13 +289,8 @@ class SerialBackend(CyclicBackend):
             self._trip(BUS_ERROR, -1, f"writing to the serial bridge failed: {e}")
 
     def disable(self) -> None:
-        """Quick stop, then disable voltage, in the CYCLE frames (the drives hold nothing)."""
-        for controlword in (cia402.QUICK_STOP, cia402.DISABLE_VOLTAGE):
-            self.observe()
-            self.hold(controlword)
-        self.hold_word = cia402.DISABLE_VOLTAGE
-        self.observe()  # the STATE after the last command
-        self.host.flags[0] = 0  # host_tick.ENABLED
+        super().disable()
+        self.hold_word = cia402.DISABLE_VOLTAGE  # a CYCLE that only asks for a STATE, from now
 
     def close(self) -> None:
         if self.port is not None:
