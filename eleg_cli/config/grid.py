@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from eleg_cli.config.loader import one_line, parse_toml
 from eleg_cli.errors import ConfigError
 
 MAX_POINTS = 100_000  # each point is validated up front; a typo of 1e7 points would hang
@@ -66,15 +67,22 @@ def _values(spec: str, source: str) -> tuple[Any, ...]:
             raise ConfigError(
                 source, f"START:STOP:STEP: STEP must move START towards STOP in '{spec}'"
             )
-        n = math.floor((stop - start) / step * (1 + 1e-12) + 1e-9) + 1
-        if n > MAX_AXIS:
-            raise ConfigError(source, f"'{spec}' has {n} values, more than {MAX_AXIS}")
+        with np.errstate(over="ignore"):
+            steps = np.float64(stop) / step - np.float64(start) / step  # inf: a subnormal step
+        if not steps < MAX_AXIS:
+            raise ConfigError(source, f"'{spec}' has more than {MAX_AXIS} values")
+        n = math.floor(steps * (1 + 1e-12) + 1e-9) + 1
         exact = max(abs(start), abs(stop)) <= 2**53  # beyond, floats skip integers
         if exact and start == int(start) and step == int(step):
             return tuple(int(start) + i * int(step) for i in range(n))
-        return tuple(float(f"{start + i * step:.12g}") for i in range(n))  # no 0.30000000000000004
+        values = tuple(float(f"{start + i * step:.12g}") for i in range(n))  # not 0.300…04
+        if not all(map(math.isfinite, values)):
+            raise ConfigError(source, f"'{spec}' reaches values beyond the float range")
+        if len(set(values)) < n:
+            raise ConfigError(source, f"'{spec}': STEP is below the 12 digits a value keeps")
+        return values
     try:
-        value = tomllib.loads(f"v = {spec}")["v"]
+        value = parse_toml(f"v = {spec}", source)["v"]
     except tomllib.TOMLDecodeError:
         raise ConfigError(
             source,
@@ -95,7 +103,7 @@ def parse_axis(text: str, option: str = "--grid") -> Axis:
     """`a.b.c=SPEC` → Axis('a.b.c', values)."""
     key, sep, spec = text.partition("=")
     key = key.strip()
-    source = f"{option} {text.strip()}"
+    source = f"{option} {one_line(text)}"
     if not sep or not key or any(not p.strip() for p in key.split(".")):
         raise ConfigError(source, "expected dotted.key=SPEC")
     return Axis(key, _values(spec.strip(), source))

@@ -57,6 +57,34 @@ def find_config(name_or_path: str, search: Sequence[Path] = ()) -> Path:
 
 
 MAX_TOML_BYTES = 1 << 20  # the largest shipped config is a few KiB
+MAX_NESTING = 16  # tables and arrays within each other; the schema's deepest key is 4 levels
+MAX_EXTENDS_DEPTH = 16  # files extending files; the shipped chains are 2 deep
+
+
+def nesting_depth(value: Any) -> int:
+    """How deeply tables and arrays nest in a parsed TOML value (0 for a plain value); walked
+    without recursion so that a hostile file cannot exhaust the stack here either."""
+    deepest, stack = 0, [(value, 0)] if isinstance(value, dict | list) else []
+    while stack:
+        node, depth = stack.pop()
+        children = node.values() if isinstance(node, dict) else node
+        for child in children:
+            if isinstance(child, dict | list):
+                deepest = max(deepest, depth + 1)
+                stack.append((child, depth + 1))
+    return deepest
+
+
+def parse_toml(text: str, source: str) -> dict[str, Any]:
+    """TOML text → dict, refusing nesting deeper than MAX_NESTING (Python's parser recurses,
+    so a few thousand brackets would otherwise end in a RecursionError traceback)."""
+    try:
+        data = tomllib.loads(text)
+    except RecursionError:
+        data = None
+    if data is None or nesting_depth(data) > MAX_NESTING:
+        raise ConfigError(source, f"tables or arrays nest more than {MAX_NESTING} levels deep")
+    return data
 
 
 def read_toml(path: Path) -> dict[str, Any]:
@@ -75,7 +103,7 @@ def read_toml(path: Path) -> dict[str, Any]:
     if len(data) > MAX_TOML_BYTES:
         raise ConfigError(str(path), f"is larger than {MAX_TOML_BYTES >> 20} MiB: not a config")
     try:
-        return tomllib.loads(data.decode("utf-8"))
+        return parse_toml(data.decode("utf-8"), str(path))
     except UnicodeDecodeError as e:
         raise ConfigError(str(path), f"is not UTF-8 text ({e.reason} at byte {e.start})") from None
     except tomllib.TOMLDecodeError as e:
@@ -92,22 +120,41 @@ def deep_merge(base: dict, top: dict) -> dict:
     return out
 
 
-def read_with_extends(path: Path, _seen: tuple[Path, ...] = ()) -> dict[str, Any]:
-    """A TOML file merged on top of the files its `extends` names (relative to it)."""
-    if path.resolve() in _seen:
+def read_with_extends(
+    path: Path, _seen: tuple[Path, ...] = (), _merged: dict[Path, dict] | None = None
+) -> dict[str, Any]:
+    """A TOML file merged on top of the files its `extends` names (relative to it). Each file
+    is read and merged once however often the chains name it (a fan-out of 30 files over 4
+    levels names 810 000 paths), and chains end after MAX_EXTENDS_DEPTH files."""
+    key = path.resolve()
+    if key in _seen:
         raise ConfigError(str(path), "extends itself (a cycle)", key="extends")
-    data = read_toml(path)
-    parents = data.pop("extends", [])
-    if isinstance(parents, str):
-        parents = [parents]
-    if not isinstance(parents, list) or not all(isinstance(p, str) for p in parents):
-        raise ConfigError(str(path), "expected a file name or a list of file names", key="extends")
-    merged: dict[str, Any] = {}
-    for parent in parents:
-        merged = deep_merge(
-            merged, read_with_extends(path.parent / parent, (*_seen, path.resolve()))
+    if len(_seen) >= MAX_EXTENDS_DEPTH:
+        raise ConfigError(
+            str(path), f"more than {MAX_EXTENDS_DEPTH} files extend each other", key="extends"
         )
-    return deep_merge(merged, data)
+    _merged = {} if _merged is None else _merged
+    if key not in _merged:
+        data = read_toml(path)
+        parents = data.pop("extends", [])
+        if isinstance(parents, str):
+            parents = [parents]
+        if not isinstance(parents, list) or not all(isinstance(p, str) for p in parents):
+            raise ConfigError(
+                str(path), "expected a file name or a list of file names", key="extends"
+            )
+        merged: dict[str, Any] = {}
+        for parent in parents:
+            below = read_with_extends(path.parent / parent, (*_seen, key), _merged)
+            merged = deep_merge(merged, below)
+        _merged[key] = deep_merge(merged, data)
+    return deep_merge({}, _merged[key])
+
+
+def one_line(text: str, width: int = 80) -> str:
+    """`text` on one line (however it was typed) and at most `width` characters, for a message."""
+    text = " ".join(text.split())
+    return text if len(text) <= width else text[: width - 3] + "..."
 
 
 def parse_override(text: str) -> tuple[list[str], Any]:
@@ -117,20 +164,22 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     if not sep or not key or any(not part for part in key.split(".")):
         raise ConfigError("--set", f"expected dotted.key=value, got '{text}'")
     try:
-        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+        value = parse_toml(f"v = {raw.strip()}", f"--set {key}")["v"]
     except tomllib.TOMLDecodeError:
         value = raw.strip()
     return key.split("."), value
 
 
 def set_key(data: dict, parts: list[str], value: Any, source: str = "--set") -> None:
-    """Set one dotted key in place; intermediate tables are created so the schema can name
-    bad keys."""
+    """Set one dotted key of `data`; intermediate tables are created so the schema can name
+    bad keys, and copied, so that a table `data` shares with another (a sweep's base) is
+    not changed."""
     node = data
     for p in parts[:-1]:
-        nxt = node.setdefault(p, {})
+        nxt = node.get(p, {})
         if not isinstance(nxt, dict):
             raise ConfigError(source, f"'{p}' is a value, not a table", key=".".join(parts))
+        node[p] = nxt = dict(nxt)  # copied on the way down: the tables it came from stay
         node = nxt
     node[parts[-1]] = value
 
@@ -188,7 +237,7 @@ def load_config_data(
         data["esb"] = esb_data["esb"]
     overrides = list(overrides)
     data = apply_overrides(data, overrides)
-    shown = ", ".join(" ".join(o.split()) for o in overrides)  # one line, however it was typed
+    shown = ", ".join(map(one_line, overrides))
     source = str(path) + (f" (with --set {shown})" if overrides else "")
     return data, path, source
 
