@@ -136,7 +136,7 @@ def test_a_dask_worker_of_a_non_editable_install_runs_sweep_points(installed, tm
         assert (outcome.status, outcome.completed) == ("completed", 2)
         rows = S.read_results(outcome.run.path).to_pandas().set_index("point")
         for p in plan.points:
-            local = S.run_point(p.config, plan.profiles["mono"], plan.duration_s)
+            local = S.run_point(plan.config(p), plan.profiles["mono"], plan.duration_s)
             assert rows.loc[p.index, "energy_consumed_J"] == local["energy_consumed_J"]
             assert rows.loc[p.index, "worker"] in where
     finally:

@@ -146,7 +146,7 @@ def test_a_two_worker_sweep_equals_running_its_points_one_by_one(tmp_path):
     assert df["worker"].str.startswith("tcp://").all()
     assert df["worker"].nunique() == 2  # both workers ran points
     for p in plan.points:
-        alone = S.run_point(p.config, plan.profiles[p.config_name], plan.duration_s)
+        alone = S.run_point(plan.config(p), plan.profiles[p.config_name], plan.duration_s)
         row = df.loc[p.index]
         assert (row["config"], row[GAIN]) == (p.config_name, p.values[GAIN])
         for m in METRICS:
@@ -185,7 +185,7 @@ def test_a_worker_killed_mid_sweep_costs_nothing(tmp_path):
     df = pd.read_parquet(outcome.run.path / S.RESULTS)
     assert sorted(df["point"]) == list(range(10))  # each point once
     assert (df["status"] == "completed").all(), df["failure_reason"].dropna().tolist()
-    alone = S.run_point(plan.points[7].config, plan.profiles["mono"], plan.duration_s)
+    alone = S.run_point(plan.config(plan.points[7]), plan.profiles["mono"], plan.duration_s)
     assert df.set_index("point").loc[7, "energy_consumed_J"] == alone["energy_consumed_J"]
 
 

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from eleg_cli.cli.errors import CliError
+from eleg_cli.cli.errors import CliError, for_terminal
 from eleg_cli.cli.options import complete_config, complete_profile, duration_option
 from eleg_cli.cli.progress import Progress
 from eleg_cli.cli.signals import signal_stop
@@ -141,6 +141,8 @@ def sweep(
             from eleg_cli.pipelines import sweep as pipeline  # imported when it runs
             from eleg_cli.pipelines.recording import RunSettings
 
+            if scheduler is not None:
+                pipeline.check_scheduler(scheduler)  # before the points are planned
             if resume is not None:
                 plan = pipeline.load_plan(resume)
             else:
@@ -154,6 +156,7 @@ def sweep(
                     duration,
                     list(config_dirs),
                 )
+            _say_capped(pipeline, scheduler, workers, len(plan.points))
             settings = RunSettings(out_root, sys.argv, stop=stop, on_start=bar.start)
             options = pipeline.SweepOptions(scheduler, workers, resume, keep_runs)
             outcome = pipeline.run_sweep(plan, settings, options, on_result)
@@ -176,12 +179,22 @@ def sweep(
             )
         )
     else:
-        click.echo(format_outcome(outcome, plan.keys, written))
+        click.echo(for_terminal(format_outcome(outcome, plan.keys, written)))
     if stop.signum is not None:
         click.echo(f"sweep {outcome.status}: {outcome.reason}; --resume finishes it", err=True)
         raise click.exceptions.Exit(stop.exit_code)
     if outcome.status != "completed":
         raise click.ClickException(f"sweep {outcome.status}: {outcome.reason}")
+
+
+def _say_capped(pipeline, scheduler, workers: int | None, points: int) -> None:
+    """One line on stderr when --workers asks for more local workers than are used."""
+    used = pipeline.capped_workers(workers, points)
+    if scheduler is None and workers is not None and workers > used:
+        click.echo(
+            f"--workers {workers}: starting {used} (at most one per core and one per point)",
+            err=True,
+        )
 
 
 def _jsonable(row: dict) -> dict:

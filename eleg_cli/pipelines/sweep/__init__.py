@@ -31,6 +31,8 @@ from eleg_cli.pipelines.sweep.results import (
 from eleg_cli.pipelines.sweep.run import (
     SweepOptions,
     SweepOutcome,
+    capped_workers,
+    check_scheduler,
     default_workers,
     open_client,
     run_point,
@@ -48,6 +50,8 @@ __all__ = [
     "SweepOutcome",
     "SweepPlan",
     "best_rows",
+    "capped_workers",
+    "check_scheduler",
     "default_workers",
     "flatten_summary",
     "is_sweep",

@@ -38,10 +38,12 @@ class SweepError(ElegError):
 
 @dataclass(frozen=True)
 class Point:
+    """One point: which base config and the swept values it sets (its Config is built when it
+    is submitted, `SweepPlan.config`: 100 000 validated configs held at once take GiBs)."""
+
     index: int
     config_name: str
     values: dict[str, Any]
-    config: Config
 
 
 @dataclass
@@ -65,6 +67,15 @@ class SweepPlan:
     def name(self) -> str:
         return "-".join(self.configs)[:80]
 
+    def config(self, point: Point) -> Config:
+        """The validated config of `point` (the plan validated it once already)."""
+        return validate_config(*self._data(point))
+
+    def _data(self, point: Point) -> tuple[dict, str]:
+        shown = ", ".join(f"{k}={v}" for k, v in point.values.items())
+        source = f"{self.sources.get(point.config_name, point.config_name)} (sweep point {shown})"
+        return with_values(self.bases[point.config_name], point.values, source), source
+
 
 def _points(plan: SweepPlan) -> list[Point]:
     grid_points = plan_points(plan.grid, plan.zipped)
@@ -74,11 +85,9 @@ def _points(plan: SweepPlan) -> list[Point]:
     points = []
     for name in plan.configs:
         for values in grid_points:
-            shown = ", ".join(f"{k}={v}" for k, v in values.items())
-            source = f"{plan.sources.get(name, name)} (sweep point {shown})"
-            data = with_values(plan.bases[name], values, source)
-            config = validate_config(data, source)
-            points.append(Point(len(points), name, values, config))
+            point = Point(len(points), name, values)
+            plan.config(point)  # every point is refused up front, not when it runs
+            points.append(point)
     return points
 
 
@@ -166,7 +175,7 @@ def load_plan(sweep_dir: Path) -> SweepPlan:
 def write_best_config(plan: SweepPlan, index: int, path: Path) -> None:
     """The full config of point `index`, loadable with `eleg simulate --config PATH`."""
     try:
-        write_atomic(path, dump_toml(plan.points[index].config))
+        write_atomic(path, dump_toml(plan.config(plan.points[index])))
     except OSError as e:
         raise SweepError(f"--best-config {path}: cannot be written ({e.strerror})") from None
 
@@ -178,8 +187,8 @@ def is_sweep(path: Path) -> bool:
 
 def read_metadata(path: Path, allow_running: bool = False) -> dict:
     try:
-        metadata = json.loads((path / layout.METADATA).read_text())
-    except (OSError, ValueError) as e:
+        metadata = json.loads(layout.read_text(path / layout.METADATA))
+    except (OSError, ValueError, layout.FormatError) as e:
         raise SweepError(f"{path}: not a sweep run directory ({e})") from None
     if not isinstance(metadata, dict) or metadata.get("backend") != "sweep":
         raise SweepError(f"{path}: not a sweep run directory (backend is not 'sweep')")

@@ -82,15 +82,16 @@ def results_schema(plan: SweepPlan) -> pa.Schema:
     return pa.schema(fields, metadata={"eleg.objective": OBJECTIVE})
 
 
-def read_results(sweep_dir: Path) -> pa.Table | None:
-    """Every finished point of a sweep so far (parts in order; empty if none)."""
+def read_results(sweep_dir: Path, columns: list[str] | None = None) -> pa.Table | None:
+    """Every finished point of a sweep so far (parts in order; None if none), all its
+    `columns` or only those given."""
     parts = sorted((sweep_dir / RESULTS).glob(PART_GLOB))
     if not parts:
         return None
     tables = []
     for part in parts:
         try:
-            tables.append(pq.read_table(part, page_checksum_verification=True))
+            tables.append(pq.read_table(part, columns=columns, page_checksum_verification=True))
         except (pa.ArrowException, OSError) as e:
             raise SweepError(
                 f"{part}: unreadable results ({e}): move the part away and --resume reruns "

@@ -77,18 +77,45 @@ def default_workers() -> int:
     return len(os.sched_getaffinity(0))
 
 
-def open_client(scheduler: str | None, workers: int | None):
-    """A Dask client: of the scheduler at `scheduler`, or of a new LocalCluster with one
-    single-threaded worker process per core (the compiled loop is CPU-bound)."""
+def capped_workers(requested: int | None, points: int) -> int:
+    """Local workers for `points` points: as requested (default one per core), but never more
+    than the cores (the loop is CPU-bound) nor the points (an idle worker costs ~80 MB)."""
+    return max(1, min(requested or default_workers(), default_workers(), points))
+
+
+SCHEDULER_SCHEMES = ("tcp", "tls", "ws", "wss", "ucx")  # Dask's comms that cross processes
+
+
+def check_scheduler(address: str) -> str:
+    """`address` if it names a Dask scheduler eleg can reach (SCHEME://HOST:PORT), else a
+    SweepError saying what was expected."""
+    from urllib.parse import urlsplit
+
+    expected = f"expected SCHEME://HOST:PORT with SCHEME one of {', '.join(SCHEDULER_SCHEMES)}"
+    try:
+        parts = urlsplit(address.strip())
+        port = parts.port
+    except ValueError as e:
+        raise SweepError(f"--scheduler {address}: {expected} ({e})") from None
+    if parts.scheme not in SCHEDULER_SCHEMES or not parts.hostname or port is None or port == 0:
+        raise SweepError(f"--scheduler {address}: {expected}")
+    if parts.path not in ("", "/") or parts.query or parts.fragment:
+        raise SweepError(f"--scheduler {address}: {expected} (nothing after the port)")
+    return address.strip()
+
+
+def open_client(scheduler: str | None, workers: int):
+    """A Dask client: of the scheduler at `scheduler`, or of a new LocalCluster of `workers`
+    single-threaded worker processes (the compiled loop is CPU-bound)."""
     from distributed import Client, LocalCluster
 
     if scheduler is not None:
         try:
-            return Client(scheduler, timeout="10s"), None
-        except (OSError, TimeoutError) as e:
+            return Client(check_scheduler(scheduler), timeout="10s"), None
+        except (OSError, TimeoutError, ValueError) as e:
             raise SweepError(f"--scheduler {scheduler}: cannot connect ({e})") from None
     cluster = LocalCluster(
-        n_workers=workers or default_workers(),
+        n_workers=workers,
         threads_per_worker=1,
         processes=True,
         dashboard_address=None,
@@ -140,7 +167,8 @@ def run_sweep(
         done = set(previous.column("point").to_pylist()) if previous is not None else set()
     todo = [p for p in plan.points if p.index not in done]
     # the cluster first: a scheduler out of reach leaves nothing behind
-    client, cluster = open_client(options.scheduler, options.workers) if todo else (None, None)
+    workers = capped_workers(options.workers, len(todo))
+    client, cluster = open_client(options.scheduler, workers) if todo else (None, None)
     try:
         run = _sweep_dir(plan, settings, options.resume, metadata)
         writer = ResultsWriter(run.path / RESULTS, schema)
@@ -182,7 +210,7 @@ def _sweep_dir(plan: SweepPlan, settings: RunSettings, resume: Path | None, meta
 
 def _finish(run: RunDir, plan: SweepPlan, status: str, reason, wall_s: float) -> SweepOutcome:
     """The sweep's status, point counts and best points in its metadata; its outcome."""
-    table = read_results(run.path)
+    table = read_results(run.path, columns=["point", "config", *plan.keys, OBJECTIVE, "status"])
     statuses = table.column("status").to_pylist() if table is not None else []
     completed = statuses.count("completed")
     best = best_rows(table)
@@ -192,6 +220,7 @@ def _finish(run: RunDir, plan: SweepPlan, status: str, reason, wall_s: float) ->
         points=len(plan.points),
         points_completed=completed,
         points_failed=len(statuses) - completed,
+        points_missing=len(plan.points) - len(statuses),
         wall_s=wall_s,
         best={
             name: {k: row[k] for k in ("point", *plan.keys, OBJECTIVE)}
@@ -203,32 +232,34 @@ def _finish(run: RunDir, plan: SweepPlan, status: str, reason, wall_s: float) ->
     )
 
 
+IN_FLIGHT_PER_THREAD = 4  # points queued per worker thread: busy workers, memory flat in points
+
+
 def _gather(client, plan, todo, writer, stop, on_result, keep_runs) -> tuple[str, str | None]:
-    """Submit the points, write each result as it arrives; (status, reason) at the end."""
+    """Submit the points a few per worker at a time and write each result as it arrives;
+    (status, reason) at the end. A point Dask loses (a scheduler gone, a cancelled task) is
+    not written, so that --resume runs it, and no more are submitted after one is lost."""
     from distributed import as_completed
     from distributed.scheduler import KilledWorker
 
     profiles = {n: client.scatter(p, broadcast=True) for n, p in plan.profiles.items()}
     runs_dir = str(writer.directory.parent.resolve() / KEPT_RUNS) if keep_runs else None
     prefix = writer.directory.parent.name
-    futures = {}
-    for p in todo:
-        f = client.submit(
-            run_point,
-            p.config,
-            profiles[p.config_name],
-            plan.duration_s,
-            runs_dir,
-            key=f"{prefix}-point-{p.index}",
-            pure=False,
-        )
-        futures[f.key] = (f, p)
+    window = IN_FLIGHT_PER_THREAD * max(1, sum(client.nthreads().values()))
+    queue, in_flight = iter(todo), {}
     # results are gathered by as_completed itself, on the client's loop (errors as values)
-    pending = as_completed([f for f, _ in futures.values()], with_results=True, raise_errors=False)
-    finished = 0
-    while not pending.is_empty():
+    pending = as_completed([], with_results=True, raise_errors=False)
+    finished, lost = 0, []
+    while True:
+        while not lost and len(in_flight) < window and (p := next(queue, None)) is not None:
+            args = (plan.config(p), profiles[p.config_name], plan.duration_s, runs_dir)
+            f = client.submit(run_point, *args, key=f"{prefix}-point-{p.index}", pure=False)
+            in_flight[f.key] = (f, p)
+            pending.add(f)
+        if pending.is_empty():
+            break
         if stop():
-            client.cancel([f for f, _ in futures.values()])
+            client.cancel([f for f, _ in in_flight.values()])
             return "aborted", (
                 f"interrupted by {stop.reason} after {finished} of {len(todo)} points"
             )
@@ -236,16 +267,22 @@ def _gather(client, plan, todo, writer, stop, on_result, keep_runs) -> tuple[str
             time.sleep(0.05)
             continue
         for f, result in pending.next_batch(block=False):
-            _, point = futures.pop(f.key)
-            if isinstance(result, KilledWorker):
+            _, point = in_flight.pop(f.key)
+            if isinstance(result, KilledWorker):  # the point itself kills its workers
                 result = _lost(f"the workers running it died ({result})")
-            elif isinstance(result, BaseException):  # a failure of Dask's, not of the point
-                result = _lost(f"{type(result).__name__}: {result}")
+            elif isinstance(result, BaseException):  # Dask's failure, not the point's
+                lost.append(f"{type(result).__name__}: {result}".rstrip(": "))
+                continue
             row = {"point": point.index, "config": point.config_name, **point.values, **result}
             writer.add(row)
             finished += 1
             if on_result is not None:
                 on_result(row)
+    if lost:
+        missing = len(todo) - finished
+        return "failed", (
+            f"{missing} of {len(todo)} points did not run ({lost[0]}): --resume runs them"
+        )
     return "completed", None
 
 
