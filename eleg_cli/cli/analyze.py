@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING
 import click
 
 from eleg_cli import names
-from eleg_cli.cli.errors import CliError
+from eleg_cli.cli.errors import CliError, for_terminal
 from eleg_cli.cli.options import window
 from eleg_cli.errors import ElegError
 
@@ -64,7 +64,7 @@ def analyze(runs, baseline, squat_window, as_json):
     if as_json:
         click.echo(json.dumps(as_dict(results, base), allow_nan=False))
     else:
-        click.echo(format_tables(results, base))
+        click.echo(for_terminal(format_tables(results, base)))
 
 
 def as_dict(results: "list[RunAnalysis]", baseline: str) -> dict:

@@ -1,7 +1,10 @@
 """`eleg report`: figures (PNG + SVG) and one self-contained HTML page from run directories."""
 
 import json
+import os
 import re
+import secrets
+import shutil
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -16,7 +19,7 @@ from eleg_cli.pipelines.sweep import is_sweep, sweep_table
 from eleg_cli.report import figures, sweep_figures
 from eleg_cli.report.landscapes import torque_landscapes
 from eleg_cli.report.output import Figure, Section, render_html, save_figure
-from eleg_cli.store.layout import write_atomic
+from eleg_cli.store.layout import read_text, write_atomic
 from eleg_cli.store.rundir import git_revision
 from eleg_cli.store.runs import RunError, open_run
 
@@ -60,6 +63,21 @@ def build_report(paths: list[Path], out_dir: Path) -> ReportOutcome:
             f"{out_dir} exists and is not an empty directory: choose a new --out "
             "(a report never overwrites anything)"
         )
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    whole = Path(os.path.abspath(out_dir))  # `--out .` has a name too
+    staging = whole.with_name(f".{whole.name}.{secrets.token_hex(4)}.partial")
+    staging.mkdir()  # built aside and renamed into place: a report that exists is whole
+    try:
+        written = _build(runs, sweeps, sim_paths, opt_runs, staging)
+        os.replace(staging, out_dir)  # an empty --out directory is replaced
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    return ReportOutcome(out_dir / "report.html", [f"figures/{n}" for n in written])
+
+
+def _build(runs, sweeps, sim_paths, opt_runs, out_dir: Path) -> list[str]:
+    """Every figure and the page into `out_dir`; the figures' file names."""
     fig_dir = out_dir / "figures"
     sections: list[Section] = []
     written: list[str] = []
@@ -90,9 +108,8 @@ def build_report(paths: list[Path], out_dir: Path) -> ReportOutcome:
         raise RunError("nothing to report")
     sections.append(provenance_section(runs, sweeps))
     page = render_html("eleg report", sections, fig_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     write_atomic(out_dir / "report.html", page)
-    return ReportOutcome(out_dir / "report.html", [f"figures/{n}" for n in written])
+    return written
 
 
 def _run_sections(results: list[RunAnalysis], baseline: str, add) -> list[Section]:
@@ -339,7 +356,7 @@ def provenance_section(runs: list, sweeps: list[Path]) -> Section:
         str(r.path): _provenance_row(r.metadata, r.metadata.get("label") or r.name) for r in runs
     }
     for path in sweeps:
-        m = json.loads((path / "metadata.json").read_text())
+        m = json.loads(read_text(path / "metadata.json"))
         rows[str(path)] = _provenance_row(m, m.get("name"))
     text = (
         f"Generated {datetime.now(UTC).isoformat(timespec='seconds')} by eleg {__version__} "

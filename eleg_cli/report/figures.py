@@ -27,6 +27,7 @@ STYLE = {
     "lines.linewidth": 0.8,
     "svg.fonttype": "none",
     "pdf.fonttype": 42,
+    "text.parse_math": False,  # labels are a user's text: `$\\frac{a}$` is shown, not parsed
 }
 plt.rcParams.update(STYLE)
 

@@ -2,6 +2,7 @@
 
 import base64
 import html
+import io
 from dataclasses import dataclass
 from pathlib import Path
 from urllib.parse import quote
@@ -12,6 +13,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from eleg_cli.store.layout import write_atomic  # noqa: E402
+
 PNG_DPI = 300  # print resolution at the size the figure is drawn (3.5 or 7.2 in wide)
 
 
@@ -20,7 +23,9 @@ def save_figure(fig, directory: Path, stem: str) -> list[str]:
     directory.mkdir(parents=True, exist_ok=True)
     names = []
     for ext in ("png", "svg", "pdf"):
-        fig.savefig(directory / f"{stem}.{ext}", dpi=PNG_DPI)
+        image = io.BytesIO()  # drawn whole first: a file that exists is complete
+        fig.savefig(image, format=ext, dpi=PNG_DPI)
+        write_atomic(directory / f"{stem}.{ext}", image.getvalue())
         names.append(f"{stem}.{ext}")
         fig.set_layout_engine("none")  # laid out once: the same layout in every format
     plt.close(fig)

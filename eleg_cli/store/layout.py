@@ -8,6 +8,7 @@ file with the old column names; it is still read.
 """
 
 import os
+import secrets
 from pathlib import Path
 from typing import Any
 
@@ -42,19 +43,41 @@ def part_name(index: int) -> str:
 
 def temporary_name(path: Path) -> Path:
     """Where `path` is written before it is renamed into place: hidden (a leading dot, which
-    Parquet dataset readers skip) and marked `.partial`."""
-    return path.with_name(f".{path.name}.partial")
+    Parquet dataset readers skip), marked `.partial`, and unique (a random infix)."""
+    return path.with_name(f".{path.name}.{secrets.token_hex(4)}.partial")
 
 
 def write_atomic(path: Path, data: bytes | str) -> None:
-    """Write a file so that it either exists whole or not at all."""
+    """Write a file so that it either exists whole or not at all. The temporary file is
+    created exclusively and a link is never followed: a symlink planted at its name (or at
+    `path`) cannot redirect the write to another file."""
+    payload = data.encode() if isinstance(data, str) else data
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW | getattr(os, "O_CLOEXEC", 0)
     tmp = temporary_name(path)
+    fd = os.open(tmp, flags, 0o666)  # the umask applies, as for any file a user writes
     try:
-        tmp.write_bytes(data.encode() if isinstance(data, str) else data)
-        os.replace(tmp, path)
+        with os.fdopen(fd, "wb") as f:
+            f.write(payload)
+        os.replace(tmp, path)  # replaces a symlink at `path` itself, not its target
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+MAX_TEXT_BYTES = 1 << 20  # metadata.json, config.toml, profile.toml: eleg writes a few KiB
+
+
+def read_text(path: Path, limit: int = MAX_TEXT_BYTES) -> str:
+    """A small text file of a run directory, read only if it is at most `limit` bytes (a 2 GB
+    config.toml must be refused, not read). FormatError if it is larger or not UTF-8."""
+    with path.open("rb") as f:
+        data = f.read(limit + 1)
+    if len(data) > limit:
+        raise FormatError(f"{path}: larger than {limit >> 20} MiB: not a file eleg wrote")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise FormatError(f"{path}: not UTF-8 text ({e.reason} at byte {e.start})") from None
 
 
 def check_format_version(metadata: dict[str, Any], where: Path) -> int:

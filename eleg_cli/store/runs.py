@@ -14,7 +14,7 @@ import numpy as np
 import pandas as pd
 
 from eleg_cli import names
-from eleg_cli.config.loader import validate
+from eleg_cli.config.loader import parse_toml, validate
 from eleg_cli.config.schema import Config
 from eleg_cli.errors import ElegError
 from eleg_cli.model.params import esb_slots
@@ -100,8 +100,8 @@ def open_run(path: Path, kind: str | None = "sim") -> Run:
     if not meta_path.is_file():
         raise RunError(f"{path}: not a run directory (no {layout.METADATA})")
     try:
-        metadata = json.loads(meta_path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        metadata = json.loads(layout.read_text(meta_path))
+    except json.JSONDecodeError as e:
         raise RunError(f"{meta_path}: unreadable metadata ({e})") from None
     if not isinstance(metadata, dict):
         raise RunError(f"{meta_path}: expected a JSON object, found {type(metadata).__name__}")
@@ -121,13 +121,10 @@ def open_run(path: Path, kind: str | None = "sim") -> Run:
             raise RunError(f"{path}: {name} is missing")
     config_path = path / layout.CONFIG
     try:
-        data = tomllib.loads(config_path.read_text())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        data = parse_toml(layout.read_text(config_path), str(config_path))
+    except tomllib.TOMLDecodeError as e:
         raise RunError(f"{config_path}: malformed TOML ({e})") from None
     config = validate(Config, data, str(config_path))
     profile = path / layout.PROFILE
-    try:
-        profile_text = profile.read_text() if profile.is_file() else None
-    except UnicodeDecodeError as e:
-        raise RunError(f"{profile}: not UTF-8 text ({e.reason} at byte {e.start})") from None
+    profile_text = layout.read_text(profile) if profile.is_file() else None
     return Run(path, metadata, config, profile_text)
