@@ -27,6 +27,9 @@ def _plain_name(name: str) -> str:
 
 
 Name = Annotated[str, AfterValidator(_plain_name)]
+# free text goes into every samples part's metadata (with the resolved config): a paragraph,
+# not a document (a 2 MB description made a 140 s run 166 MB instead of 24)
+Description = Annotated[str, Field(max_length=4096)]
 Pair = tuple[Number, Number]
 Vec3 = tuple[Number, Number, Number]
 
@@ -43,6 +46,15 @@ def _ordered(pair: Pair) -> Pair:
 
 
 Interval = Annotated[Pair, AfterValidator(_ordered)]  # [low, high], low < high
+
+
+def _weighs_something(pair: tuple[float, float]) -> tuple[float, float]:
+    if max(pair) <= 0:
+        raise ValueError("at least one weight must be positive: [0, 0] weighs nothing")
+    return pair
+
+
+Weights = Annotated[tuple[NonNegative, NonNegative], AfterValidator(_weighs_something)]
 
 
 class Simulation(Strict):
@@ -136,7 +148,7 @@ class Tendon(Strict):
 
 
 class Esb(Strict):
-    description: str = ""
+    description: Description = ""
     topology_m_per_rad: Vec3  # signed pulley radii [ankle, knee, hip]
     stiffness_N_per_m: Positive
     pretension_range_m: Interval
@@ -205,12 +217,14 @@ class Optimize(Strict):
     grid_step_rad: Annotated[Number, Field(gt=0, le=0.5)]
     cop_margin_m: NonNegative
     # a budget, not physics: the 0.05 rad grid has ~1 300 poses, 0.005 rad ~130 000
-    max_poses: Annotated[int, Field(strict=True, ge=1)] = 200_000
+    # 200 000 poses take about 1.1 GiB and 100 s on this 2-core machine (0.005 rad: 130 000)
+    max_poses: Annotated[int, Field(strict=True, ge=1, le=200_000)] = 200_000
     # the chosen first radius of the ankle / knee ESB; omitted: the config's topology
     ankle_radius_m: Positive | None = None
     knee_radius_m: Positive | None = None
-    joint_weights: Pair  # ankle, knee
-    area_element: Positive  # the 0.05 of E_j = Σ 0.05 e_j²
+    joint_weights: Weights  # ankle, knee
+    # the 0.05 of E_j = Σ 0.05 e_j²: a scale of the objective (the search divides it out)
+    area_element: Annotated[Number, Field(ge=1e-6, le=1e6)]
     starts: Annotated[int, Field(strict=True, ge=1, le=1000)]
     seed: Annotated[int, Field(strict=True, ge=0, lt=2**63)]  # numpy default_rng takes ≥ 0
     tolerance: Positive
@@ -228,7 +242,7 @@ class Config(Strict):
     """A complete, runnable eLeg configuration."""
 
     name: Name
-    description: str = ""
+    description: Description = ""
     simulation: Simulation
     leg: Leg
     contact: Contact
@@ -283,7 +297,7 @@ class Profile(Strict):
     """A motion of the hip relative to the ankle (m), trunk upright."""
 
     name: Name
-    description: str = ""
+    description: Description = ""
     start: str
     poses: dict[str, Pair]
     segments: list[Segment] = Field(min_length=1)

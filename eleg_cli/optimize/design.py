@@ -138,7 +138,11 @@ class DesignProblem:
         return self.cost_of_residuals(self.residuals(design))
 
     def _scaled_cost(self, z: np.ndarray) -> float:
-        return self.cost(self.unpack(self.lo + z * self.span))
+        """The cost of unit-box variables `z`, per unit of area and of the largest weight: the
+        optimum does not depend on those scales, and the search's tolerances then do not
+        either."""
+        scale = self.area * float(np.max(self.weights))
+        return self.cost(self.unpack(self.lo + z * self.span)) / scale
 
     def solve(
         self,
@@ -168,14 +172,15 @@ class DesignProblem:
         best = min(runs, key=lambda r: r.fun)
         z = np.clip(best.x, 0.0, 1.0)
         agree = sum(1 for r in runs if r.fun <= best.fun * (1 + 1e-6) + 1e-12)
+        design = self.unpack(self.lo + z * self.span)
         on_bound = [
             n
             for n, zi, f in zip(self.names, z, free, strict=True)
             if f and (zi < 1e-6 or zi > 1 - 1e-6)
         ]
         return DesignResult(
-            design=self.unpack(self.lo + z * self.span),
-            cost=float(best.fun),
+            design=design,
+            cost=self.cost(design),
             starts=len(runs),
             starts_at_best=agree,
             iterations=int(best.nit),
