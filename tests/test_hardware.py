@@ -205,6 +205,11 @@ def test_an_emulated_run_directory_reads_like_a_simulated_one(emulated_run, tmp_
     assert res.exit_code == 0, res.output
     energies = [r["energy"]["energy_consumed_J"] for r in json.loads(res.output)["runs"].values()]
     assert energies[1] == pytest.approx(energies[0], rel=0.10)  # the stop ramp is not counted
+    # summary.json's headline is the profile's, as analyze's is; the stop has fields of its own
+    summary = outcome.summary
+    assert (summary["duration_s"], summary["ticks"], summary["controlled_stop_s"]) == (8, 8000, 0.5)
+    assert energies[1] == pytest.approx(summary["energy_consumed_J"], rel=1e-6)
+    assert 0 < summary["controlled_stop_energy_consumed_J"] and summary["start_ramp_s"] == 0
     out = tmp_path / "report"
     res = CliRunner().invoke(cli, ["report", sim_dir, str(run_dir), "--out", str(out)])
     assert res.exit_code == 0, res.output

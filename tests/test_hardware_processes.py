@@ -73,6 +73,12 @@ def test_sigint_to_run_hardware_is_a_controlled_stop(tmp_path):
     assert meta["profile_ticks"] >= 2000
     assert abs(df[names.current("pb", "knee")].iloc[-1]) < 0.2  # ramped down
     assert not list(run.rglob("*.partial"))
+    # the headline numbers are the profile's, in summary.json as in analyze (issue 23, 6 + 10)
+    analyzed = subprocess.run([ELEG, "analyze", str(run), "--json"], capture_output=True, text=True)
+    (result,) = json.loads(analyzed.stdout)["runs"].values()
+    kept = json.loads((run / "summary.json").read_text())
+    assert kept["ticks"] == meta["profile_ticks"] and kept["controlled_stop_s"] == 0.5
+    assert result["energy"]["energy_consumed_J"] == pytest.approx(kept["energy_consumed_J"], 1e-6)
 
 
 def test_run_hardware_over_emulated_slcan_adapters(tmp_path):

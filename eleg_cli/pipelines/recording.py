@@ -77,17 +77,49 @@ def new_accumulator(esb_slots: tuple[str, ...], period_s: float) -> RunAccumulat
     return RunAccumulator(names.motors(esb_slots), period_s, SQUAT_WINDOW_S)
 
 
+PROFILE = "profile"
+HARDWARE_PHASES = ("start_ramp", "controlled_stop")  # before and after a hardware run's profile
+
+
+class PhasedSummary:
+    """The summary of each phase of a run, fed chunk by chunk: the profile's is the run's
+    headline (what `analyze` and `simulate` report); a hardware run's start ramp and controlled
+    stop each add their duration and consumed energy (`controlled_stop_s`,
+    `controlled_stop_energy_consumed_J`). `set_phase` comes from the recorder, in order with
+    the rows."""
+
+    def __init__(self, slots, period_s: float, index: dict[str, int], phases=()):
+        self.index = index
+        self.new = partial(new_accumulator, slots, period_s)
+        self.phases = {PROFILE: self.new(), **{p: self.new() for p in phases}}
+        self.current = self.phases[PROFILE]
+
+    def set_phase(self, phase: str) -> None:
+        self.current = self.phases.setdefault(phase, self.new())
+
+    def __call__(self, rows: np.ndarray) -> None:
+        self.current.feed_rows(rows, self.index)
+
+    def summary(self) -> dict:
+        out = self.phases[PROFILE].summary()
+        for phase, acc in self.phases.items():
+            if phase != PROFILE:
+                part = acc.summary()
+                out[f"{phase}_s"] = part["duration_s"]
+                out[f"{phase}_energy_consumed_J"] = part["energy_consumed_J"]
+        return out
+
+
 def summary_consumers(slots, period_s: float, index: dict[str, int], timing: bool):
-    """What the recorder computes from every chunk: the energy summary, and a hardware run's
-    tick timing statistics. Returns (consumers, finisher); the finisher gives {"summary": …,
-    "timing": …}. A `partial` of it is the factory a writer process builds them with."""
-    acc = new_accumulator(slots, period_s)
+    """What the recorder computes from every chunk: the energy summary per phase, and a
+    hardware run's (`timing`) tick timing statistics over every tick. Returns (consumers,
+    finisher); the finisher gives {"summary": …, "timing": …}. A `partial` of it is the
+    factory a writer process builds them with."""
+    summary = PhasedSummary(slots, period_s, index, HARDWARE_PHASES if timing else ())
     stats = TimingStats(index) if timing else None
-    consumers = [lambda rows: acc.feed_rows(rows, index)]
-    if stats is not None:
-        consumers.append(stats.feed)
+    consumers = [summary] + ([stats.feed] if stats is not None else [])
     return tuple(consumers), lambda: {
-        "summary": acc.summary(),
+        "summary": summary.summary(),
         "timing": stats.summary() if stats is not None else {},
     }
 
@@ -194,6 +226,10 @@ class RecordedRun:
 
     def add_events(self, events: list[dict]) -> None:
         self.recorder.add_events(events)
+
+    def set_phase(self, phase: str) -> None:
+        """The rows recorded from now on are `phase`'s (PhasedSummary)."""
+        self.recorder.set_phase(phase)
 
     def end(self, status: str, reason: str | None, t_s: float, failure_code: int = 1, **meta):
         """The run's status event at `t_s`, then the recorder closed, `summary.json` and the

@@ -30,7 +30,7 @@ from eleg_cli.loop import (
     run_loop,
 )
 from eleg_cli.model.params import actuator_params, esb_slots
-from eleg_cli.pipelines.recording import HardwareRecord, RecordedRun, RunSettings
+from eleg_cli.pipelines.recording import PROFILE, HardwareRecord, RecordedRun, RunSettings
 from eleg_cli.store.recorder import RecorderError
 from eleg_cli.store.rundir import RunDir
 
@@ -170,11 +170,13 @@ def _run(backend: Backend, config: Config, hw: Hardware, refs, rec: RecordedRun,
     try:
         outcome = None
         if ramp is not None:  # t < 0: into the first pose, recorded, then the profile
+            rec.set_phase("start_ramp")
             outcome = run_loop(backend, controller, ramp, rec.recorder_for(ramp), n_columns, stop)
             ramp_ticks, ran = outcome.ticks, ramp
             if outcome.code == OK and not outcome.stopped:
                 outcome, ran = None, refs
         if outcome is None:
+            rec.set_phase(PROFILE)
             outcome = run_loop(backend, controller, refs, record, n_columns, stop)
     except RecorderError:  # nothing more can be recorded (`len`: rows go nowhere)
         hold = replace(refs.chunk(0, 1), q_ref_rad=backend.meas.q_rad.reshape(1, 3).copy())
@@ -186,6 +188,7 @@ def _run(backend: Backend, config: Config, hw: Hardware, refs, rec: RecordedRun,
         rec.add_events([{"t_s": end_t, "kind": "fault", "message": reason}])
     last = ran.chunk(max(outcome.ticks - 1, 0), max(outcome.ticks, 1))
     hold = replace(last, q_ref_rad=backend.meas.q_rad.reshape(1, 3).copy())
+    rec.set_phase("controlled_stop")
     stop_ticks = controlled_stop(
         backend, controller, hold, hw.safety.stop_ramp_s, record, n_columns
     )

@@ -95,6 +95,11 @@ class Recorder:
         """Events {t_s, kind, message} for the log, in order with the rows queued so far."""
         self._log.put("events", events)
 
+    def set_phase(self, phase: str) -> None:
+        """The rows queued from now on belong to `phase` (a consumer with `set_phase` is told,
+        in order with the rows): a hardware run's start ramp, profile, controlled stop."""
+        self._samples.put("phase", phase)
+
     def close(self) -> None:
         """Write everything queued, finish the log, and raise what went wrong on the way."""
         self._shut_down()
@@ -118,6 +123,11 @@ class Recorder:
             ) from self.error
 
     def _write_samples(self, kind: str, rows: np.ndarray) -> None:
+        if kind == "phase":
+            for consumer in self.consumers:
+                if hasattr(consumer, "set_phase"):
+                    consumer.set_phase(rows)
+            return
         # rows_written counts what the samples hold
         write_part(self.samples_dir, self.parts, rows, self.schema, self.start_ns)
         self.parts += 1

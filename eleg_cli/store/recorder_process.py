@@ -93,6 +93,9 @@ class RecorderProcess:
         if events:
             self.conn.send(("events", events))
 
+    def set_phase(self, phase: str) -> None:
+        self.conn.send(("phase", phase))
+
     def close(self) -> None:
         """Write everything sent, finish the files, collect the results; RecorderError if
         writing failed on the way."""
@@ -186,6 +189,8 @@ def _serve(
                 _tell(conn, ("free", slot))
             elif msg[0] == "events":
                 recorder.add_events(msg[1])
+            elif msg[0] == "phase":
+                recorder.set_phase(msg[1])
             else:
                 break
         except RecorderError as e:
