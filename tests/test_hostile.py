@@ -300,3 +300,68 @@ def test_a_sweep_keeps_its_base_config_as_given():
     base = loader.load_config("mono")[0].control.pretension.gain
     assert plan.bases["mono"]["control"]["pretension"]["gain"] == base
     assert [plan.config(p).control.pretension.gain for p in plan.points] == [1e-7, 5e-7]
+
+
+# --- 15: edited or mixed run data is refused, not analysed ----------------------------------
+@pytest.fixture(scope="module")
+def three_part_run(tmp_path_factory):
+    """A 5 s mono run: three samples parts of at most 2 s."""
+    out = tmp_path_factory.mktemp("parts")
+    res = CliRunner().invoke(cli, ["simulate", "--config", "mono", "--duration", "5",
+                                   "--out", str(out), "--json"])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    run = Path(json.loads(res.output)["run_dir"])
+    assert len(list((run / "samples.parquet").glob("part-*.parquet"))) == 3
+    return run
+
+
+@pytest.mark.parametrize("edit", ["duplicated", "swapped", "reversed", "foreign"])
+def test_parts_out_of_order_or_from_another_run_are_refused(
+    three_part_run, short_run, tmp_path, edit
+):
+    import pyarrow.parquet as pq
+
+    run = copy_of(three_part_run, tmp_path)
+    parts = sorted((run / "samples.parquet").glob("part-*.parquet"))
+    if edit == "duplicated":
+        shutil.copy(parts[0], parts[1])
+    elif edit == "swapped":
+        parts[0].rename(tmp_path / "p0")
+        parts[1].rename(parts[0])
+        (tmp_path / "p0").rename(parts[1])
+    elif edit == "reversed":
+        table = pq.read_table(parts[1])
+        pq.write_table(table.take(list(range(len(table)))[::-1]), parts[1])
+    else:
+        other = sorted((short_run / "samples.parquet").glob("part-*.parquet"))[0]
+        table = pq.read_table(other)
+        shifted = table.set_column(0, "t_s", pq.read_table(parts[1]).column("t_s")[: len(table)])
+        pq.write_table(shifted.replace_schema_metadata(table.schema.metadata), parts[1])
+    res = CliRunner().invoke(cli, ["analyze", str(run)])
+    assert res.exit_code == 2, res.output
+    words = "another run" if edit == "foreign" else ("within" if edit == "reversed" else "order")
+    assert parts[1].name in res.output and words in res.output
+
+
+# --- 13: a fault that would do nothing, or crash the emulator, is refused -------------------
+@pytest.mark.parametrize(
+    "fault, words",
+    [
+        ("silent:imu@100", "'imu' is not a node"),  # the shipped CAN configs have no IMU
+        ("refuse-enable:imu", "'imu' is not a node"),
+        ("identity:bridge=5", "'bridge' is not a node"),
+        ("drop-every:-3", "from 1 to"),
+        ("corrupt-every:0", "from 1 to"),
+        ("late:-1", "from 1e-06 to 1"),
+        ("late:nan", "from 1e-06 to 1"),
+        ("late:1e308", "from 1e-06 to 1"),
+        ("spike:knee_pb@300=nan", "from -10 to 10"),
+        ("silent:knee_pb@-5", "from 0 to"),
+        ("identity:knee_pb=0x1ffffffff", "from 0 to"),
+    ],
+)
+def test_emulator_faults_that_do_nothing_or_crash_it_are_refused(fault, words):
+    res = CliRunner().invoke(cli, ["emulate", "--hardware", "eleg-slcan", "--fault", fault])
+    assert res.exit_code == 2, res.output
+    lines = res.output.strip().splitlines()
+    assert len(lines) == 1 and "--fault" in lines[0] and words in lines[0], res.output

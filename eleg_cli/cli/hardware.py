@@ -7,7 +7,7 @@ import threading
 
 import click
 
-from eleg_cli.cli.errors import CliError
+from eleg_cli.cli.errors import CliError, one_line
 from eleg_cli.cli.options import (
     complete_hardware,
     complete_profile,
@@ -211,13 +211,13 @@ def parse_fault(text: str, faults) -> None:
         )
     try:
         if kind == "drop-every":
-            faults.drop_every = int(rest)
+            faults.drop_every = _fault_number(rest, text, 1, MAX_FAULT_TICK, integer=True)
         elif kind == "corrupt-every":
-            faults.corrupt_every = int(rest)
+            faults.corrupt_every = _fault_number(rest, text, 1, MAX_FAULT_TICK, integer=True)
         elif kind == "truncate-every":
-            faults.truncate_every = int(rest)
+            faults.truncate_every = _fault_number(rest, text, 1, MAX_FAULT_TICK, integer=True)
         elif kind == "late":
-            faults.late_s = float(rest)
+            faults.late_s = _fault_number(rest, text, 1e-6, MAX_LATE_S)
         elif kind == "reject-mapping":
             faults.reject_mapping.add(rest)
         elif kind == "stuck-fault":
@@ -226,7 +226,7 @@ def parse_fault(text: str, faults) -> None:
             faults.refuse_enable.add(rest)
         elif kind == "identity":
             role, _, code = rest.partition("=")
-            faults.identity[role] = int(code, 0)
+            faults.identity[role] = _fault_number(code, text, 0, 2**32 - 1, integer=True)
         else:
             target, _, tick = rest.partition("@")
             tick, _, value = tick.partition("=")
@@ -240,9 +240,22 @@ def parse_fault(text: str, faults) -> None:
                 "drive-fault": faults.drive_fault,
                 "spike": faults.spike,
             }[kind]
-            field[target] = (int(tick), float(value)) if kind == "spike" else int(tick)
+            at = _fault_number(tick, text, 0, MAX_FAULT_TICK, integer=True)
+            field[target] = (at, _fault_number(value, text, -10, 10)) if kind == "spike" else at
     except ValueError:
         raise ConfigError("--fault", f"cannot read the number in {text!r}") from None
+
+
+MAX_FAULT_TICK = 10**9  # ticks or a period in frames: 11 days at 1 kHz
+MAX_LATE_S = 1.0  # a TPDO later than a second is a silent drive: `silent:` says that
+
+
+def _fault_number(text: str, spec: str, low: float, high: float, integer: bool = False):
+    """A fault's tick, period or value in [low, high] (ValueError if it is not a number)."""
+    value = int(text, 0) if integer else float(text)
+    if not low <= value <= high:  # NaN fails too
+        raise ConfigError("--fault", f"{spec!r}: expected a number from {low:g} to {high:g}")
+    return value
 
 
 @click.command("emulate")
@@ -325,8 +338,20 @@ def emulate_command(
         )
         # this thread too: holding the GIL on the host's CPU, it would stall the serving thread
         pin_thread(hw.timing.emulator_cpu)
-        worker = threading.Thread(target=emulator.run, args=(stop,), daemon=True)
+        died: list[BaseException] = []
+
+        def serve() -> None:
+            try:
+                emulator.run(stop)
+            except BaseException as e:  # noqa: BLE001 - the command says so and exits 1
+                died.append(e)
+
+        worker = threading.Thread(target=serve, daemon=True)
         worker.start()
         while worker.is_alive():
             worker.join(timeout=0.2)
     click.echo(f"emulator stopped after {emulator.ticks} ticks", err=True)
+    if died:
+        cause = died[0]
+        detail = str(cause) if isinstance(cause, ElegError) else f"{type(cause).__name__}: {cause}"
+        raise click.ClickException(f"the emulator failed: {one_line(detail)}")

@@ -199,8 +199,19 @@ def check_faults(faults: Faults, hw: Hardware, hw_file: Path) -> None:
         "drive-fault": f.drive_fault,
         "spike": f.spike,
         "no-heartbeat": f.no_heartbeat,
+        **node_faults(f),
     }
     refuse_unknown(by_role, [n.role for n in hw.nodes], "node", hw_file)
+
+
+def node_faults(f: Faults) -> dict[str, set | dict]:
+    """The faults of commissioning, by kind: the nodes each is aimed at."""
+    return {
+        "reject-mapping": f.reject_mapping,
+        "stuck-fault": f.stuck_in_fault,
+        "refuse-enable": f.refuse_enable,
+        "identity": f.identity,
+    }
 
 
 class EmulatedLeg:

@@ -29,6 +29,7 @@ from eleg_cli.hardware.emulated_drive import (
     EMCY_SYNC_LOST,
     Cia402Drive,
     EmulatedLeg,
+    node_faults,
     plant_commands,
     refuse_unknown,
 )
@@ -54,6 +55,7 @@ class SerialEmulator(EmulatedLeg):
         refuse_unknown({"bus-silent": f.bus_silent}, [SERIAL_BUS], "bus", hw_file)
         by_role = {"silent": f.silent, "emcy": f.emcy, "drive-fault": f.drive_fault}
         refuse_unknown(by_role | {"spike": f.spike}, list(CHANNELS), "channel", hw_file)
+        refuse_unknown(node_faults(f), [*CHANNELS, BRIDGE], "channel", hw_file)
 
     def _setup(self, hw_file: Path) -> None:
         self.link = Path(self.hw.serial.port)

@@ -120,9 +120,32 @@ def read_samples(
             missing = [c for c in want if c not in table.schema.names]
             if missing:
                 raise SamplesCorrupted(f"{part}: {missing_columns(missing)}")
+        check_one_run_in_order(parts, tables)
         return pa.concat_tables(tables, promote_options="permissive").to_pandas()
     df = _read_table(path, None).to_pandas().rename(columns=FORMAT_1_RENAMES)
     return df[columns] if columns else df
+
+
+def check_one_run_in_order(parts: list[Path], tables: list[pa.Table]) -> None:
+    """SamplesCorrupted unless every part was written by the same run (its `eleg.started_utc`)
+    and time only increases, within and across parts: a duplicated, swapped or reversed part,
+    or one copied from another run, would otherwise be analysed as if it were the run."""
+    started = (tables[0].schema.metadata or {}).get(b"eleg.started_utc")
+    last_t, last_part = -np.inf, None
+    for part, table in zip(parts, tables, strict=True):
+        if (table.schema.metadata or {}).get(b"eleg.started_utc") != started:
+            raise SamplesCorrupted(f"{part}: written by another run than {parts[0].name}")
+        if names.TIME not in table.schema.names or not len(table):
+            continue
+        t = table.column(names.TIME).to_numpy()
+        if t[0] <= last_t:
+            raise SamplesCorrupted(
+                f"{part}: starts at t = {t[0]:.3f} s, not after {last_part} (t = {last_t:.3f} "
+                "s): a part is duplicated or out of order"
+            )
+        if not (np.diff(t) > 0).all():
+            raise SamplesCorrupted(f"{part}: t_s does not increase within the part")
+        last_t, last_part = float(t[-1]), part.name
 
 
 def missing_columns(missing: list[str]) -> str:
