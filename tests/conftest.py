@@ -1,5 +1,8 @@
 """Shared fixtures: the shipped configs as parameter tuples, and short simulations."""
 
+import subprocess
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +31,25 @@ def simulate(name, duration_s=None, overrides=(), profile=None):
     sim = Simulation(config, prof, duration_s)
     result = sim.run()
     return sim, result, result.to_pandas()
+
+
+def wait_until(
+    ready: Callable[[], bool], proc: subprocess.Popen, what: str, timeout_s: float = 120
+) -> None:
+    """Poll `ready` until it holds; fail at once if `proc` ends first, or after `timeout_s`
+    (generous: a cold kernel cache compiles first). The one waiting loop of the tests."""
+    deadline = time.monotonic() + timeout_s
+    while not ready():
+        if proc.poll() is not None:
+            raise AssertionError(f"ended (exit {proc.returncode}) before {what}")
+        if time.monotonic() > deadline:
+            raise AssertionError(f"not {what} after {timeout_s} s")
+        time.sleep(0.02)
+
+
+def serving(err: Path) -> Callable[[], bool]:
+    """Whether the `eleg emulate` whose stderr is `err` has started to serve."""
+    return lambda: "emulating" in err.read_text()
 
 
 def assert_logged_pitch_is_the_simulated_foot(run_dir, duration_s):

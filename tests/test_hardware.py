@@ -42,7 +42,6 @@ from eleg_cli.pipelines.run_hardware import (
     RunSettings,
     run_hardware,
 )
-from eleg_cli.pipelines.simulate import simulate_one
 from eleg_cli.store.mcap_log import read_events, read_messages
 from eleg_cli.store.runs import open_run
 
@@ -150,23 +149,23 @@ def test_an_emulated_run_follows_the_simulation(emulated_run):
     differs is only what the protocol adds: encoder, velocity and current quantisation, the
     flat-foot assumption (the plant's foot tilts by ~1 mrad), and the measured current of the
     previous period in the power columns. Over 8 s (stand, then into a half squat): joint
-    angles within 3 mrad, consumed energy within 10 %."""
+    angles within 3 mrad, consumed energy within 3 %."""
     (config, profile, _, _), outcome = emulated_run
     assert outcome.status == "completed", outcome.failure
     hw_df = pd.read_parquet(outcome.run.path / "samples.parquet")
     n = 8000
     assert len(hw_df) == n + 500  # the profile, then the 0.5 s controlled stop
-    sim_summary, _ = simulate_one(config, profile, 8.0)
     from conftest import simulate
 
-    sim_df = simulate("mono", 8.0)[2]
+    sim_df = simulate("mono", 8.0)[2]  # once: its energy is its summary's (the same rows)
     for j in names.JOINTS:
         err = np.abs(hw_df[names.q(j)].to_numpy()[:n] - sim_df[names.q(j)].to_numpy())
         assert err.max() < 3e-3, (j, err.max())
     from eleg_cli.analysis.energy import energy_row
 
     hw_energy = energy_row(hw_df.iloc[:n], (80.0, 120.0))["energy_consumed_J"]
-    assert hw_energy == pytest.approx(sim_summary["energy_consumed_J"], rel=0.10)
+    sim_energy = energy_row(sim_df, (80.0, 120.0))["energy_consumed_J"]
+    assert hw_energy == pytest.approx(sim_energy, rel=0.03)
     assert set(names.TIMING) <= set(hw_df.columns) and names.BASE[0] not in hw_df.columns
 
 
@@ -204,7 +203,7 @@ def test_an_emulated_run_directory_reads_like_a_simulated_one(emulated_run, tmp_
     res = CliRunner().invoke(cli, ["analyze", sim_dir, str(run_dir), "--json"])
     assert res.exit_code == 0, res.output
     energies = [r["energy"]["energy_consumed_J"] for r in json.loads(res.output)["runs"].values()]
-    assert energies[1] == pytest.approx(energies[0], rel=0.10)  # the stop ramp is not counted
+    assert energies[1] == pytest.approx(energies[0], rel=0.03)  # the stop ramp is not counted
     # summary.json's headline is the profile's, as analyze's is; the stop has fields of its own
     summary = outcome.summary
     assert (summary["duration_s"], summary["ticks"], summary["controlled_stop_s"]) == (8, 8000, 0.5)

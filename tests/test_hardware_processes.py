@@ -12,11 +12,11 @@ import signal
 import subprocess
 import sys
 import textwrap
-import time
 from pathlib import Path
 
 import pandas as pd
 import pytest
+from conftest import serving, wait_until
 
 from eleg_cli import names
 
@@ -99,10 +99,7 @@ def test_run_hardware_over_emulated_slcan_adapters(tmp_path):
         stderr=err,
     )
     try:
-        for _ in range(1200):  # until it serves (a cold kernel cache compiles first)
-            if "emulating" in (tmp_path / "emu.err").read_text() or emu.poll() is not None:
-                break
-            time.sleep(0.1)
+        wait_until(serving(tmp_path / "emu.err"), emu, "serving")
         assert sorted(p.name for p in tmp_path.glob("slcan-*")) == ["slcan-a", "slcan-b", "slcan-c"]
         host = [ELEG, "run-hardware", "--config", "mono", "--hardware", str(hw)]
         dry = subprocess.run([*host, "--dry-run"], capture_output=True, text=True, timeout=120)
@@ -142,10 +139,7 @@ def test_run_hardware_over_the_emulated_serial_bridge(tmp_path):
         stderr=err,
     )
     try:
-        for _ in range(1200):  # until it serves (a cold kernel cache compiles first)
-            if "emulating" in (tmp_path / "emu.err").read_text() or emu.poll() is not None:
-                break
-            time.sleep(0.1)
+        wait_until(serving(tmp_path / "emu.err"), emu, "serving")
         assert link.is_symlink() and Path(os.readlink(link)).exists()
         host = [ELEG, "run-hardware", "--config", "mono", "--hardware", str(hw)]
         dry = subprocess.run([*host, "--dry-run"], capture_output=True, text=True, timeout=120)
@@ -156,10 +150,8 @@ def test_run_hardware_over_the_emulated_serial_bridge(tmp_path):
             [*host, "--yes", "--step-locked", "--duration", "60", "--out", str(out), "--json"],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
-        for _ in range(1200):  # until the first 2 s part is on disk
-            if list(out.glob("*/samples.parquet/part-000001.parquet")) or run.poll() is not None:
-                break
-            time.sleep(0.1)
+        second_part = lambda: bool(list(out.glob("*/samples.parquet/part-000001.parquet")))  # noqa: E731
+        wait_until(second_part, run, "2 s on disk")
         run.send_signal(signal.SIGTERM)
         stdout, stderr = run.communicate(timeout=120)
         assert run.returncode == 143, stderr

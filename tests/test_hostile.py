@@ -7,12 +7,12 @@ import shutil
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pandas as pd
 import pytest
 from click.testing import CliRunner
+from conftest import wait_until
 
 import eleg_cli.config.loader as loader
 from eleg_cli.cli.main import cli
@@ -265,10 +265,9 @@ def test_a_sweep_that_loses_its_scheduler_fails_and_resume_runs_the_lost_points(
             stderr=subprocess.PIPE,
             text=True,
         )
-        deadline = time.monotonic() + 120
-        while not list(tmp_path.glob("*/sweep.parquet/part-*.parquet")):
-            assert sweep.poll() is None and time.monotonic() < deadline, sweep.communicate()
-            time.sleep(0.05)
+        wait_until(
+            lambda: bool(list(tmp_path.glob("*/sweep.parquet/part-*.parquet"))), sweep, "a result"
+        )
         scheduler.send_signal(signal.SIGKILL)
         out, err = sweep.communicate(timeout=120)
     finally:

@@ -37,6 +37,14 @@ DEFAULT, LARGE = 150, 1000
 KEY = re.compile(r"(?:[a-z_]+\.[A-Za-z0-9_.\[\]]+|poses|leg): \S")
 
 
+def names_key(message: str, key: str) -> bool:
+    """Whether a refusal names `key` by its dotted path: the key, a key below it (a table
+    given for a value), or the table that holds it (a rule across its keys)."""
+    parts = key.split(".")
+    paths = [".".join(parts[:i]) for i in range(len(parts), max(len(parts) - 2, 0), -1)]
+    return any(re.search(rf"(?<![\w.]){re.escape(p)}(?![\w])", message) for p in paths)
+
+
 def leaf_keys(table: dict, prefix: str = "") -> list[str]:
     keys = []
     for k, v in table.items():
@@ -124,7 +132,7 @@ def set_values(tmp_path, key, value):
         said = lines[0].split("): ", 1)[-1]  # after the echo of the --set
         if said.startswith("Error: config mono: "):  # the model as a whole: no single key
             return
-        assert key in said or KEY.search(said) or re.search(r"[a-z_]+\.[a-z_]+", said), res.output
+        assert names_key(said, key), res.output
         assert not out.exists() or not any(out.iterdir())  # nothing written
         return
     assert res.exit_code in (0, 1), res.output  # ran: completed, or failed with its cause
@@ -277,7 +285,8 @@ def file_abuse(tmp_path, which, key, value):
     if res.exit_code == 2:
         lines = res.output.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith("Error: "), res.output
-        assert path.name in lines[0] or "mono" in lines[0] or "profile" in lines[0], res.output
+        assert lines[0].startswith(f"Error: {path}") or "config mono" in lines[0], res.output
+        assert names_key(lines[0].removeprefix(f"Error: {path}"), key), res.output
         return
     assert res.exit_code in (0, 1), res.output
     json.loads(res.output.strip().splitlines()[0])

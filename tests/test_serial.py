@@ -235,7 +235,9 @@ def test_a_run_over_the_serial_bridge_follows_the_simulation(serial_run):
     """The same plant behind the same counts as the CAN emulator, so the same tolerance and
     for the same reasons (test_hardware.py): quantisation, the flat-foot assumption, the
     measured current of the previous period; the commissioning's four CYCLE frames are four
-    periods in which the unpowered leg sags. Joint angles within 3 mrad, energy within 10 %."""
+    periods in which the unpowered leg sags. Joint angles within 3 mrad; energy within 6 %
+    (measured +5.0 % over these 4 s, 0.824 J against 0.785 J: the sag weighs more in a short
+    run; CAN's 8 s run is within 3 %)."""
     (config, profile, _, _), outcome = serial_run
     assert outcome.status == "completed", outcome.failure
     assert outcome.run.path.name.endswith("_mono_emulated")
@@ -252,7 +254,7 @@ def test_a_run_over_the_serial_bridge_follows_the_simulation(serial_run):
 
     hw_energy = energy_row(hw_df.iloc[:n], (80.0, 120.0))["energy_consumed_J"]
     sim_energy = energy_row(sim_df, (80.0, 120.0))["energy_consumed_J"]
-    assert hw_energy == pytest.approx(sim_energy, rel=0.10)
+    assert hw_energy == pytest.approx(sim_energy, rel=0.06)
     assert outcome.summary["bus_errors"] == {}
     assert "hardware.toml" in os.listdir(outcome.run.path)
 

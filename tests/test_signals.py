@@ -14,6 +14,7 @@ import numpy as np
 import pandas as pd
 import pyarrow.parquet as pq
 import pytest
+from conftest import wait_until
 from mcap.reader import make_reader
 
 from eleg_cli import kernel_cache, names
@@ -39,14 +40,16 @@ def start(out: Path, *args: str, env=None) -> subprocess.Popen:
 
 def wait_for_parts(out: Path, n: int, proc: subprocess.Popen, timeout_s: float = 120) -> Path:
     """The run directory, once its samples hold at least n parts (n × 2 s)."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        assert proc.poll() is None, proc.communicate()
-        for run in out.glob("*_sim"):
-            if len(list((run / "samples.parquet").glob("part-*.parquet"))) >= n:
-                return run
-        time.sleep(0.005)
-    raise AssertionError(f"no run reached {n} parts in {timeout_s} s")
+    runs: list[Path] = []
+
+    def reached() -> bool:
+        runs[:] = [
+            r for r in out.glob("*_sim") if len(list((r / "samples.parquet").glob("part-*"))) >= n
+        ]
+        return bool(runs)
+
+    wait_until(reached, proc, f"{n} parts", timeout_s)
+    return runs[0]
 
 
 def assert_contiguous_from_zero(t: np.ndarray) -> None:

@@ -7,12 +7,12 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pandas as pd
 import pytest
 from click.testing import CliRunner
+from conftest import wait_until
 
 from eleg_cli.cli.main import cli
 from eleg_cli.config.grid import Axis, parse_axis, plan_points
@@ -216,10 +216,7 @@ def test_ctrl_c_keeps_finished_points_and_resume_finishes_the_rest(tmp_path):
         text=True,
         start_new_session=True,
     )
-    deadline = time.monotonic() + 120
-    while not list(tmp_path.glob(f"*/{S.RESULTS}/part-*.parquet")):
-        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
-        time.sleep(0.05)
+    wait_until(lambda: bool(list(tmp_path.glob(f"*/{S.RESULTS}/part-*.parquet"))), proc, "a result")
     os.killpg(proc.pid, signal.SIGINT)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
