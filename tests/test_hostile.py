@@ -364,3 +364,84 @@ def test_emulator_faults_that_do_nothing_or_crash_it_are_refused(fault, words):
     assert res.exit_code == 2, res.output
     lines = res.output.strip().splitlines()
     assert len(lines) == 1 and "--fault" in lines[0] and words in lines[0], res.output
+
+
+# --- 2 and 8: hardware config values, refused in one line and blamed on the config ----------
+def hardware_with(tmp_path: Path, edit) -> Path:
+    """A copy of the shipped eleg-slcan.toml (and its EDS) with `edit(table)` applied."""
+    import tomli_w
+
+    shipped = Path(loader.shipped_config_dir()) / "hardware"
+    table = loader.read_toml(shipped / "eleg-slcan.toml")
+    edit(table)
+    shutil.copy(shipped / "eleg-drive.eds", tmp_path)
+    path = tmp_path / "hw.toml"
+    path.write_text(tomli_w.dumps(table))
+    return path
+
+
+def set_in(*path_and_value):
+    *path, value = path_and_value
+
+    def edit(table):
+        node = table
+        for p in path[:-1]:
+            node = node[p]
+        node[path[-1]] = value
+
+    return edit
+
+
+@pytest.mark.parametrize(
+    "edit, words",
+    [
+        (set_in("buses", 0, "options", "interface", "virtual"), "options repeats"),
+        (set_in("buses", 0, "options", "bitrate", 500000), "bitrate (set bitrate_bps)"),
+        (set_in("buses", 0, "options", "channel", "x"), "options repeats"),
+        (set_in("timing", "commissioning_timeout_s", 1e9), "commissioning_timeout_s"),
+        (set_in("timing", "commissioning_timeout_s", 1e-9), "commissioning_timeout_s"),
+        (set_in("safety", "stop_ramp_s", 1e5), "safety.stop_ramp_s"),
+        (set_in("safety", "stop_ramp_s", 1e308), "safety.stop_ramp_s"),
+        (set_in("timing", "rate_Hz", 1e9), "timing.rate_Hz"),
+        (set_in("timing", "feedback_timeout_s", 1e6), "timing.feedback_timeout_s"),
+    ],
+)
+def test_hardware_values_that_crash_or_mislead_are_refused(tmp_path, edit, words):
+    hw = hardware_with(tmp_path, edit)
+    line = refused(["run-hardware", "--hardware", str(hw), "--dry-run"], tmp_path / "r", words)
+    assert str(hw) in line
+
+
+@pytest.mark.parametrize("content", [b"", b"[FileInfo]\nFileName=x.eds\n", b"\x00" * 5_000_000])
+def test_an_eds_that_is_not_a_drives_is_one_line_without_canopen_logging(tmp_path, content):
+    hw = hardware_with(tmp_path, set_in("nodes", 0, "eds", "odd.eds"))
+    (tmp_path / "odd.eds").write_bytes(content)
+    res = subprocess.run(
+        [*ELEG, "run-hardware", "--hardware", str(hw), "--dry-run"],
+        capture_output=True,
+        text=True,
+    )
+    assert res.returncode == 2 and res.stderr.count("\n") == 1, res.stderr  # nothing else said
+    assert "nodes.0.eds" in res.stderr and "odd.eds" in res.stderr
+    assert "does not answer" not in res.stderr  # a config problem is not blamed on the wiring
+
+
+def test_a_drive_that_aborts_a_read_is_a_commissioning_error_naming_the_object():
+    from types import SimpleNamespace
+
+    from canopen.sdo import SdoAbortedError
+
+    from eleg_cli.hardware.canopen_backend import CanopenBackend
+    from eleg_cli.hardware.cyclic import CommissioningError
+
+    def aborting_upload(index, sub):
+        raise SdoAbortedError(0x06020000)  # "object does not exist in the object dictionary"
+
+    drive = SimpleNamespace(
+        role="knee_pb", node_id=2, bus="a", remote=SimpleNamespace(sdo=SimpleNamespace(
+            upload=aborting_upload))
+    )  # fmt: skip
+    with pytest.raises(
+        CommissioningError, match=r"knee_pb \(node 2 on bus a\) refused to read 0x6061:0"
+    ):
+        CanopenBackend._read(None, drive, 0x6061, 0, signed=True)

@@ -6,11 +6,20 @@ from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
 
-from eleg_cli.config.schema import Name, Number, Positive, Strict
+from eleg_cli.config.schema import Description, Name, Number, Positive, Strict
 
 ROLES = ("ankle_pb", "knee_pb", "hip_pb", "ankle_esb", "knee_esb")  # the drives
 IMU = "imu"  # the foot's inclinometer node, when foot_pitch.source = "imu"
 NodeId = Annotated[int, Field(strict=True, ge=1, le=127)]
+# python-can's keyword arguments that a [[buses]] entry sets by its own keys
+BUS_KEYS = {
+    "interface": "interface",
+    "bustype": "interface",
+    "channel": "channel",
+    "bitrate": "bitrate_bps",
+    "fd": "fd",
+    "data_bitrate": "data_bitrate_bps",
+}
 
 
 class Bus(Strict):
@@ -24,6 +33,14 @@ class Bus(Strict):
     data_bitrate_bps: Annotated[int, Field(strict=True, ge=10_000, le=8_000_000)] | None = None
     # further keyword arguments of can.Bus for this interface (e.g. udp_multicast's port)
     options: dict[str, int | float | str | bool] = Field(default_factory=dict)
+
+    @model_validator(mode="after")
+    def _options_are_further(self):
+        named = {k: v for k, v in BUS_KEYS.items() if k in self.options}
+        if named:
+            shown = ", ".join(f"{k} (set {v})" for k, v in named.items())
+            raise ValueError(f"options repeats what the bus's own keys say: {shown}")
+        return self
 
 
 class SerialLink(Strict):
@@ -66,8 +83,8 @@ class Scaling(Strict):
 
 
 class Timing(Strict):
-    rate_Hz: Positive  # cyclic rate; must match the controller's control period
-    feedback_timeout_s: Positive  # how long a tick waits for its TPDOs
+    rate_Hz: Annotated[Number, Field(ge=1, le=10_000)]  # must match the control period
+    feedback_timeout_s: Annotated[Number, Field(ge=1e-5, le=1)]  # a tick's wait for feedback
     # a safety check must stay one: at most 1000 ticks (1 s at 1 kHz) without fresh feedback
     # from a drive, or late in a row, before the leg is stopped
     stale_ticks_max: Annotated[int, Field(strict=True, ge=1, le=1000)]
@@ -79,7 +96,9 @@ class Timing(Strict):
     heartbeat_timeout_s: Annotated[Number, Field(ge=0.001, le=65.535)]  # consumed (0x1016)
     # 0x1006 is 32-bit microseconds (0 would switch the SYNC watchdog off)
     sync_watchdog_s: Annotated[Number, Field(ge=1e-6, le=4294.967295)]
-    commissioning_timeout_s: Positive  # SDO and state-machine answers
+    # SDO and state-machine answers: a real drive answers in ~1 ms; below 10 ms a healthy
+    # drive would look unwired, above a minute a dead one would look like a hang
+    commissioning_timeout_s: Annotated[Number, Field(ge=0.01, le=60)]
     # real time: the cyclic exchange runs this long, drives Switched On (no torque), before
     # operation is enabled; short, since an unpowered leg sags under gravity meanwhile
     preroll_s: Annotated[Number, Field(ge=0, le=0.1)] = 0.02
@@ -92,7 +111,9 @@ class Timing(Strict):
 class Safety(Strict):
     joint_limit_margin_deg: Annotated[Number, Field(ge=0)]
     sea_deflection_max_rad: Positive
-    stop_ramp_s: Positive  # torque ramp to zero of the controlled stop
+    # torque ramp to zero of the controlled stop; its rows are allocated up front (1e5 s
+    # would be 54 GiB), and a stop that takes longer than 10 s is not a stop
+    stop_ramp_s: Annotated[Number, Field(gt=0, le=10)]
     bus_load_max: Annotated[Number, Field(gt=0, le=1)]  # refuse a bus above this load
     current_margin: Annotated[Number, Field(ge=1)]  # measured |i| > margin · i_max trips
     # a leg more than 3° from the profile's first pose is ramped there (joint space, at rest
@@ -110,7 +131,7 @@ class FootPitch(Strict):
 
 class Hardware(Strict):
     name: Name
-    description: str = ""
+    description: Description = ""
     # the drives on CAN buses ([[buses]] and [[nodes]]), or behind a serial bridge ([serial])
     buses: list[Bus] = Field(default_factory=list)
     nodes: list[Node] = Field(default_factory=list)

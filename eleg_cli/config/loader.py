@@ -315,20 +315,44 @@ def load_hardware(name_or_path: str, search: Sequence[Path] = ()):
     return hw, path
 
 
+MAX_EDS_BYTES = 4 << 20  # the shipped EDS files are 10 KiB; vendors' are at most a few 100
+EDS_OBJECTS = {  # what eleg reads or writes on each kind of node
+    "drive": (0x1018, 0x1017, 0x1016, 0x1006, 0x1400, 0x1600, 0x1800, 0x1A00, 0x6040, 0x6041,
+              0x6060, 0x6061, 0x6071),
+    "imu": (0x1018, 0x1017, 0x1800, 0x1A00, 0x2100),
+}  # fmt: skip
+
+
 def check_eds_files(hw, path: Path) -> None:
-    """Every node's EDS is a file canopen reads (refused here, naming the node's key, rather
-    than deep in commissioning)."""
+    """Every node's EDS is a file canopen reads, with the objects eleg uses on it (refused
+    here, naming the node's key, rather than deep in commissioning as a drive that does not
+    answer)."""
+    import logging
+
     import canopen  # only where a hardware config is loaded
 
-    from eleg_cli.config.hardware import eds_path
+    from eleg_cli.config.hardware import IMU, eds_path
 
+    logging.getLogger("canopen").addHandler(logging.NullHandler())  # eleg says what went wrong
+    logging.getLogger("canopen").propagate = False
     for i, node in enumerate(hw.nodes):
         eds = eds_path(path, node)
         key = f"nodes.{i}.eds"
         if not eds.is_file():
             raise ConfigError(str(path), f"{eds}: no such EDS file", key=key)
+        if eds.stat().st_size > MAX_EDS_BYTES:
+            raise ConfigError(str(path), f"{eds}: larger than {MAX_EDS_BYTES >> 20} MiB", key=key)
         try:
-            canopen.import_od(str(eds))
+            od = canopen.import_od(str(eds))
         except Exception as e:  # canopen's parsers raise many kinds
             detail = " ".join(str(e).split())
             raise ConfigError(str(path), f"{eds}: not a readable EDS ({detail})", key=key) from None
+        missing = [f"0x{o:04X}" for o in EDS_OBJECTS["imu" if node.role == IMU else "drive"]]
+        missing = [o for o in missing if int(o, 16) not in od]
+        if missing:
+            raise ConfigError(
+                str(path),
+                f"{eds}: has no object {', '.join(missing)}: not the EDS of a "
+                f"{'foot IMU' if node.role == IMU else 'CiA 402 drive'} eleg can run",
+                key=key,
+            )

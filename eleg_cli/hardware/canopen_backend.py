@@ -87,11 +87,16 @@ class CanopenBackend(CyclicBackend):
             d.remote = remote
             where = f"{d.role} (node {d.node_id} on bus {d.bus})"
             try:
-                vendor = self._u32(d, 0x1018, 1)
-                product = self._u32(d, 0x1018, 2)
+                vendor = int.from_bytes(d.remote.sdo.upload(0x1018, 1), "little")
+                product = int.from_bytes(d.remote.sdo.upload(0x1018, 2), "little")
             except SdoCommunicationError:
                 raise CommissioningError(
-                    f"{where} does not answer over SDO: is it powered, wired and on this node id?"
+                    f"{where} does not answer over SDO within timing.commissioning_timeout_s = "
+                    f"{t.commissioning_timeout_s:g} s: is it powered, wired and on this node id?"
+                ) from None
+            except SdoAbortedError as e:
+                raise CommissioningError(
+                    f"{where} refused to read its identity 0x1018 ({e})"
                 ) from None
             if (vendor, product) != (node.vendor_id, node.product_code):
                 raise CommissioningError(
@@ -116,8 +121,18 @@ class CanopenBackend(CyclicBackend):
         for d in self.drives:
             self.host.heard[d.channel] = time.perf_counter()  # heartbeats watched from now
 
-    def _u32(self, d: Drive, index: int, sub: int) -> int:
-        return int.from_bytes(d.remote.sdo.upload(index, sub), "little")
+    def _read(self, d: Drive, index: int, sub: int, signed: bool = False) -> int:
+        """An object of drive `d` over SDO; a CommissioningError naming it if the drive aborts
+        the read or stops answering."""
+        where = f"{d.role} (node {d.node_id} on bus {d.bus})"
+        try:
+            return int.from_bytes(d.remote.sdo.upload(index, sub), "little", signed=signed)
+        except SdoAbortedError as e:
+            raise CommissioningError(f"{where} refused to read 0x{index:04X}:{sub} ({e})") from None
+        except SdoCommunicationError as e:
+            raise CommissioningError(
+                f"{where} stopped answering reading 0x{index:04X}:{sub} ({e})"
+            ) from None
 
     def _write(self, d: Drive, index: int, sub: int, fmt: str, value: int, where: str) -> None:
         try:
@@ -125,6 +140,10 @@ class CanopenBackend(CyclicBackend):
         except SdoAbortedError as e:
             raise CommissioningError(
                 f"{where} refused 0x{index:04X}:{sub} = 0x{value:X} ({e})"
+            ) from None
+        except SdoCommunicationError as e:
+            raise CommissioningError(
+                f"{where} stopped answering writing 0x{index:04X}:{sub} ({e})"
             ) from None
 
     def _configure(self, d: Drive, where: str) -> None:
@@ -142,7 +161,7 @@ class CanopenBackend(CyclicBackend):
         self._write(d, 0x1016, 1, "<I", (HOST_NODE_ID << 16) | beat_ms, where)
         self._write(d, 0x1017, 0, "<H", int(t.heartbeat_period_s * 1e3), where)
         self._write(d, 0x6060, 0, "<b", cia402.MODE_CST, where)
-        mode = int.from_bytes(d.remote.sdo.upload(0x6061, 0), "little", signed=True)
+        mode = self._read(d, 0x6061, 0, signed=True)
         if mode != cia402.MODE_CST:
             raise CommissioningError(f"{where} reports mode {mode}, not {cia402.MODE_CST} (CST)")
 
@@ -162,7 +181,7 @@ class CanopenBackend(CyclicBackend):
         self._write(d, 0x1017, 0, "<H", int(self.hw.timing.heartbeat_period_s * 1e3), where)
 
     def _status(self, d: Drive) -> int:
-        return int.from_bytes(d.remote.sdo.upload(0x6041, 0), "little")
+        return self._read(d, 0x6041, 0)
 
     def _walk(self, d: Drive, target: State) -> None:
         where = f"{d.role} (node {d.node_id} on bus {d.bus})"
