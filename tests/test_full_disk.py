@@ -14,6 +14,7 @@ import pandas as pd
 import pytest
 
 ELEG = str(Path(sys.executable).with_name("eleg"))
+GAIN = "control.pretension.gain"
 
 
 def mount_namespace_available() -> str | None:
@@ -88,3 +89,65 @@ def test_analysing_a_read_only_run_is_one_line(tmp_path):
     done = subprocess.run(["unshare", "-m", "sh", "-c", script], capture_output=True, text=True)
     assert done.returncode == 2 and "Traceback" not in done.stderr, done.stderr
     assert "cannot write the analysis tables (Read-only file system)" in done.stderr
+
+
+@pytest.mark.skipif(bool(mount_namespace_available()), reason=str(mount_namespace_available()))
+def test_a_full_disk_fails_optimize_sweep_and_report_in_one_line(tmp_path, report_source):
+    """300 KiB: room for the run directories' start, not for their tables and figures."""
+    commands = {
+        "optimize": "optimize --config mono --out /mnt/o",
+        "sweep": f"sweep --grid {GAIN}=[1e-7,2e-7,3e-7] --duration 2 --keep-runs --out /mnt/s",
+        "report": f"report {report_source} --out /mnt/report",
+    }
+    script = (
+        "mount -t tmpfs -o size=300k tmpfs /mnt && "
+        + " ; ".join(
+            f"{ELEG} {c} 2> {tmp_path}/{k}.err; echo $? > {tmp_path}/{k}.code"
+            for k, c in commands.items()
+        )
+        + f"; cp -a /mnt {tmp_path}/kept"
+    )
+    subprocess.run(["unshare", "-m", "sh", "-c", script], timeout=300, check=True)
+    for kind in commands:
+        err = (tmp_path / f"{kind}.err").read_text()
+        assert "disk full" in err and "Traceback" not in err and err.count("\n") == 1, err
+        assert (tmp_path / f"{kind}.code").read_text().strip() == ("2" if kind == "report" else "1")
+    (optimize,) = (tmp_path / "kept" / "o").iterdir()
+    summary = json.loads((optimize / "summary.json").read_text())
+    assert summary["status"] == "failed" and "disk full" in summary["failure_reason"]
+    (sweep,) = (tmp_path / "kept" / "s").iterdir()
+    assert json.loads((sweep / "metadata.json").read_text())["status"] == "failed"
+    assert not (tmp_path / "kept" / "report").exists()  # a report is whole or absent
+    assert not [p for p in (tmp_path / "kept").rglob(".*")]  # nothing .partial or reserved
+
+
+@pytest.fixture(scope="module")
+def report_source(tmp_path_factory):
+    out = tmp_path_factory.mktemp("src")
+    res = subprocess.run([ELEG, "simulate", "--config", "mono", "--duration", "0.5", "--out",
+                          str(out), "--json"], capture_output=True, text=True)  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    return json.loads(res.stdout)["run_dir"]
+
+
+@pytest.mark.parametrize("where", ["proc", "loop", "too long"])
+@pytest.mark.parametrize("command", ["simulate", "optimize", "sweep", "report"])
+def test_an_out_that_cannot_be_is_one_line_for_every_command(
+    tmp_path, report_source, where, command
+):
+    (tmp_path / "a").symlink_to(tmp_path / "b")
+    (tmp_path / "b").symlink_to(tmp_path / "a")
+    out = {
+        "proc": "/proc/self/eleg-runs",
+        "loop": str(tmp_path / "a"),
+        "too long": str(tmp_path / "/".join(["d" * 200] * 30)),
+    }[where]
+    args = {
+        "simulate": ["simulate", "--config", "mono", "--duration", "0.1"],
+        "optimize": ["optimize", "--config", "mono"],
+        "sweep": ["sweep", "--grid", f"{GAIN}=[1e-7]", "--duration", "0.1"],
+        "report": ["report", report_source],
+    }[command]
+    res = subprocess.run([ELEG, *args, "--out", out], capture_output=True, text=True)
+    assert res.returncode == 2, res.stderr
+    assert res.stderr.startswith(f"Error: --out {out}") and res.stderr.count("\n") == 1, res.stderr

@@ -121,6 +121,8 @@ def run_optimize(config: Config, out_root: Path, command: list[str]) -> Optimize
         summary["figures"] = figures
         run.write_json("summary.json", summary)
         run.finish("completed")
+    except OSError as e:  # a full disk: the run says so, in summary.json too
+        raise run.fail_writing(e) from None
     except BaseException as e:
         run.finish("failed", f"writing the run failed: {type(e).__name__}: {e}")
         raise

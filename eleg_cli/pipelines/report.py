@@ -20,6 +20,7 @@ from eleg_cli.report import figures, sweep_figures
 from eleg_cli.report.landscapes import torque_landscapes
 from eleg_cli.report.output import Figure, Section, render_html, save_figure
 from eleg_cli.store.layout import read_text, write_atomic
+from eleg_cli.store.recorder import describe_os_error
 from eleg_cli.store.rundir import git_revision
 from eleg_cli.store.runs import RunError, open_run
 
@@ -58,18 +59,28 @@ def build_report(paths: list[Path], out_dir: Path) -> ReportOutcome:
     runs = [open_run(p, kind=None) for p in paths if p not in sweeps]
     sim_paths = [r.path for r in runs if r.backend != "optimize"]
     opt_runs = [r for r in runs if r.backend == "optimize"]
-    if out_dir.exists() and (not out_dir.is_dir() or any(out_dir.iterdir())):
-        raise RunError(
-            f"{out_dir} exists and is not an empty directory: choose a new --out "
-            "(a report never overwrites anything)"
-        )
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
     whole = Path(os.path.abspath(out_dir))  # `--out .` has a name too
     staging = whole.with_name(f".{whole.name}.{secrets.token_hex(4)}.partial")
-    staging.mkdir()  # built aside and renamed into place: a report that exists is whole
+    try:
+        if out_dir.exists() and (not out_dir.is_dir() or any(out_dir.iterdir())):
+            raise RunError(
+                f"{out_dir} exists and is not an empty directory: choose a new --out "
+                "(a report never overwrites anything)"
+            )
+        if os.path.islink(out_dir):
+            raise RunError(f"--out {out_dir}: is a symbolic link: choose a new directory")
+        out_dir.parent.mkdir(parents=True, exist_ok=True)
+        staging.mkdir()  # built aside and renamed into place: a report that exists is whole
+    except OSError as e:
+        raise RunError(f"--out {out_dir}: cannot hold a report ({e.strerror})") from None
     try:
         written = _build(runs, sweeps, sim_paths, opt_runs, staging)
         os.replace(staging, out_dir)  # an empty --out directory is replaced
+    except OSError as e:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise RunError(
+            f"--out {out_dir}: writing the report failed: {describe_os_error(e)}"
+        ) from None
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
         raise

@@ -7,6 +7,7 @@ DuckDB read it as one table); ESB torque columns are `tau_esb_total_on_<joint>_N
 file with the old column names; it is still read.
 """
 
+import errno
 import os
 import secrets
 from pathlib import Path
@@ -28,6 +29,17 @@ PART_GLOB = "part-*.parquet"
 # the log's /eleg/* topics: every 10th tick of 1 kHz unless --log-rate says otherwise, like
 # /joint_states and /tf (a 140 s log of 6 MB instead of 33 MB); samples.parquet holds every tick
 SIGNALS_RATE_HZ = 100.0
+
+
+def describe_os_error(e: BaseException) -> str:
+    """The cause of a failed write in a few words: "disk full" rather than a traceback."""
+    if isinstance(e, OSError) and e.errno is not None:
+        if e.errno == errno.ENOSPC:
+            return f"disk full ({e.strerror}: {e.filename or ''})".replace(": )", ")")
+        if e.errno == errno.EFBIG:
+            return f"file too large ({e.strerror})"
+        return f"{e.strerror} (errno {e.errno}) writing {e.filename or 'the run'}"
+    return f"{type(e).__name__}: {e}"
 
 
 class FormatError(ElegError):

@@ -9,7 +9,6 @@ killed run loses at most the chunks still queued (≤ 2 s each); an error on a w
 full disk) is raised to the loop at its next `write`, and by `close`.
 """
 
-import errno
 import queue
 import threading
 from collections.abc import Callable
@@ -34,15 +33,7 @@ class RecorderError(ElegError):
 
 def describe_os_error(e: BaseException) -> str:
     """The cause of a failed write in a few words: "disk full" rather than a traceback."""
-    if isinstance(e, OSError) and e.errno is not None:
-        if e.errno == errno.ENOSPC:
-            return f"disk full ({e.strerror}: {e.filename or ''})".replace(": )", ")")
-        if e.errno == errno.EFBIG:
-            return f"file too large ({e.strerror})"
-        return f"{e.strerror} (errno {e.errno}) writing {e.filename or 'the run'}"
-    if isinstance(e, OutOfRange):
-        return str(e)
-    return f"{type(e).__name__}: {e}"
+    return str(e) if isinstance(e, OutOfRange) else layout.describe_os_error(e)
 
 
 class Recorder:

@@ -7,7 +7,10 @@ space that the final metadata and summary need, so that a run that fills the dis
 say so: it is given back when the run finishes.
 """
 
+import contextlib
 import json
+import os
+import shutil
 import subprocess
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -15,8 +18,8 @@ from pathlib import Path
 from typing import Any
 
 from eleg_cli import __version__
-from eleg_cli.errors import ElegError
-from eleg_cli.store.layout import FORMAT_VERSION, METADATA, write_atomic
+from eleg_cli.errors import ElegError, RunFailed
+from eleg_cli.store.layout import FORMAT_VERSION, METADATA, describe_os_error, write_atomic
 
 STATUSES = ("running", "completed", "failed", "aborted")
 
@@ -73,7 +76,8 @@ class RunDir:
         try:
             root.mkdir(parents=True, exist_ok=True)  # a file there: FileExistsError
         except OSError as e:
-            raise OutputError(f"--out {root}: cannot hold run directories ({e.strerror})") from None
+            why = "a symbolic link that leads nowhere" if os.path.islink(root) else e.strerror
+            raise OutputError(f"--out {root}: cannot hold run directories ({why})") from None
         for attempt in range(1000):
             suffix = f"-{attempt}" if attempt else ""
             path = root / f"{stamp}_{name}_{backend}{suffix}"
@@ -100,8 +104,12 @@ class RunDir:
                 "failure_reason": None,
             },
         )
-        run.save_metadata()
-        (path / RESERVE).write_bytes(bytes(RESERVE_BYTES))  # real blocks, not a sparse file
+        try:
+            run.save_metadata()
+            (path / RESERVE).write_bytes(bytes(RESERVE_BYTES))  # real blocks, not a sparse file
+        except OSError as e:  # no room even to start: nothing to keep
+            shutil.rmtree(path, ignore_errors=True)
+            raise OutputError(f"--out {root}: cannot hold a run ({e.strerror})") from None
         return run
 
     @property
@@ -122,6 +130,19 @@ class RunDir:
     def release_reserve(self) -> None:
         """Give back the reserved space, for the run's last files (idempotent)."""
         (self.path / RESERVE).unlink(missing_ok=True)
+
+    def fail_writing(self, error: OSError, summary: bool = True) -> RunFailed:
+        """End the run `failed` because writing it failed (a full disk): the reserve released,
+        `summary.json` (with `summary`) saying so, the status written. Returns the error the
+        command reports (exit 1)."""
+        reason = f"writing the run failed: {describe_os_error(error)}"
+        self.release_reserve()
+        if summary:
+            with contextlib.suppress(OSError):
+                self.write_json("summary.json", {"status": "failed", "failure_reason": reason})
+        with contextlib.suppress(OSError):
+            self.finish("failed", reason)
+        return RunFailed(f"{self.path}: {reason}")
 
     def finish(self, status: str, reason: str | None = None, **extra: Any) -> None:
         """Record how the run ended; the last write of a run."""

@@ -23,6 +23,7 @@ from eleg_cli.pipelines.sweep.results import (
     read_results,
     results_schema,
 )
+from eleg_cli.store.layout import describe_os_error
 from eleg_cli.store.rundir import RunDir
 
 KEPT_RUNS = "runs"  # --keep-runs: one run directory per point
@@ -169,6 +170,7 @@ def run_sweep(
     # the cluster first: a scheduler out of reach leaves nothing behind
     workers = capped_workers(options.workers, len(todo))
     client, cluster = open_client(options.scheduler, workers) if todo else (None, None)
+    run = None
     try:
         run = _sweep_dir(plan, settings, options.resume, metadata)
         writer = ResultsWriter(run.path / RESULTS, schema)
@@ -181,11 +183,17 @@ def run_sweep(
                 status, reason = _gather(
                     client, plan, todo, writer, settings.stop, on_result, options.keep_runs
                 )
+            except OSError:
+                raise
             except BaseException as e:
                 writer.flush()
                 run.finish("failed", f"{type(e).__name__}: {e}")
                 raise
         writer.flush()
+    except OSError as e:  # a full disk: what was written is kept, and --resume goes on
+        if run is None:
+            raise SweepError(f"--out {settings.out_root}: {describe_os_error(e)}") from None
+        raise run.fail_writing(e, summary=False) from None
     finally:
         if client is not None:
             client.close()
