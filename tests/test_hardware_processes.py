@@ -162,6 +162,19 @@ def test_run_hardware_over_the_emulated_serial_bridge(tmp_path):
         df = pd.read_parquet(Path(summary["run_dir"]) / "samples.parquet")
         assert len(df) == meta["ticks"] == meta["profile_ticks"] + 500 >= 2500
         assert abs(df[names.current("pb", "knee")].iloc[-1]) < 0.2  # ramped down
+        # SIGKILL: the writer process finds its parent gone and finishes the files quietly
+        killed_out = tmp_path / "killed"
+        run = subprocess.Popen(
+            [*host, "--yes", "--step-locked", "--duration", "60", "--out", str(killed_out)],
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        parts = lambda: bool(list(killed_out.glob("*/samples.parquet/part-000001.parquet")))  # noqa: E731
+        wait_until(parts, run, "2 s on disk")
+        run.kill()
+        _, stderr = run.communicate(timeout=60)  # also the orphaned writer's words: its stderr
+        assert "Traceback" not in stderr and "leaked" not in stderr, stderr
+        (killed,) = killed_out.iterdir()
+        assert len(pd.read_parquet(killed / "samples.parquet")) >= 2000
     finally:
         emu.send_signal(signal.SIGINT)
         emu.wait(timeout=30)

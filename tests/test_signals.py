@@ -160,3 +160,22 @@ def test_memory_is_flat_in_the_length_of_the_run(tmp_path):
     short_rss = peak_rss_mib(base)
     long_rss = peak_rss_mib([*base, "--profile", str(long)])
     assert long_rss <= 1.5 * short_rss, (short_rss, long_rss)
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_during_start_up_is_one_line_and_128_plus_its_number(tmp_path, signum):
+    """At every moment of start-up (imports, config, compile, the run): never a traceback,
+    never a death by the signal; exit 130 (SIGINT) or 143 (SIGTERM)."""
+    for delay_s in (0.1, 0.15, 0.2, 0.25, 0.35, 0.5):  # the interpreter itself starts first
+        out = tmp_path / f"runs-{delay_s}"
+        proc = subprocess.Popen(
+            [ELEG, "simulate", "--config", "mono", "--duration", "1", "--out", str(out)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        time.sleep(delay_s)
+        proc.send_signal(signum)
+        _, err = proc.communicate(timeout=60)
+        assert proc.returncode in (128 + signum, 0), (delay_s, proc.returncode, err)
+        assert "Traceback" not in err and "KeyboardInterrupt" not in err, (delay_s, err)

@@ -49,6 +49,19 @@ class SignalStop(StopRequest):
 
 
 @contextmanager
+def before_start(as_json: bool = False):
+    """The handled signals end the process at once, as before a run starts, for the duration
+    of the block (the command's imports); the previous handlers are restored after."""
+    early = SignalStop(as_json)  # never armed
+    previous = {s: signal.signal(s, early.handle) for s in HANDLED}
+    try:
+        yield
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+
+
+@contextmanager
 def signal_stop(as_json: bool = False):
     """Install the handlers for the duration of a command; restore the previous ones after."""
     stop = SignalStop(as_json)

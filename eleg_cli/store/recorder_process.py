@@ -176,12 +176,12 @@ def _serve(
         conn.send(("error", describe_os_error(e)))
         return
     conn.send(("ready",))
-    error = None
+    error, orphaned = None, False
     while True:
         try:
             msg = conn.recv()
-        except EOFError:  # the loop's process is gone: keep what arrived
-            msg = ("close",)
+        except (EOFError, OSError):  # the loop's process is gone (killed): keep what arrived
+            msg, orphaned = ("close",), True
         try:
             if msg[0] == "rows":
                 _, slot, n = msg
@@ -204,6 +204,9 @@ def _serve(
     results = finish() if error is None else {}
     del ring
     shm.close()
+    if orphaned:  # nobody is left to free the ring
+        with contextlib.suppress(OSError):
+            shm.unlink()
     _tell(conn, ("done", recorder.rows_written, error, results))
 
 
