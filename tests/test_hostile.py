@@ -445,3 +445,25 @@ def test_a_drive_that_aborts_a_read_is_a_commissioning_error_naming_the_object()
         CommissioningError, match=r"knee_pb \(node 2 on bus a\) refused to read 0x6061:0"
     ):
         CanopenBackend._read(None, drive, 0x6061, 0, signed=True)
+
+
+# --- 5: memory limits ---------------------------------------------------------------------
+@pytest.mark.parametrize("command", [["simulate", "--config", "mono"], ["optimize"], ["--help"]])
+def test_an_address_space_too_small_for_eleg_is_one_line(tmp_path, command):
+    """Under RLIMIT_AS of 600 MB, commands died with a MemoryError traceback, an ImportError,
+    std::bad_alloc, or NumPy's import spinning in OpenBLAS: refused before any of it."""
+    import resource
+
+    def limit():
+        resource.setrlimit(resource.RLIMIT_AS, (600 << 20, resource.RLIM_INFINITY))
+
+    res = subprocess.run(
+        [*ELEG, *command],
+        capture_output=True,
+        text=True,
+        preexec_fn=limit,
+        cwd=tmp_path,
+        timeout=60,
+    )
+    assert res.returncode == 2 and res.stderr.count("\n") == 1, res.stderr
+    assert "ulimit -v is 600 MiB" in res.stderr and "1280 MiB" in res.stderr

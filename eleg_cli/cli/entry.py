@@ -1,13 +1,51 @@
 """The `eleg` executable: SIGINT and SIGTERM are handled before the commands are imported
 (0.2–0.4 s of NumPy, SciPy, numba and click), so that a Ctrl-C at start-up ends the process
-with 130 (143) and one line, as it does later, not with a KeyboardInterrupt traceback."""
+with 130 (143) and one line, as it does later, not with a KeyboardInterrupt traceback; and
+running out of memory is one line too, not a MemoryError traceback."""
 
+import os
 import sys
 
 from eleg_cli.cli.signals import before_start
 
+# one BLAS thread: eleg's matrices are 3 × 3 to 130 000 × 3, and under a memory limit
+# OpenBLAS's per-thread buffers made NumPy's import spin instead of failing
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+# the address space eleg's libraries reserve (numba's LLVM, Arrow's allocator, BLAS): below
+# it a command dies wherever the limit hits first, in C (std::bad_alloc, OpenBLAS giving up)
+# as often as in Python; measured: every command runs at 1.2 GiB, report fails at 1.0
+MIN_ADDRESS_SPACE = 1280 << 20
+OUT_OF_MEMORY = (
+    "Error: out of memory ({}): eleg needs {} MiB of address space (ulimit -v) and about "
+    "300 MiB of memory for a 140 s run"
+)
+
+
+def address_space_limit() -> int | None:
+    """The soft RLIMIT_AS in bytes, None if unlimited."""
+    import resource
+
+    soft, _ = resource.getrlimit(resource.RLIMIT_AS)
+    return None if soft == resource.RLIM_INFINITY else soft
+
 
 def main() -> None:
-    with before_start("--json" in sys.argv):
-        from eleg_cli.cli.main import cli
-    cli()
+    limit = address_space_limit()
+    if limit is not None and limit < MIN_ADDRESS_SPACE:
+        shown = f"ulimit -v is {limit >> 20} MiB"
+        sys.stderr.write(OUT_OF_MEMORY.format(shown, MIN_ADDRESS_SPACE >> 20) + "\n")
+        sys.exit(2)
+    try:
+        with before_start("--json" in sys.argv):
+            from eleg_cli.cli.main import cli
+        cli()
+    except MemoryError as e:
+        sys.stderr.write(OUT_OF_MEMORY.format(e or "MemoryError", MIN_ADDRESS_SPACE >> 20) + "\n")
+        sys.exit(1)
+    except ImportError as e:  # a library that cannot be mapped into memory
+        if "failed to map segment" not in str(e) and "cannot allocate memory" not in str(e):
+            raise
+        loading = f"loading {e.name or 'a library'}"
+        sys.stderr.write(OUT_OF_MEMORY.format(loading, MIN_ADDRESS_SPACE >> 20) + "\n")
+        sys.exit(1)
