@@ -467,3 +467,15 @@ def test_an_address_space_too_small_for_eleg_is_one_line(tmp_path, command):
     )
     assert res.returncode == 2 and res.stderr.count("\n") == 1, res.stderr
     assert "ulimit -v is 600 MiB" in res.stderr and "1280 MiB" in res.stderr
+
+
+# --- 20: the emulated leg starts only where a leg can stand ---------------------------------
+@pytest.mark.parametrize("offset", [["10", "0", "0"], ["0", "29", "0"]])
+def test_a_start_offset_where_no_leg_stands_is_refused_saying_why(offset):
+    res = CliRunner().invoke(
+        cli, ["emulate", "--hardware", "eleg-slcan", "--start-offset-deg", *offset]
+    )
+    assert res.exit_code == 2, res.output
+    lines = res.output.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"Error: --start-offset-deg {' '.join(offset)}")
+    assert "cannot stand there" in lines[0] and "+9°/−12° at the ankle" in lines[0]

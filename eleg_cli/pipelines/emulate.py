@@ -2,6 +2,7 @@
 profile's first pose, serving the buses (or the serial bridge) of a hardware config until it is
 stopped."""
 
+import math
 from collections.abc import Callable
 from pathlib import Path
 
@@ -10,6 +11,7 @@ import numpy as np
 from eleg_cli.config.hardware import Hardware
 from eleg_cli.config.schema import Config, Profile
 from eleg_cli.control.profile import references_for
+from eleg_cli.errors import ConfigError, ModelError
 from eleg_cli.hardware.emulated_drive import Faults
 from eleg_cli.hardware.emulator import Emulator
 from eleg_cli.hardware.serial_emulator import SerialEmulator
@@ -30,7 +32,19 @@ def build_emulator(
     """The emulator of the config's transport with its plant injected (the hardware package
     imports no physics), at rest at the profile's first pose plus `start_offset_rad`."""
     first = references_for(config, profile, None).chunk(0, 1)
-    plant = SimBackend(config, first.q_ref_rad[0] + np.asarray(start_offset_rad))
+    try:
+        plant = SimBackend(config, first.q_ref_rad[0] + np.asarray(start_offset_rad))
+    except ModelError:
+        if not any(start_offset_rad):
+            raise
+        shown = " ".join(f"{math.degrees(x):g}" for x in start_offset_rad)
+        raise ConfigError(
+            f"--start-offset-deg {shown}",
+            "the leg cannot stand there: its weight falls outside the foot (no static "
+            "equilibrium), so no leg would rest at that pose; the shipped legs stand up to "
+            "about +9°/−12° at the ankle, +14°/−14° at the knee and ±33° at the hip, one "
+            "joint at a time",
+        ) from None
     plant.warm_up()
     if hw.serial is not None:
         return SerialEmulator(hw, hw_file, plant, esb_slots(config), step_locked, faults)
