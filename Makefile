@@ -4,7 +4,7 @@ PY := $(VENV)/bin/python
 ELEG := $(VENV)/bin/eleg
 PYTHON ?= python3
 
-.PHONY: install install-dev demo test test-slow lint bench bench-realtime clean
+.PHONY: install install-dev demo test test-slow lint docs bench bench-realtime clean
 
 # eleg and its runtime dependencies: what `make demo` (and a user) needs
 install: $(VENV)/.installed
@@ -52,6 +52,12 @@ lint: install-dev
 	$(VENV)/bin/ruff check eleg_cli tests benchmarks
 	$(VENV)/bin/ruff format --check eleg_cli tests benchmarks
 	$(VENV)/bin/lint-imports
+
+# the documentation site into site/; a warning (a broken link, a missing anchor) fails it
+docs: install
+	$(PY) -m pip install -q -e '.[docs]'
+	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict --quiet
+	@echo "docs: site/index.html"
 
 bench: install-dev
 	$(PY) -m pip install -q -e '.[dev,bench]'

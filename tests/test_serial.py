@@ -363,9 +363,9 @@ def test_a_fault_the_bridge_cannot_have_is_refused(tmp_path, spec, words):
 
 
 def test_the_readme_documents_the_frame_layout_the_code_speaks():
-    """The README's table of layout version 1 is the contract with a bridge's firmware: each
+    """The hardware page's table of layout version 1 is the contract with a bridge's firmware: each
     type's code and body there are the ones encoded here."""
-    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    readme = (Path(__file__).resolve().parents[1] / "docs" / "hardware.md").read_text()
     assert f"The frame layout, version {serial_frames.VERSION}." in readme
     documented = {}
     for row in re.findall(r"^\| 0x([0-9A-F]{2}) (\w+) \|[^|]*\| ([^|]*) \|", readme, re.M):

@@ -25,11 +25,12 @@ BUS_KEYS = {
 class Bus(Strict):
     """One CAN bus, opened with python-can: any interface it supports, chosen here."""
 
-    name: str
+    name: str  # what [[nodes]] call this bus
     interface: str  # socketcan, pcan, kvaser, udp_multicast, virtual, slcan, ...
-    channel: str
-    bitrate_bps: Annotated[int, Field(strict=True, ge=10_000, le=8_000_000)]
-    fd: bool = False
+    channel: str  # the interface's channel: can0, a port, a multicast group
+    bitrate_bps: Annotated[int, Field(strict=True, ge=10_000, le=8_000_000)]  # nominal bit rate
+    fd: bool = False  # CAN FD
+    # CAN FD's data phase
     data_bitrate_bps: Annotated[int, Field(strict=True, ge=10_000, le=8_000_000)] | None = None
     # further keyword arguments of can.Bus for this interface (e.g. udp_multicast's port)
     options: dict[str, int | float | str | bool] = Field(default_factory=dict)
@@ -50,16 +51,17 @@ class SerialLink(Strict):
     port: str  # /dev/ttyACM0, or the link `eleg emulate` creates to its pty
     baudrate: Annotated[int, Field(strict=True, ge=9600, le=12_000_000)]
     vendor_id: Annotated[int, Field(strict=True, ge=0, le=0xFFFFFFFF)]  # what IDENTITY reports
-    product_code: Annotated[int, Field(strict=True, ge=0, le=0xFFFFFFFF)]
+    product_code: Annotated[int, Field(strict=True, ge=0, le=0xFFFFFFFF)]  # and IDENTITY too
 
 
 class Node(Strict):
     """A drive (its role: the motor it drives) or the foot's IMU: bus, node id, EDS and
     expected identity."""
 
+    # the motor it drives, or the foot's IMU
     role: Literal["ankle_pb", "knee_pb", "hip_pb", "ankle_esb", "knee_esb", "imu"]
-    bus: str
-    node_id: NodeId
+    bus: str  # the name of its [[buses]] entry
+    node_id: NodeId  # its CANopen node id
     eds: str  # relative to the hardware config
     vendor_id: Annotated[int, Field(strict=True, ge=0, le=0xFFFFFFFF)]  # 0x1018:1, 32-bit
     product_code: Annotated[int, Field(strict=True, ge=0, le=0xFFFFFFFF)]  # 0x1018:2
@@ -131,7 +133,7 @@ class FootPitch(Strict):
 
 class Hardware(Strict):
     name: Name
-    description: Description = ""
+    description: Description = ""  # the leg and its wiring, in words
     # the drives on CAN buses ([[buses]] and [[nodes]]), or behind a serial bridge ([serial])
     buses: list[Bus] = Field(default_factory=list)
     nodes: list[Node] = Field(default_factory=list)

@@ -86,8 +86,8 @@ class Foot(Strict):
 
 class Link(Strict):
     length_m: Positive
-    mass_kg: Positive
-    inertia_kgm2: Positive
+    mass_kg: Positive  # of the link (the ESB hardware adds to shank and thigh)
+    inertia_kgm2: Positive  # about the link's CoM
     com_m: NonNegative  # CoM from the proximal joint along the link
 
 
@@ -108,7 +108,7 @@ class Leg(Strict):
 
 
 class Contact(Strict):
-    stiffness_N_per_m: Positive
+    stiffness_N_per_m: Positive  # heel and toe's K_f
     damping_Ns_per_m: NonNegative
     coulomb_N: NonNegative
     coulomb_slope_s_per_m: Positive
@@ -148,10 +148,10 @@ class Tendon(Strict):
 
 
 class Esb(Strict):
-    description: Description = ""
+    description: Description = ""  # what the tendon does, in words
     topology_m_per_rad: Vec3  # signed pulley radii [ankle, knee, hip]
-    stiffness_N_per_m: Positive
-    pretension_range_m: Interval
+    stiffness_N_per_m: Positive  # k_p of the one-way tendon
+    pretension_range_m: Interval  # [low, high] of p; leaving it fails the run
     # what `eleg optimize` found (m, at q = 0); informational: a simulation starts from the
     # pretension that carries gravity at its first pose and the controller adapts it
     design_pretension_m: Number | None = None
@@ -221,7 +221,7 @@ class Optimize(Strict):
     max_poses: Annotated[int, Field(strict=True, ge=1, le=200_000)] = 200_000
     # the chosen first radius of the ankle / knee ESB; omitted: the config's topology
     ankle_radius_m: Positive | None = None
-    knee_radius_m: Positive | None = None
+    knee_radius_m: Positive | None = None  # the same for the knee ESB
     joint_weights: Weights  # ankle, knee
     # the 0.05 of E_j = Σ 0.05 e_j²: a scale of the objective (the search divides it out)
     area_element: Annotated[Number, Field(ge=1e-6, le=1e6)]
@@ -241,8 +241,8 @@ class EsbTables(Strict):
 class Config(Strict):
     """A complete, runnable eLeg configuration."""
 
-    name: Name
-    description: Description = ""
+    name: Name  # a plain word: it names the run directories
+    description: Description = ""  # what this configuration is, in words
     simulation: Simulation
     leg: Leg
     contact: Contact
@@ -296,8 +296,8 @@ Segment = Annotated[HoldSegment | MoveSegment | EllipseSegment, Field(discrimina
 class Profile(Strict):
     """A motion of the hip relative to the ankle (m), trunk upright."""
 
-    name: Name
-    description: Description = ""
+    name: Name  # a plain word: it names the runs' profile
+    description: Description = ""  # what the motion is, in words
     start: str
     poses: dict[str, Pair]
     segments: list[Segment] = Field(min_length=1)
