@@ -1,10 +1,16 @@
 """MkDocs hook: the config reference pages are generated from eleg's schema at build time
-(`<!-- config-keys -->` and `<!-- hardware-keys -->` become tables), so that they cannot drift
+(`<!-- config-keys -->`, `<!-- hardware-keys -->` and `<!-- samples-columns -->` become
+tables), so that they cannot drift
 from what eleg accepts."""
 
 from pathlib import Path
 
-from eleg_cli.config.reference import config_keys, hardware_keys, markdown_table
+from eleg_cli.config.reference import (
+    config_keys,
+    hardware_keys,
+    markdown_table,
+    samples_columns_table,
+)
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
@@ -16,4 +22,6 @@ def on_page_markdown(markdown: str, page, config, files) -> str:
         markdown = markdown.replace(
             "<!-- hardware-keys -->", markdown_table(hardware_keys(CONFIGS))
         )
+    if "<!-- samples-columns -->" in markdown:
+        markdown = markdown.replace("<!-- samples-columns -->", samples_columns_table())
     return markdown

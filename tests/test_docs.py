@@ -62,3 +62,12 @@ def test_the_site_builds_with_warnings_as_errors(tmp_path):
     assert "control.pretension.gain" in reference and "safety.stop_ramp_s" in reference
     commands = (tmp_path / "commands" / "index.html").read_text()
     assert "--log-rate" in commands and "run-hardware" in commands  # from click itself
+
+
+def test_the_column_table_lists_every_column_a_run_records():
+    from eleg_cli import names
+    from eleg_cli.config.reference import samples_columns_table
+
+    table = samples_columns_table()
+    for column in {*names.columns(("ankle", "knee")), *names.columns(("ankle", "knee"), False)}:
+        assert f"| `{column}` |" in table, column
