@@ -357,3 +357,26 @@ def test_a_corrupted_results_part_is_named_by_resume_and_report(cli_sweep, tmp_p
         result = CliRunner().invoke(cli, args)
         assert result.exit_code == 2, result.output
         assert str(part) in result.output and len(result.output.strip().splitlines()) == 1
+
+
+@pytest.mark.slow
+def test_a_sweeps_memory_is_flat_in_its_point_count(tmp_path):
+    """Points build their config when submitted and only a few per worker are in flight: the
+    client's memory after 6 000 points is within 25 MiB of its memory after 2 000 (it grew by
+    85 KB a point when every config and future was held at once)."""
+
+    def rss_mib() -> float:
+        status = Path("/proc/self/status").read_text()
+        return int(status.split("VmRSS:")[1].split()[0]) / 1024
+
+    seen = {}
+
+    def watch(row):
+        seen["n"] = seen.get("n", 0) + 1
+        if seen["n"] in (2000, 6000):
+            seen[seen["n"]] = rss_mib()
+
+    plan = S.plan_sweep(["mono"], [f"{GAIN}=linspace(1e-8, 1e-6, 6000)"], [], duration_s=0.002)
+    outcome = S.run_sweep(plan, RunSettings(tmp_path, ["test"]), S.SweepOptions(workers=2), watch)
+    assert outcome.completed == 6000
+    assert seen[6000] - seen[2000] < 25, seen

@@ -183,11 +183,10 @@ def run_sweep(
                 status, reason = _gather(
                     client, plan, todo, writer, settings.stop, on_result, options.keep_runs
                 )
-            except OSError:
-                raise
             except BaseException as e:
-                writer.flush()
-                run.finish("failed", f"{type(e).__name__}: {e}")
+                if not isinstance(e, OSError):  # a full disk is the handler's below
+                    writer.flush()
+                    run.finish("failed", f"{type(e).__name__}: {e}")
                 raise
         writer.flush()
     except OSError as e:  # a full disk: what was written is kept, and --resume goes on
