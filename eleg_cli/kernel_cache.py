@@ -31,6 +31,13 @@ def configure() -> None:
     os.environ.setdefault("NUMBA_CACHE_DIR", str(cache_dir()))
 
 
+def is_cold() -> bool:
+    """Whether no kernel is cached yet for this source tree (numba's index files, `*.nbi`):
+    the next command compiles the model first."""
+    directory = Path(os.environ.get("NUMBA_CACHE_DIR") or cache_dir())
+    return not directory.is_dir() or next(directory.rglob("*.nbi"), None) is None
+
+
 def compiled_call(dispatcher, *args):
     """`dispatcher` compiled (or loaded from the cache) for the types of `args`, as a callable
     that skips numba's type dispatch, which for a tuple of many arrays costs several times the

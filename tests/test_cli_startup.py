@@ -38,3 +38,26 @@ def test_a_simulation_imports_neither_pandas_nor_matplotlib(tmp_path):
     out = subprocess.run(cmd, capture_output=True, text=True, check=True)
     assert json.loads(out.stdout.strip().splitlines()[-1]) == []
     assert len(list(tmp_path.glob("*_sea_sim/samples.parquet/part-*.parquet"))) == 1
+
+
+def test_a_first_run_on_a_cold_kernel_cache_says_it_is_compiling(tmp_path):
+    """Before the imports and the compile (15 s to a minute), so a first run does not look
+    like a hang; `--help` never says it."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    eleg = str(Path(sys.executable).with_name("eleg"))
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    env["XDG_CACHE_HOME"] = str(tmp_path / "cache")  # empty: nothing compiled yet
+    args = ["simulate", "--config", "mono", "--duration", "0.01", "--out", str(tmp_path)]
+    helped = subprocess.run([eleg, "simulate", "--help"], env=env, capture_output=True, text=True)
+    assert "compiling" not in helped.stderr
+    proc = subprocess.Popen([eleg, *args], env=env, stderr=subprocess.PIPE, text=True)
+    try:
+        first = proc.stderr.readline()
+    finally:
+        proc.kill()
+        proc.communicate()
+    assert first.startswith("eleg: compiling the model for this machine, once"), first

@@ -30,12 +30,31 @@ def address_space_limit() -> int | None:
     return None if soft == resource.RLIM_INFINITY else soft
 
 
+COMPILING = ("simulate", "optimize", "sweep", "run-hardware", "emulate")  # use numba's kernels
+COLD_START = (
+    "eleg: compiling the model for this machine, once (15 s to a minute); later runs load it "
+    "from the cache in about a second"
+)
+
+
+def announce_compiling(argv: list[str]) -> None:
+    """One line on stderr before a command that compiles on a cold kernel cache, so that a
+    first run does not look like a hang."""
+    from eleg_cli import kernel_cache
+
+    helping = any(a in ("-h", "--help", "--version") for a in argv)
+    if len(argv) > 1 and argv[1] in COMPILING and not helping and kernel_cache.is_cold():
+        sys.stderr.write(COLD_START + "\n")
+        sys.stderr.flush()
+
+
 def main() -> None:
     limit = address_space_limit()
     if limit is not None and limit < MIN_ADDRESS_SPACE:
         shown = f"ulimit -v is {limit >> 20} MiB"
         sys.stderr.write(OUT_OF_MEMORY.format(shown, MIN_ADDRESS_SPACE >> 20) + "\n")
         sys.exit(2)
+    announce_compiling(sys.argv)
     try:
         with before_start("--json" in sys.argv):
             from eleg_cli.cli.main import cli
