@@ -41,7 +41,9 @@ def wait_until(
     deadline = time.monotonic() + timeout_s
     while not ready():
         if proc.poll() is not None:
-            raise AssertionError(f"ended (exit {proc.returncode}) before {what}")
+            _, err = proc.communicate()
+            said = err.decode() if isinstance(err, bytes) else err or ""
+            raise AssertionError(f"ended (exit {proc.returncode}) before {what}: {said[-2000:]}")
         if time.monotonic() > deadline:
             raise AssertionError(f"not {what} after {timeout_s} s")
         time.sleep(0.02)

@@ -12,6 +12,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+from contextlib import contextmanager
 from pathlib import Path
 
 import pandas as pd
@@ -122,11 +123,10 @@ def test_run_hardware_over_emulated_slcan_adapters(tmp_path):
     assert not list(tmp_path.glob("slcan-*"))  # the links went with the adapters
 
 
-def test_run_hardware_over_the_emulated_serial_bridge(tmp_path):
-    """No root needed: `eleg emulate` serves the serial bridge on a pseudo-terminal,
-    `eleg run-hardware` opens its link with pyserial as it would /dev/ttyACM0. A dry run
-    commissions the bridge; a SIGTERM in the middle of a step-locked run is a controlled stop
-    (exit 143, status aborted, every tick recorded); stopping the emulator removes its link."""
+@contextmanager
+def serial_bridge(tmp_path: Path):
+    """`eleg emulate` serving the serial bridge on a pseudo-terminal linked at tmp_path/bridge,
+    step-locked; yields (the link, the hardware config's path). Stopped with SIGINT after."""
     shipped = Path(__file__).resolve().parents[1] / "configs" / "hardware"
     link = tmp_path / "bridge"
     text = (shipped / "eleg-serial.toml").read_text().replace("/tmp/eleg-serial", str(link))
@@ -140,6 +140,19 @@ def test_run_hardware_over_the_emulated_serial_bridge(tmp_path):
     )
     try:
         wait_until(serving(tmp_path / "emu.err"), emu, "serving")
+        yield link, hw
+    finally:
+        emu.send_signal(signal.SIGINT)
+        emu.wait(timeout=30)
+        err.close()
+
+
+def test_run_hardware_over_the_emulated_serial_bridge(tmp_path):
+    """No root needed: `eleg emulate` serves the serial bridge on a pseudo-terminal,
+    `eleg run-hardware` opens its link with pyserial as it would /dev/ttyACM0. A dry run
+    commissions the bridge; a SIGTERM in the middle of a step-locked run is a controlled stop
+    (exit 143, status aborted, every tick recorded); stopping the emulator removes its link."""
+    with serial_bridge(tmp_path) as (link, hw):
         assert link.is_symlink() and Path(os.readlink(link)).exists()
         host = [ELEG, "run-hardware", "--config", "mono", "--hardware", str(hw)]
         dry = subprocess.run([*host, "--dry-run"], capture_output=True, text=True, timeout=120)
@@ -162,24 +175,26 @@ def test_run_hardware_over_the_emulated_serial_bridge(tmp_path):
         df = pd.read_parquet(Path(summary["run_dir"]) / "samples.parquet")
         assert len(df) == meta["ticks"] == meta["profile_ticks"] + 500 >= 2500
         assert abs(df[names.current("pb", "knee")].iloc[-1]) < 0.2  # ramped down
-        # SIGKILL: the writer process finds its parent gone and finishes the files quietly
-        killed_out = tmp_path / "killed"
+    assert not os.path.lexists(link)
+
+
+def test_a_sigkilled_run_hardware_leaves_its_writer_to_finish_quietly(tmp_path):
+    """The writer process finds its parent gone, finishes the files and frees the ring: no
+    ConnectionResetError traceback, no leaked shared memory, the samples readable."""
+    with serial_bridge(tmp_path) as (_, hw):
+        out = tmp_path / "killed"
         run = subprocess.Popen(
-            [*host, "--yes", "--step-locked", "--duration", "60", "--out", str(killed_out)],
+            [ELEG, "run-hardware", "--config", "mono", "--hardware", str(hw), "--yes",
+             "--step-locked", "--duration", "60", "--out", str(out)],
             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
-        parts = lambda: bool(list(killed_out.glob("*/samples.parquet/part-000001.parquet")))  # noqa: E731
+        parts = lambda: bool(list(out.glob("*/samples.parquet/part-000001.parquet")))  # noqa: E731
         wait_until(parts, run, "2 s on disk")
         run.kill()
         _, stderr = run.communicate(timeout=60)  # also the orphaned writer's words: its stderr
-        assert "Traceback" not in stderr and "leaked" not in stderr, stderr
-        (killed,) = killed_out.iterdir()
-        assert len(pd.read_parquet(killed / "samples.parquet")) >= 2000
-    finally:
-        emu.send_signal(signal.SIGINT)
-        emu.wait(timeout=30)
-        err.close()
-    assert not os.path.lexists(link)  # the link went with the emulator
+    assert "Traceback" not in stderr and "leaked" not in stderr, stderr
+    (killed,) = out.iterdir()
+    assert len(pd.read_parquet(killed / "samples.parquet")) >= 2000
 
 
 @pytest.mark.skipif(bool(netns_available()), reason=str(netns_available()))
