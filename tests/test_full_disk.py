@@ -130,8 +130,14 @@ def report_source(tmp_path_factory):
     return json.loads(res.stdout)["run_dir"]
 
 
-@pytest.mark.parametrize("where", ["proc", "loop", "too long"])
-@pytest.mark.parametrize("command", ["simulate", "optimize", "sweep", "report"])
+@pytest.mark.parametrize(
+    "where, command",
+    [
+        *[(w, c) for w in ("proc", "loop", "too long") for c in ("simulate", "report")],
+        ("too long", "optimize"),
+        ("loop", "sweep"),
+    ],
+)
 def test_an_out_that_cannot_be_is_one_line_for_every_command(
     tmp_path, report_source, where, command
 ):

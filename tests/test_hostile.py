@@ -188,6 +188,15 @@ def test_the_designed_tendons_do_not_depend_on_the_objective_scale(tmp_path):
 
 
 # --- 17: resources from one value -----------------------------------------------------------
+def test_local_workers_are_capped_by_points_and_cores():
+    from eleg_cli.pipelines.sweep import capped_workers, default_workers
+
+    cores = default_workers()
+    assert capped_workers(48, 2) == min(2, cores) and capped_workers(None, 1) == 1
+    assert capped_workers(None, 10_000) == cores and capped_workers(1, 10_000) == 1
+
+
+@pytest.mark.slow
 def test_workers_are_capped_by_points_and_cores_and_it_is_said(tmp_path):
     res = subprocess.run(
         [
@@ -232,6 +241,7 @@ def test_analyze_escapes_control_characters_of_a_label(short_run, tmp_path):
 
 
 # --- 12: points a lost scheduler took are not called completed -------------------------------
+@pytest.mark.slow
 def test_a_sweep_that_loses_its_scheduler_fails_and_resume_runs_the_lost_points(tmp_path):
     dask = Path(sys.executable).with_name("dask")
     port = 20000 + os.getpid() % 20000

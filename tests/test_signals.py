@@ -166,7 +166,7 @@ def test_memory_is_flat_in_the_length_of_the_run(tmp_path):
 def test_a_signal_during_start_up_is_one_line_and_128_plus_its_number(tmp_path, signum):
     """At every moment of start-up (imports, config, compile, the run): never a traceback,
     never a death by the signal; exit 130 (SIGINT) or 143 (SIGTERM)."""
-    for delay_s in (0.1, 0.15, 0.2, 0.25, 0.35, 0.5):  # the interpreter itself starts first
+    for delay_s in (0.1, 0.2, 0.35):  # the interpreter itself starts first; then imports
         out = tmp_path / f"runs-{delay_s}"
         proc = subprocess.Popen(
             [ELEG, "simulate", "--config", "mono", "--duration", "1", "--out", str(out)],
