@@ -5,12 +5,8 @@ from what eleg accepts."""
 
 from pathlib import Path
 
-from eleg_cli.config.reference import (
-    config_keys,
-    hardware_keys,
-    markdown_table,
-    samples_columns_table,
-)
+from eleg_cli.config.reference import config_keys, hardware_keys, markdown_table
+from eleg_cli.store.columns_reference import samples_columns_table
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 

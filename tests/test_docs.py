@@ -66,7 +66,7 @@ def test_the_site_builds_with_warnings_as_errors(tmp_path):
 
 def test_the_column_table_lists_every_column_a_run_records():
     from eleg_cli import names
-    from eleg_cli.config.reference import samples_columns_table
+    from eleg_cli.store.columns_reference import samples_columns_table
 
     table = samples_columns_table()
     for column in {*names.columns(("ankle", "knee")), *names.columns(("ankle", "knee"), False)}:
