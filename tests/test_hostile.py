@@ -32,14 +32,18 @@ def refused(args, out: Path, words: str):
     return lines[0]
 
 
-@pytest.fixture(scope="module")
-def short_run(tmp_path_factory):
-    """A 0.3 s mono run directory, written by the command."""
-    out = tmp_path_factory.mktemp("runs")
-    res = CliRunner().invoke(cli, ["simulate", "--config", "mono", "--duration", "0.3",
+def simulated(out: Path, duration_s: str) -> Path:
+    """The run directory of `eleg simulate --config mono --duration DURATION_S --out OUT`."""
+    res = CliRunner().invoke(cli, ["simulate", "--config", "mono", "--duration", duration_s,
                                    "--out", str(out), "--json"])  # fmt: skip
     assert res.exit_code == 0, res.output
     return Path(json.loads(res.output)["run_dir"])
+
+
+@pytest.fixture(scope="module")
+def short_run(tmp_path_factory):
+    """A 0.3 s mono run directory, written by the command."""
+    return simulated(tmp_path_factory.mktemp("runs"), "0.3")
 
 
 def copy_of(run: Path, tmp_path: Path) -> Path:
@@ -315,11 +319,7 @@ def test_a_sweep_keeps_its_base_config_as_given():
 @pytest.fixture(scope="module")
 def three_part_run(tmp_path_factory):
     """A 5 s mono run: three samples parts of at most 2 s."""
-    out = tmp_path_factory.mktemp("parts")
-    res = CliRunner().invoke(cli, ["simulate", "--config", "mono", "--duration", "5",
-                                   "--out", str(out), "--json"])  # fmt: skip
-    assert res.exit_code == 0, res.output
-    run = Path(json.loads(res.output)["run_dir"])
+    run = simulated(tmp_path_factory.mktemp("parts"), "5")
     assert len(list((run / "samples.parquet").glob("part-*.parquet"))) == 3
     return run
 
