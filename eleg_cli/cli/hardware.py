@@ -18,8 +18,6 @@ from eleg_cli.cli.options import (
     output_options,
 )
 from eleg_cli.cli.signals import signal_stop
-from eleg_cli.config.hardware import IMU, ROLES
-from eleg_cli.config.loader import load_config, load_hardware, load_profile, resolve_profile_path
 from eleg_cli.errors import ConfigError, ElegError
 
 FAULT_KINDS = (
@@ -117,6 +115,13 @@ def run_hardware_command(
 
     with signal_stop(as_json) as stop:
         try:
+            from eleg_cli.config.loader import (
+                load_config,
+                load_hardware,
+                load_profile,
+                resolve_profile_path,
+            )  # here: pydantic and the schema cost 40 ms of --help
+
             config, config_path = load_config(config_name, overrides, None, config_dirs)
             hw, hw_path = load_hardware(hardware_name, config_dirs)
             profile_def = load_profile(
@@ -204,6 +209,8 @@ def parse_fault(text: str, faults) -> None:
         )
     target = rest.partition("@")[0].partition("=")[0]
     bus_wide = ("drop-every", "late", "bus-silent", "bus-off", "error-warning", *FAULT_KINDS[-2:])
+    from eleg_cli.config.hardware import IMU, ROLES
+
     nodes = (*ROLES, IMU, BRIDGE) if kind in ("identity", "reject-mapping") else (*ROLES, IMU)
     if kind not in bus_wide and target not in nodes:
         raise ConfigError(
@@ -312,6 +319,13 @@ def emulate_command(
 
     with signal_stop() as stop:
         try:
+            from eleg_cli.config.loader import (
+                load_config,
+                load_hardware,
+                load_profile,
+                resolve_profile_path,
+            )
+
             config, config_path = load_config(config_name, overrides, None, config_dirs)
             hw, hw_path = load_hardware(hardware_name, config_dirs)
             profile_def = load_profile(

@@ -2,7 +2,6 @@
 
 import click
 
-from eleg_cli import __version__
 from eleg_cli.cli.analyze import analyze
 from eleg_cli.cli.hardware import emulate_command, run_hardware_command
 from eleg_cli.cli.optimize import optimize
@@ -12,7 +11,7 @@ from eleg_cli.cli.sweep import sweep
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
-@click.version_option(__version__, prog_name="eleg")
+@click.version_option(package_name="eleg", prog_name="eleg")  # looked up when asked
 def cli() -> None:
     """Design, simulate, run and compare compliantly actuated eLeg robot legs."""
 

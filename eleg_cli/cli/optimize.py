@@ -9,7 +9,6 @@ import click
 from eleg_cli import names
 from eleg_cli.cli.errors import CliError
 from eleg_cli.cli.options import config_options, output_options
-from eleg_cli.config.loader import load_config
 from eleg_cli.errors import ElegError
 
 if TYPE_CHECKING:  # the command imports its pipeline when it runs: `eleg --help` stays quick
@@ -32,6 +31,10 @@ def optimize(config_name, config_dirs, overrides, out_root, as_json):
       eleg simulate --config bi --esb runs/<optimize run>/esb.toml
     """
     try:
+        from eleg_cli.config.loader import (
+            load_config,
+        )  # here: pydantic and the schema cost 40 ms of --help
+
         config, _ = load_config(config_name, overrides, search=config_dirs)
         from eleg_cli.pipelines.optimize import run_optimize
 

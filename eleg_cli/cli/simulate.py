@@ -18,7 +18,6 @@ from eleg_cli.cli.options import (
 )
 from eleg_cli.cli.progress import Progress
 from eleg_cli.cli.signals import signal_stop
-from eleg_cli.config.loader import load_config, load_profile, resolve_profile_path
 from eleg_cli.errors import ElegError
 
 
@@ -67,6 +66,12 @@ def simulate(
     """
     with signal_stop(as_json) as stop, Progress(stop, as_json, "tick", True, False) as bar:
         try:
+            from eleg_cli.config.loader import (
+                load_config,
+                load_profile,
+                resolve_profile_path,
+            )  # here: pydantic and the schema cost 40 ms of --help
+
             config, config_path = load_config(config_name, overrides, esb_file, config_dirs)
             profile_def = load_profile(
                 resolve_profile_path(config, config_path, profile, config_dirs)
