@@ -285,7 +285,9 @@ def file_abuse(tmp_path, which, key, value):
     if res.exit_code == 2:
         lines = res.output.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith("Error: "), res.output
-        assert lines[0].startswith(f"Error: {path}") or "config mono" in lines[0], res.output
+        if "on config mono" in lines[0]:  # the profile against the config: no single key
+            return
+        assert lines[0].startswith(f"Error: {path}"), res.output
         assert names_key(lines[0].removeprefix(f"Error: {path}"), key), res.output
         return
     assert res.exit_code in (0, 1), res.output

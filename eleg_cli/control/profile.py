@@ -215,8 +215,9 @@ def references_for(config: Config, profile: Profile, duration_s: float | None) -
             if duration_s is not None and duration_s < profile.duration_s:
                 raise ConfigError("--duration", f"{duration_s} s is shorter than one period")
             raise ConfigError(
-                f"profile {profile.name}",
-                f"lasts {profile.duration_s:g} s, less than one control period ({period:g} s)",
+                f"profile {profile.name} on config {config.name}",
+                f"the profile lasts {profile.duration_s:g} s, less than one control period "
+                f"(simulation.control_period_s = {period:g} s)",
                 key="segments",
             )
         budget = config.simulation.max_ticks
