@@ -69,12 +69,11 @@ class SweepPlan:
 
     def config(self, point: Point) -> Config:
         """The validated config of `point` (the plan validated it once already)."""
-        return validate_config(*self._data(point))
-
-    def _data(self, point: Point) -> tuple[dict, str]:
         shown = ", ".join(f"{k}={v}" for k, v in point.values.items())
         source = f"{self.sources.get(point.config_name, point.config_name)} (sweep point {shown})"
-        return with_values(self.bases[point.config_name], point.values, source), source
+        return validate_config(
+            with_values(self.bases[point.config_name], point.values, source), source
+        )
 
 
 def _points(plan: SweepPlan) -> list[Point]:
