@@ -124,7 +124,10 @@ def plant_terms(pos, vel, i_pb, i_esb, lp, ap):
     return M, f, D
 
 
-@njit(cache=True, inline="always")
+# Not inlined: a step is long enough that the call costs nothing measurable, while numba copies
+# an inlined body (block by block, every variable each time) into each caller: 3.5 s of the
+# first run's compile (issue 27).
+@njit(cache=True)
 def step_semi_implicit(pos, vel, i_pb, i_esb, h, lp, ap, ws):
     """One semi-implicit Euler step in place: damping implicit, springs and gravity explicit,
     (M + h D) Δv = h f with the terms of `plant_terms`.
