@@ -9,6 +9,9 @@ being filled.
   in the `.msg` comment): `float64 t_s` first, then float32 signals (as in the Parquet). That
   layout needs no padding, so a message is the 4-byte CDR header followed by the row's bytes:
   whole columns are encoded with NumPy instead of one field at a time.
+* `/eleg/energy` (`eleg_msgs/msg/Energy`): the electrical energy consumed since the run's
+  start (J; each motor's positive power summed over the ticks, as the summary counts it),
+  in total and per branch, at the signals' rate: what a plot of the run's cost follows.
 * `/rosout` (`rcl_interfaces/msg/Log`): the run's events (profile segments, faults, the final
   status), which Foxglove's Log panel and `ros2 bag` show.
 * `/joint_states` (`sensor_msgs/msg/JointState`: position, velocity, effort = net joint torque)
@@ -42,7 +45,7 @@ from eleg_cli.errors import ElegError
 from eleg_cli.names import Group
 from eleg_cli.store import ros2
 from eleg_cli.store.layout import SIGNALS_RATE_HZ
-from eleg_cli.store.resolution import quanta, quantize
+from eleg_cli.store.resolution import FLOAT32, quanta, quantize
 
 MAGIC = b"\x89MCAP0\r\n"  # opens and closes every MCAP file
 FULL_MARGIN_BYTES = 1 << 20  # a write failed this close to a limit: that limit is the cause
@@ -52,6 +55,7 @@ EVENTS_TOPIC = "/rosout"
 LEVELS = {"fault": ros2.ERROR, "failed": ros2.ERROR, "aborted": ros2.WARN}  # else INFO
 ROBOT_RATE_HZ = 100.0  # /joint_states and /tf: enough to watch
 WORLD = "world"
+ENERGY = ("energy_consumed_J", "energy_consumed_pb_J", "energy_consumed_esb_J")
 # ROS 2 field names are lowercase: each unit suffix spelled out so that none reads as another
 # (`_Nm` lowercased would be nanometres)
 ROS2_UNITS = {
@@ -166,35 +170,28 @@ def _raw_log(channel: Channel):
     return channel.base.log
 
 
-class McapLog:
-    """An open log: `write_chunk` per chunk of rows, `add_events` any time, `close` once.
-
-    Written with the foxglove SDK's MCAP writer (Rust), which takes much less time per message
-    than the pure-Python writer (README, "Speed"). Each log has a context of its own, so runs
-    in one process (tests, sweeps) never write into each other's logs.
-    """
+class Topics:
+    """The run's topics in one foxglove context, whatever its sinks (the MCAP file, a live
+    WebSocket server): `write(rows)` logs the messages due in a chunk of rows, each signal
+    group at `signals_rate_hz` and /joint_states, /tf at `robot_rate_hz`, with the events
+    (`add_events`) in time order among them. Both sinks hold the same names, schemas and
+    encodings because they are built here once."""
 
     def __init__(
         self,
-        path: Path,
-        start: datetime,
+        context: foxglove.Context,
+        start_ns: int,
         columns: list[str],
         groups: list[Group],
-        metadata: dict[str, dict[str, str]],
-        attachments: dict[str, str],
-        robot: Robot | None = None,
-        signals_rate_hz: float = SIGNALS_RATE_HZ,
+        robot: Robot | None,
+        signals_rate_hz: float,
+        robot_rate_hz: float,
+        period_s: float | None = None,
     ):
-        self.path = path
+        self.context = context
+        self.start_ns = start_ns
         self.signals_rate_hz = signals_rate_hz
-        self.start_ns = int(start.timestamp() * 1e9)
-        self.context = foxglove.Context()
-        # chunks end at flush(); zstd level 1 in the writer's thread: 20 % faster than the
-        # default level on several threads, the same size (float32 noise does not compress)
-        options = MCAPWriteOptions(
-            profile="ros2", chunk_size=None, compression_level=1, compression_threads=0
-        )
-        self.writer = foxglove.open_mcap(path, context=self.context, writer_options=options)
+        self.robot_rate_hz = robot_rate_hz
         index = {c: i for i, c in enumerate(columns)}
         self.signal_quanta = quanta(columns[1:])
         self.channels = []
@@ -204,31 +201,26 @@ class McapLog:
                 name=ros2_type_name(g.name), encoding="ros2msg", data=ros2_schema(fields)
             )
             channel = Channel(
-                f"/eleg/{g.name}", schema=schema, message_encoding="cdr", context=self.context
+                f"/eleg/{g.name}", schema=schema, message_encoding="cdr", context=context
             )
             self.channels.append((channel, [index[c] for c in fields], quanta(g.columns)))
         self.events_channel = self._channel(EVENTS_TOPIC, ros2.LOG_TYPE, ros2.LOG)
+        self.period_s = period_s  # of the ticks, to sum power into energy (None: no energy)
+        if period_s is not None:
+            branch = {b: [i for c, i in index.items() if c.startswith(f"power_{b}_")]
+                      for b in ("pb", "esb")}  # fmt: skip
+            self.power_columns = branch["pb"], branch["esb"]
+            self.consumed_J = np.zeros(2)  # PB, ESB: so far
+            data = ros2_schema([names.TIME, *ENERGY])
+            schema = Schema(name=ros2_type_name("energy"), encoding="ros2msg", data=data)
+            self.energy_channel = Channel(
+                "/eleg/energy", schema=schema, message_encoding="cdr", context=context
+            )
         self.robot = robot
         if robot is not None:
             self._robot_channels(robot, index)
-        # the config goes in first, so that a log cut short still says what ran
-        for name, record in metadata.items():
-            self.writer.write_metadata(name, record)
-        for name, text in attachments.items():
-            self._attach(name, "application/toml", text)
-        if robot is not None:
-            self._attach("robot.urdf", "application/xml", robot.urdf)
-            description = self._channel("/robot_description", ros2.STRING_TYPE, ros2.STRING)
-            description.log(ros2.string_message(robot.urdf), log_time=self.start_ns)
-        self._flush()
         self.pending: list[tuple[int, dict]] = []  # (log time ns, event), sorted
         self.last_t = -np.inf  # time of the last row written (s)
-
-    def _attach(self, name: str, media_type: str, text: str) -> None:
-        t = self.start_ns
-        self.writer.attach(
-            log_time=t, create_time=t, name=name, media_type=media_type, data=text.encode()
-        )
 
     def _channel(self, topic: str, type_name: str, definition: str) -> Channel:
         schema = Schema(name=type_name, encoding="ros2msg", data=definition.encode())
@@ -236,7 +228,8 @@ class McapLog:
 
     def _robot_channels(self, robot: Robot, index: dict[str, int]) -> None:
         """/joint_states and /tf from the joint columns and the base pose (the plant's, or a
-        foot at the origin pitched as the controller believes it on hardware)."""
+        foot at the origin pitched as the controller believes it on hardware), and the URDF's
+        /robot_description."""
         self.joint_states = ros2.joint_states(names.JOINTS)
         self.joint_columns = [
             index[name(j)] for name in (names.q, names.qd, names.tau_net) for j in names.JOINTS
@@ -251,6 +244,14 @@ class McapLog:
             "/joint_states", ros2.JOINT_STATE_TYPE, ros2.JOINT_STATE
         )
         self.tf_channel = self._channel("/tf", ros2.TF_TYPE, ros2.TF)
+        self.description_channel = self._channel(
+            "/robot_description", ros2.STRING_TYPE, ros2.STRING
+        )
+
+    def describe_robot(self) -> None:
+        """The URDF on /robot_description, stamped at the run's start."""
+        message = ros2.string_message(self.robot.urdf)
+        self.description_channel.log(message, log_time=self.start_ns)
 
     def _due(self, t: np.ndarray, rate_hz: float) -> np.ndarray:
         """Indexes of the rows `t` (s) that start a new period of `rate_hz` (every row above
@@ -291,12 +292,17 @@ class McapLog:
     def _time_ns(self, t_s: float) -> int:
         return self.start_ns + round(t_s * 1e9)
 
-    def _flush(self) -> None:
-        _sdk_errors.message = None
-        try:
-            self.writer.flush()
-        except RuntimeError as e:
-            raise _write_error(self.path, e) from None
+    def _energy_messages(self, rows: np.ndarray, due: np.ndarray) -> list[bytes]:
+        """/eleg/energy for each row in `due`: consumed energy up to and including that row."""
+        with np.errstate(over="ignore", invalid="ignore"):  # a diverged run's inf stays inf
+            per_tick = [
+                np.clip(rows[:, cols], 0.0, None).sum(axis=1) * self.period_s
+                for cols in self.power_columns
+            ]
+            pb, esb = (c + np.cumsum(p) for c, p in zip(self.consumed_J, per_tick, strict=True))
+        self.consumed_J = np.array([pb[-1], esb[-1]])
+        values = np.column_stack([rows[:, 0], pb + esb, pb, esb])[due]
+        return cdr_messages(values, np.full(len(ENERGY), FLOAT32))
 
     def add_events(self, events: list[dict]) -> None:
         """Events {t_s, kind, message}; each is written in time order among the samples."""
@@ -304,16 +310,16 @@ class McapLog:
             t = float(ev["t_s"])  # an event without a time is a bug: fail here, not at the end
             bisect.insort(self.pending, (self._time_ns(t), {**ev, "t_s": t}), key=lambda x: x[0])
 
-    def _write_events_until(self, t_ns: int | None) -> None:
+    def write_events_until(self, t_ns: int | None) -> None:
+        """The events pending up to `t_ns` (all of them: None)."""
         while self.pending and (t_ns is None or self.pending[0][0] <= t_ns):
             t, ev = self.pending.pop(0)
             level = LEVELS.get(ev["kind"], LEVELS.get(ev["message"], ros2.INFO))
             message = ros2.log_message(t, level, f"eleg.{ev['kind']}", ev["message"])
             self.events_channel.log(message, log_time=t)
 
-    def write_chunk(self, rows: np.ndarray) -> None:
-        """The messages due in these rows (each group at the signals' rate, /joint_states and
-        /tf at ROBOT_RATE_HZ), closed as one chunk and flushed."""
+    def write(self, rows: np.ndarray) -> None:
+        """The messages due in these rows, with the events up to each row's time."""
         if len(rows) == 0:
             return
         t = rows[:, 0]
@@ -325,8 +331,12 @@ class McapLog:
             log = _raw_log(channel)
             for k, m in zip(due.tolist(), cdr_messages(sub[:, cols], quantum), strict=True):
                 messages[k].append((log, m))
+        if self.period_s is not None:
+            log = _raw_log(self.energy_channel)
+            for k, m in zip(due.tolist(), self._energy_messages(rows, due), strict=True):
+                messages[k].append((log, m))
         if self.robot is not None:
-            robot_due = self._due(t, ROBOT_RATE_HZ)
+            robot_due = self._due(t, self.robot_rate_hz)
             robot = self._robot_messages(rows, robot_due, times_ns)
             for k, ms in zip(robot_due.tolist(), robot, strict=True):
                 messages[k].extend(ms)
@@ -334,14 +344,81 @@ class McapLog:
         for time_ns, row in zip(times_ns.tolist(), messages, strict=True):
             if row:
                 if self.pending and self.pending[0][0] <= time_ns:
-                    self._write_events_until(time_ns)
+                    self.write_events_until(time_ns)
                 for log, message in row:
                     log(message, time_ns, None)
+
+
+class McapLog:
+    """An open log: `write_chunk` per chunk of rows, `add_events` any time, `close` once.
+
+    Written with the foxglove SDK's MCAP writer (Rust), which takes much less time per message
+    than the pure-Python writer (README, "Speed"). Each log has a context of its own, so runs
+    in one process (tests, sweeps) never write into each other's logs.
+    """
+
+    def __init__(
+        self,
+        path: Path,
+        start: datetime,
+        columns: list[str],
+        groups: list[Group],
+        metadata: dict[str, dict[str, str]],
+        attachments: dict[str, str],
+        robot: Robot | None = None,
+        signals_rate_hz: float = SIGNALS_RATE_HZ,
+        period_s: float | None = None,
+    ):
+        self.path = path
+        self.start_ns = int(start.timestamp() * 1e9)
+        self.context = foxglove.Context()
+        # chunks end at flush(); zstd level 1 in the writer's thread: 20 % faster than the
+        # default level on several threads, the same size (float32 noise does not compress)
+        options = MCAPWriteOptions(
+            profile="ros2", chunk_size=None, compression_level=1, compression_threads=0
+        )
+        self.writer = foxglove.open_mcap(path, context=self.context, writer_options=options)
+        self.topics = Topics(
+            self.context, self.start_ns, columns, groups, robot, signals_rate_hz, ROBOT_RATE_HZ,
+            period_s,
+        )  # fmt: skip
+        # the config goes in first, so that a log cut short still says what ran
+        for name, record in metadata.items():
+            self.writer.write_metadata(name, record)
+        for name, text in attachments.items():
+            self._attach(name, "application/toml", text)
+        if robot is not None:
+            self._attach("robot.urdf", "application/xml", robot.urdf)
+            self.topics.describe_robot()
         self._flush()
+
+    def _attach(self, name: str, media_type: str, text: str) -> None:
+        t = self.start_ns
+        self.writer.attach(
+            log_time=t, create_time=t, name=name, media_type=media_type, data=text.encode()
+        )
+
+    def _flush(self) -> None:
+        _sdk_errors.message = None
+        try:
+            self.writer.flush()
+        except RuntimeError as e:
+            raise _write_error(self.path, e) from None
+
+    def add_events(self, events: list[dict]) -> None:
+        """Events {t_s, kind, message}; each is written in time order among the samples."""
+        self.topics.add_events(events)
+
+    def write_chunk(self, rows: np.ndarray) -> None:
+        """The messages due in these rows (each group at the signals' rate, /joint_states and
+        /tf at ROBOT_RATE_HZ), closed as one chunk and flushed."""
+        if len(rows):
+            self.topics.write(rows)
+            self._flush()
 
     def close(self) -> None:
         """Write the remaining events and the summary section (indexes, statistics)."""
-        self._write_events_until(None)
+        self.topics.write_events_until(None)
         self._flush()
         try:
             self.writer.close()
