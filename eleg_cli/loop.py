@@ -132,8 +132,9 @@ def run_loop(
     stop: Callable[[], bool] = lambda: False,
     fused: bool = True,
     reuse_rows: bool = False,
+    chunk_ticks: int = CHUNK_TICKS,
 ) -> LoopOutcome:
-    """Tick `backend` through `refs`; every chunk of rows (≤ CHUNK_TICKS) goes to `record`.
+    """Tick `backend` through `refs`; every chunk of rows (≤ `chunk_ticks`) goes to `record`.
 
     References are computed a chunk at a time, so memory does not grow with the run. A faulty
     tick is recorded and ends the loop; `stop()` is asked between chunks (and every tick on the
@@ -149,9 +150,9 @@ def run_loop(
         if stop():
             outcome.stopped = True
             break
-        chunk = refs.chunk(k, k + CHUNK_TICKS)
+        chunk = refs.chunk(k, k + chunk_ticks)
         if not reuse_rows or buffer is None:
-            buffer = np.empty((CHUNK_TICKS, n_columns))
+            buffer = np.empty((chunk_ticks, n_columns))
         rows = buffer[: chunk.t_s.size]
         if use_chunks:
             done, code, index = backend.run_chunk(chunk, controller, rows, stop)

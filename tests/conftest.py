@@ -1,8 +1,11 @@
 """Shared fixtures: the shipped configs as parameter tuples, and short simulations."""
 
+import signal
 import subprocess
+import sys
 import time
 from collections.abc import Callable
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +20,7 @@ from eleg_cli.sim.simulator import Simulation
 
 DATA = Path(__file__).parent / "data"
 CONFIGS = ("sea", "mono", "bi")
+ELEG = str(Path(sys.executable).with_name("eleg"))
 
 
 def config_and_profile(name, overrides=(), profile=None):
@@ -52,6 +56,30 @@ def wait_until(
 def serving(err: Path) -> Callable[[], bool]:
     """Whether the `eleg emulate` whose stderr is `err` has started to serve."""
     return lambda: "emulating" in err.read_text()
+
+
+@contextmanager
+def serial_bridge(tmp_path: Path):
+    """`eleg emulate` serving the serial bridge on a pseudo-terminal linked at tmp_path/bridge,
+    step-locked; yields (the link, the hardware config's path). Stopped with SIGINT after."""
+    shipped = Path(__file__).resolve().parents[1] / "configs" / "hardware"
+    link = tmp_path / "bridge"
+    text = (shipped / "eleg-serial.toml").read_text().replace("/tmp/eleg-serial", str(link))
+    hw = tmp_path / "eleg-serial.toml"
+    hw.write_text(text)
+    err = (tmp_path / "emu.err").open("w")
+    emu = subprocess.Popen(
+        [ELEG, "emulate", "--config", "mono", "--hardware", str(hw), "--step-locked"],
+        stdout=subprocess.DEVNULL,
+        stderr=err,
+    )
+    try:
+        wait_until(serving(tmp_path / "emu.err"), emu, "serving")
+        yield link, hw
+    finally:
+        emu.send_signal(signal.SIGINT)
+        emu.wait(timeout=30)
+        err.close()
 
 
 def assert_logged_pitch_is_the_simulated_foot(run_dir, duration_s):

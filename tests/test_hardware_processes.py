@@ -12,16 +12,13 @@ import signal
 import subprocess
 import sys
 import textwrap
-from contextlib import contextmanager
 from pathlib import Path
 
 import pandas as pd
 import pytest
-from conftest import serving, wait_until
+from conftest import ELEG, serial_bridge, serving, wait_until
 
 from eleg_cli import names
-
-ELEG = str(Path(sys.executable).with_name("eleg"))
 
 
 def netns_available() -> str | None:
@@ -121,30 +118,6 @@ def test_run_hardware_over_emulated_slcan_adapters(tmp_path):
         emu.wait(timeout=30)
         err.close()
     assert not list(tmp_path.glob("slcan-*"))  # the links went with the adapters
-
-
-@contextmanager
-def serial_bridge(tmp_path: Path):
-    """`eleg emulate` serving the serial bridge on a pseudo-terminal linked at tmp_path/bridge,
-    step-locked; yields (the link, the hardware config's path). Stopped with SIGINT after."""
-    shipped = Path(__file__).resolve().parents[1] / "configs" / "hardware"
-    link = tmp_path / "bridge"
-    text = (shipped / "eleg-serial.toml").read_text().replace("/tmp/eleg-serial", str(link))
-    hw = tmp_path / "eleg-serial.toml"
-    hw.write_text(text)
-    err = (tmp_path / "emu.err").open("w")
-    emu = subprocess.Popen(
-        [ELEG, "emulate", "--config", "mono", "--hardware", str(hw), "--step-locked"],
-        stdout=subprocess.DEVNULL,
-        stderr=err,
-    )
-    try:
-        wait_until(serving(tmp_path / "emu.err"), emu, "serving")
-        yield link, hw
-    finally:
-        emu.send_signal(signal.SIGINT)
-        emu.wait(timeout=30)
-        err.close()
 
 
 def test_run_hardware_over_the_emulated_serial_bridge(tmp_path):

@@ -14,8 +14,10 @@ from eleg_cli.cli.options import (
     config_options,
     duration_option,
     label_option,
+    live_options,
     log_rate_option,
     output_options,
+    serve_live,
 )
 from eleg_cli.cli.signals import signal_stop
 from eleg_cli.errors import ConfigError, ElegError
@@ -81,6 +83,7 @@ def profile_option(f):
 @output_options("Print one JSON object instead of text.")
 @label_option
 @log_rate_option
+@live_options
 def run_hardware_command(
     config_name,
     config_dirs,
@@ -95,6 +98,8 @@ def run_hardware_command(
     as_json,
     label,
     log_rate_hz,
+    live,
+    live_rate_hz,
 ):
     """Run the profile on the leg with the same controllers as `eleg simulate`; writes the same
     run directory (`runs/<time>_<name>_hw/` or `_emulated/`).
@@ -110,6 +115,7 @@ def run_hardware_command(
       eleg emulate --config mono --hardware eleg-udp &
       eleg run-hardware --config mono --hardware eleg-udp --yes
       eleg run-hardware --config mono --hardware eleg-serial --yes   # a serial bridge
+      eleg run-hardware --config mono --hardware eleg-udp --yes --live 8765   # watch it
     """
     from eleg_cli.pipelines.run_hardware import HardwareOptions, RunSettings, run_hardware
 
@@ -128,7 +134,10 @@ def run_hardware_command(
                 resolve_profile_path(config, config_path, profile, config_dirs)
             )
             arm = lambda run, n: stop.arm()  # noqa: E731 - signals now ask for a controlled stop
-            settings = RunSettings(out_root, sys.argv, duration, label, log_rate_hz, stop, arm)
+            settings = RunSettings(
+                out_root, sys.argv, duration, label, log_rate_hz, stop, arm,
+                live=serve_live(live, live_rate_hz),
+            )  # fmt: skip
             options = HardwareOptions(dry_run, confirmation(hw, yes), step_locked)
             outcome = run_hardware(config, profile_def, hw, hw_path, settings, options)
         except ElegError as e:

@@ -162,3 +162,76 @@ def log_rate_option(f):
         help="Rate of log.mcap's /eleg/* topics (the row that starts each period; `tick`: every "
         "tick, a 140 s log of 33 MB instead of 6 MB). samples.parquet always holds every tick.",
     )(f)
+
+
+def live_address(ctx, param, value):
+    """--live: PORT or HOST:PORT, checked for form here and for a free port by the command."""
+    if value is None:
+        return None
+    from eleg_cli.store.live import LiveError, parse_address  # when asked: foxglove is slow
+
+    try:
+        return parse_address(value)
+    except LiveError as e:
+        raise click.BadParameter(str(e).removeprefix("--live: ")) from None
+
+
+def live_rate(ctx, param, value):
+    """--live-rate: a finite rate in Hz in (0, 1000]."""
+    if value is not None and not (math.isfinite(value) and 0 < value <= 1000):
+        raise click.BadParameter(f"expected a rate in Hz in (0, 1000], got {value}")
+    return value
+
+
+def live_options(f):
+    """--live and --live-rate: watch the run in Foxglove as it goes."""
+    f = click.option(
+        "--live-rate",
+        "live_rate_hz",
+        type=float,
+        default=None,
+        metavar="HZ",
+        callback=live_rate,
+        help="How often each live topic carries a row [default: 50].",
+    )(f)
+    return click.option(
+        "--live",
+        "live",
+        default=None,
+        metavar="[HOST:]PORT",
+        callback=live_address,
+        help="Serve the run as it goes over the Foxglove WebSocket protocol (open "
+        "ws://HOST:PORT in Foxglove); PORT alone listens on 127.0.0.1. Read-only: a viewer "
+        "cannot command anything.",
+    )(f)
+
+
+def serve_live(live, live_rate_hz):
+    """The LiveAddress of --live/--live-rate, its port checked free before anything is made;
+    None without --live. Says where to connect, and warns when it listens beyond loopback."""
+    if live is None:
+        if live_rate_hz is not None:
+            raise click.UsageError("--live-rate needs --live")
+        return None
+    from dataclasses import replace
+
+    from eleg_cli.store.live import check_free
+
+    if live_rate_hz is not None:
+        live = replace(live, rate_hz=live_rate_hz)
+    check_free(live)
+    if not live.is_loopback:
+        click.echo(
+            f"eleg: warning: --live {live.host} serves the run to every host that reaches it "
+            "(read-only); PORT alone keeps it on this machine",
+            err=True,
+        )
+    click.echo(f"eleg: live at {live.url} (Foxglove: open a connection to it)", err=True)
+    return live
+
+
+def pace(ctx, param, value):
+    """--pace: a finite factor > 0 of real time."""
+    if value is not None and not (math.isfinite(value) and value > 0):
+        raise click.BadParameter(f"expected a finite factor of real time > 0, got {value}")
+    return value

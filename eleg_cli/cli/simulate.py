@@ -13,8 +13,11 @@ from eleg_cli.cli.options import (
     config_options,
     duration_option,
     label_option,
+    live_options,
     log_rate_option,
     output_options,
+    pace,
+    serve_live,
 )
 from eleg_cli.cli.progress import Progress
 from eleg_cli.cli.signals import signal_stop
@@ -41,6 +44,16 @@ from eleg_cli.errors import ElegError
 @output_options("Print one JSON object instead of text.")
 @label_option
 @log_rate_option
+@live_options
+@click.option(
+    "--pace",
+    type=float,
+    default=None,
+    metavar="FACTOR",
+    callback=pace,
+    help="Run at FACTOR × real time (1: as it would happen, to watch with --live) "
+    "[default: as fast as it goes].",
+)
 def simulate(
     config_name,
     config_dirs,
@@ -52,6 +65,9 @@ def simulate(
     as_json,
     label,
     log_rate_hz,
+    live,
+    live_rate_hz,
+    pace,
 ):
     """Simulate a configuration and write a run directory (MCAP log, Parquet samples, summary).
 
@@ -62,6 +78,7 @@ def simulate(
     Examples:
       eleg simulate --config mono
       eleg simulate --config sea --set control.pretension.gain=0 --json
+      eleg simulate --config mono --pace 1 --live 8765   # watch it in Foxglove
       eleg simulate --config configs/my-leg.toml --profile configs/profiles/eleg140.toml --out runs/
     """
     with signal_stop(as_json) as stop, Progress(stop, as_json, "tick", True, False) as bar:
@@ -79,8 +96,9 @@ def simulate(
             from eleg_cli.pipelines.simulate import RunSettings, run_simulation  # when it runs
 
             settings = RunSettings(
-                out_root, sys.argv, duration, label, log_rate_hz, stop, bar.start, bar.update
-            )
+                out_root, sys.argv, duration, label, log_rate_hz, stop, bar.start, bar.update,
+                serve_live(live, live_rate_hz), pace,
+            )  # fmt: skip
             outcome = run_simulation(config, profile_def, settings)
         except ElegError as e:
             raise CliError(e) from None

@@ -27,6 +27,7 @@ from eleg_cli.names import Group
 from eleg_cli.stop import StopRequest
 from eleg_cli.store import layout
 from eleg_cli.store.layout import SIGNALS_RATE_HZ
+from eleg_cli.store.live import LIVE_RATE_HZ, LiveAddress, LiveError
 from eleg_cli.store.mcap_log import Robot
 from eleg_cli.store.recorder import Recorder, RecorderError, describe_os_error
 from eleg_cli.store.recorder_process import RecorderProcess
@@ -39,7 +40,9 @@ SQUAT_WINDOW_S = (80.0, 120.0)
 class RunSettings:
     """What a user chose about a run besides its config and profile: where it goes, what it
     is called, how much of the profile, how often the log's signals, and the CLI's hooks (a
-    stop request, armed by `on_start(run, ticks)`; progress in ticks)."""
+    stop request, armed by `on_start(run, ticks)`; progress in ticks); whether it is served
+    live (`live`) and, for a simulation, paced at `pace` × real time (None: as fast as it
+    goes)."""
 
     out_root: Path
     command: list[str]
@@ -49,6 +52,17 @@ class RunSettings:
     stop: StopRequest = field(default_factory=StopRequest)
     on_start: Callable[[RunDir, int], None] | None = None
     on_progress: Callable[[int], None] | None = None
+    live: LiveAddress | None = None
+    pace: float | None = None
+
+    def chunk_ticks(self, period_s: float) -> int:
+        """Ticks the loop hands the recorder at once: CHUNK_TICKS, or one live frame's worth
+        (1 / the live rate) when the run is watched or paced, so that a viewer sees it move
+        smoothly; the recorder gathers those into parts of CHUNK_TICKS."""
+        if self.live is None and self.pace is None:
+            return CHUNK_TICKS
+        rate = self.live.rate_hz if self.live is not None else LIVE_RATE_HZ
+        return max(1, min(CHUNK_TICKS, int(1.0 / (rate * period_s) + 1e-9)))
 
 
 @dataclass(frozen=True)
@@ -202,20 +216,24 @@ class RecordedRun:
             run.save_metadata()
         kwargs = recorder_kwargs(
             run, config, self.profile, self.backend.name, self.columns, self.groups, texts,
-            s.log_rate_hz,
+            s.log_rate_hz, s.live,
         )  # fmt: skip
         run.write(layout.URDF, kwargs["robot"].urdf)
         index = {c: i for i, c in enumerate(self.columns)}
         period = config.simulation.control_period_s
         factory = partial(summary_consumers, self.backend.esb_slots, period, index, hw is not None)
-        if hw is None:
-            consumers, self._finisher = factory()
-            self.recorder = Recorder(**kwargs, consumers=consumers)
-        else:  # the writer in a process of its own: its GIL is not the loop's
-            self.recorder = RecorderProcess(
-                CHUNK_TICKS, len(self.columns), kwargs, factory, cpus=hw.writer_cpus
-            )
-            self._finisher = None
+        try:
+            if hw is None:
+                consumers, self._finisher = factory()
+                self.recorder = Recorder(**kwargs, consumers=consumers)
+            else:  # the writer in a process of its own: its GIL is not the loop's
+                self.recorder = RecorderProcess(
+                    CHUNK_TICKS, len(self.columns), kwargs, factory, cpus=hw.writer_cpus
+                )
+                self._finisher = None
+        except LiveError:  # the port was taken since it was checked: nothing has run
+            shutil.rmtree(run.path, ignore_errors=True)
+            raise
         if s.on_start is not None:
             s.on_start(run, self.n_ticks)
         return self
@@ -301,10 +319,13 @@ def recorder_kwargs(
     groups: list[Group],
     texts: dict[str, str],
     log_rate_hz: float = SIGNALS_RATE_HZ,
+    live: LiveAddress | None = None,
 ) -> dict:
     """The arguments of a run's `Recorder` but its consumers; `texts` (file name → TOML) go
     into the log as metadata and attachments, and the run's identity into every Parquet part;
-    `log_rate_hz`: the rate of the log's /eleg/* topics (inf: every tick)."""
+    `log_rate_hz`: the rate of the log's /eleg/* topics (inf: every tick); `live`: where the
+    run is served as it goes. Parts are gathered to CHUNK_TICKS rows whatever the loop's
+    chunks."""
     identity = {"config": config.name, "profile": profile.name, "backend": backend_name}
     return dict(
         run_path=run.path,
@@ -331,6 +352,9 @@ def recorder_kwargs(
         attachments=texts,
         robot=robot_of(config),
         signals_rate_hz=log_rate_hz,
+        live=live,
+        part_rows=CHUNK_TICKS,
+        period_s=config.simulation.control_period_s,  # /eleg/energy sums power per tick
     )
 
 

@@ -1,7 +1,11 @@
 """One simulated experiment from validated inputs to a finished run directory, and the pure
 `simulate_one` (inputs → summary, no files) that sweeps run on their workers."""
 
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
+
+import numpy as np
 
 from eleg_cli.config.schema import Config, Profile
 from eleg_cli.control.safety import OK
@@ -35,11 +39,31 @@ def end_of_run(sim: Simulation, outcome: LoopOutcome, failure: str | None, stop:
     return "completed", None
 
 
+def paced(record: Callable[[np.ndarray], None], pace: float, period_s: float):
+    """`record`, then a wait until the chunk's end is due at `pace` × real time (from the
+    first chunk on), so that a run can be watched as it would happen."""
+    origin: tuple[float, float] | None = None  # (monotonic s, run time s) at the first chunk
+
+    def record_paced(rows: np.ndarray) -> None:
+        nonlocal origin
+        if origin is None:
+            origin = (time.monotonic(), float(rows[0, 0]))
+        record(rows)
+        due = origin[0] + (float(rows[-1, 0]) + period_s - origin[1]) / pace
+        time.sleep(max(0.0, due - time.monotonic()))
+
+    return record_paced
+
+
 def run_simulation(config: Config, profile: Profile, settings: RunSettings) -> SimulationOutcome:
     """Set up (fails before any directory exists on bad input), run, record while running."""
     sim = Simulation(config, profile, settings.duration_s)
+    period = config.simulation.control_period_s
     with RecordedRun(config, profile, sim.backend, settings, sim.n_ticks) as rec:
-        result = sim.run(rec.recorder_for(sim.refs), settings.stop)
+        record = rec.recorder_for(sim.refs)
+        if settings.pace is not None:
+            record = paced(record, settings.pace, period)
+        result = sim.run(record, settings.stop, chunk_ticks=settings.chunk_ticks(period))
         status, reason = end_of_run(sim, result.outcome, result.failure, settings.stop)
         end_t = sim.time_of_tick(max(result.outcome.ticks - 1, 0))
         if result.failure:

@@ -14,7 +14,7 @@ from eleg_cli.control.params import control_params
 from eleg_cli.control.profile import references_for
 from eleg_cli.control.safety import OK, safety_limits
 from eleg_cli.errors import ModelError
-from eleg_cli.loop import Controller, LoopOutcome, describe_outcome, run_loop
+from eleg_cli.loop import CHUNK_TICKS, Controller, LoopOutcome, describe_outcome, run_loop
 from eleg_cli.model.params import esb_slots
 from eleg_cli.sim.backend import SimBackend
 
@@ -84,9 +84,11 @@ class Simulation:
         stop: Callable[[], bool] = lambda: False,
         fused: bool = True,
         reuse_rows: bool = False,
+        chunk_ticks: int = CHUNK_TICKS,
     ) -> SimResult:
-        """Run the loop; chunks of rows go to `record`, or are kept in the result if None.
-        `reuse_rows`: `record` is done with each chunk when it returns (see run_loop)."""
+        """Run the loop; chunks of rows (≤ `chunk_ticks`) go to `record`, or are kept in the
+        result if None. `reuse_rows`: `record` is done with each chunk when it returns (see
+        run_loop)."""
         kept: list[np.ndarray] = []
         sink = record if record is not None else (lambda rows: kept.append(rows.copy()))
         outcome = run_loop(
@@ -98,6 +100,7 @@ class Simulation:
             stop,
             fused,
             reuse_rows and record is not None,
+            chunk_ticks,
         )
         data = np.concatenate(kept) if kept else self._rows(0)
         result = SimResult(self.columns, data, outcome)

@@ -1,6 +1,9 @@
 """The streaming recorder: chunks of samples rows go through bounded queues to two writer
 threads, one appending them to `samples.parquet/` (one part per chunk, then the consumers), the
-other to `log.mcap` (one chunk each, with the events in time order).
+other to `log.mcap` (one chunk each, with the events in time order); a third serves them live
+(`--live`, store/live.py). Chunks smaller than `part_rows` (a live or paced run hands the
+recorder a chunk per frame a person sees) are gathered into parts of at least `part_rows`, so
+the files are the same whatever the loop's chunks.
 
 The loop never touches files and never waits on them unless a writer falls more than
 `max_queued` chunks behind, so memory stays flat in the run's length and writing overlaps
@@ -9,10 +12,12 @@ killed run loses at most the chunks still queued (≤ 2 s each); an error on a w
 full disk) is raised to the loop at its next `write`, and by `close`.
 """
 
+import contextlib
 import queue
 import threading
 from collections.abc import Callable
 from datetime import datetime
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +26,7 @@ from eleg_cli.errors import ElegError
 from eleg_cli.names import Group
 from eleg_cli.store import layout
 from eleg_cli.store.layout import SIGNALS_RATE_HZ
+from eleg_cli.store.live import LiveAddress, LiveView
 from eleg_cli.store.mcap_log import McapLog, Robot
 from eleg_cli.store.tables import OutOfRange, samples_schema, write_part
 
@@ -52,11 +58,18 @@ class Recorder:
         max_queued: int = 4,
         robot: Robot | None = None,
         signals_rate_hz: float = SIGNALS_RATE_HZ,
+        live: LiveAddress | None = None,
+        part_rows: int = 1,
+        period_s: float | None = None,
     ):
+        self.part_rows = part_rows
+        self.held: list[np.ndarray] = []  # rows not yet a part (fewer than part_rows)
+        self.start_ns = int(started.timestamp() * 1e9)
+        # first: an address that cannot be served (LiveError) leaves nothing behind
+        view = LiveView(live, self.start_ns, columns, groups, robot, period_s) if live else None
         self.samples_dir = run_path / layout.SAMPLES
         self.samples_dir.mkdir()
         self.schema = samples_schema(columns, file_metadata)
-        self.start_ns = int(started.timestamp() * 1e9)
         self.log = McapLog(
             run_path / layout.LOG,
             started,
@@ -66,6 +79,7 @@ class Recorder:
             attachments,
             robot,
             signals_rate_hz,
+            period_s,
         )
         self.consumers = consumers
         self.parts = 0
@@ -74,21 +88,38 @@ class Recorder:
         self._closed = False
         self._samples = _Writer("eleg-samples", max_queued, self._write_samples, self)
         self._log = _Writer("eleg-log", max_queued, self._write_log, self)
+        self._live = None
+        if view is not None:  # its own thread: a viewer never waits on the files, or they on it
+            self._live = _Writer("eleg-live", LIVE_QUEUED, partial(_serve_live, view), self)
 
     def write(self, rows: np.ndarray) -> None:
         """Queue one chunk of rows (the recorder keeps the array: do not reuse it)."""
         self._raise_error()
         if len(rows):
+            if self._live is not None:
+                self._live.offer("rows", rows)
+            self.held.append(rows)
+            if sum(len(r) for r in self.held) >= self.part_rows:
+                self._release()
+
+    def _release(self) -> None:
+        """The rows held, to the files as one part."""
+        if self.held:
+            rows = self.held[0] if len(self.held) == 1 else np.concatenate(self.held)
+            self.held = []
             self._samples.put("rows", rows)
             self._log.put("rows", rows)
 
     def add_events(self, events: list[dict]) -> None:
         """Events {t_s, kind, message} for the log, in order with the rows queued so far."""
         self._log.put("events", events)
+        if self._live is not None:
+            self._live.put("events", events)
 
     def set_phase(self, phase: str) -> None:
         """The rows queued from now on belong to `phase` (a consumer with `set_phase` is told,
         in order with the rows): a hardware run's start ramp, profile, controlled stop."""
+        self._release()
         self._samples.put("phase", phase)
 
     def close(self) -> None:
@@ -102,6 +133,11 @@ class Recorder:
         if self._closed:
             return
         self._closed = True
+        if self.error is None:
+            self._release()
+        if self._live is not None:
+            self._live.put("finish", None)
+            self._live.close()
         self._samples.close()
         self._log.put("finish", None)
         self._log.close()
@@ -137,6 +173,18 @@ class Recorder:
             self.log.abandon()
 
 
+LIVE_QUEUED = 64  # chunks for the live view; beyond that it misses some rather than wait
+
+
+def _serve_live(view: LiveView, kind: str, item) -> None:
+    if kind == "rows":
+        view.write(item)
+    elif kind == "events":
+        view.add_events(item)
+    else:  # finish: whatever happened to the files
+        view.close()
+
+
 class _Writer:
     """One writer thread fed by a bounded queue; its first error becomes the recorder's. After
     an error of either writer it drains its queue without writing (but still finishes), so
@@ -151,6 +199,11 @@ class _Writer:
 
     def put(self, kind: str, item) -> None:
         self._queue.put((kind, item))
+
+    def offer(self, kind: str, item) -> None:
+        """`put` unless the queue is full, then nothing: for what may be missed."""
+        with contextlib.suppress(queue.Full):
+            self._queue.put_nowait((kind, item))
 
     def close(self) -> None:
         """Handle everything queued, then end the thread."""
