@@ -58,7 +58,7 @@ def test_rosbags_reads_every_message_of_every_channel(run_dir):
     assert counts == stats  # every message of every channel, none unreadable
     ticks = round(DURATION_S * 1000)
     assert counts["/eleg/joints"] == counts["/eleg/actuators"] == counts["/eleg/base"] == ticks
-    assert counts["/eleg/energy"] == ticks
+    assert counts["/eleg/energy"] == round(DURATION_S * 2)  # 2 Hz
     assert counts["/joint_states"] == counts["/tf"] == round(DURATION_S * 100)
     assert counts["/robot_description"] == 1
     assert decoded["/robot_description"][0].data == (run_dir / "robot.urdf").read_text()
@@ -207,27 +207,30 @@ def test_the_log_leaves_out_what_is_zero_for_the_whole_run(run_dir):
 
 
 def test_the_logged_energy_is_what_the_samples_consumed_up_to_each_row(run_dir):
-    """/eleg/energy at each row: each motor's positive power summed over the ticks up to it,
-    times the period, in total and per branch; at the end, the summary's consumed energy."""
+    """/eleg/energy, at 2 Hz: each motor's positive power summed over the ticks up to that
+    row, times the period, in total and per branch; summed to the end, the summary's."""
     import json
 
     df = pd.read_parquet(run_dir / "samples.parquet")
     period = 1e-3
     power = {b: df[[c for c in df.columns if c.startswith(f"power_{b}_")]].astype(float)
              for b in ("pb", "esb")}  # fmt: skip
-    expected = {b: np.cumsum(p.clip(lower=0).sum(axis=1).to_numpy()) * period
+    cumulative = {b: np.cumsum(p.clip(lower=0).sum(axis=1).to_numpy()) * period
                 for b, p in power.items()}  # fmt: skip
     with (run_dir / "log.mcap").open("rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         logged = [m for *_, m in reader.iter_decoded_messages(topics=["/eleg/energy"])]
-    assert len(logged) == len(df)
     t = np.array([m.t_s for m in logged])
-    np.testing.assert_array_equal(t, df[names.TIME].to_numpy())
+    np.testing.assert_allclose(t, np.arange(len(logged)) * 0.5, atol=1e-12)  # at 2 Hz
+    rows = np.searchsorted(df[names.TIME].to_numpy(), t - 1e-9)
+    expected = {b: e[rows] for b, e in cumulative.items()}
     for field, want in [
         ("energy_consumed_pb_joule", expected["pb"]),
         ("energy_consumed_esb_joule", expected["esb"]),
         ("energy_consumed_joule", expected["pb"] + expected["esb"]),
     ]:
         np.testing.assert_allclose([getattr(m, field) for m in logged], want, rtol=2e-6, atol=1e-9)
-    summary = json.loads((run_dir / "summary.json").read_text())
-    assert logged[-1].energy_consumed_joule == pytest.approx(summary["energy_consumed_J"], rel=1e-6)
+    summary = json.loads((run_dir / "summary.json").read_text())  # its last row: the summary's
+    assert cumulative["pb"][-1] + cumulative["esb"][-1] == pytest.approx(
+        summary["energy_consumed_J"], rel=1e-6
+    )

@@ -121,7 +121,9 @@ class LiveView:
         self.address = address
         self.context = foxglove.Context()
         rate = address.rate_hz
-        self.topics = Topics(self.context, start_ns, columns, groups, robot, rate, rate, period_s)
+        self.topics = Topics(
+            self.context, start_ns, columns, groups, robot, rate, rate, period_s, rate
+        )
         listener = _Subscriptions(self) if robot is not None else None
         try:
             self.server = foxglove.start_server(

@@ -11,7 +11,7 @@ being filled.
   whole columns are encoded with NumPy instead of one field at a time.
 * `/eleg/energy` (`eleg_msgs/msg/Energy`): the electrical energy consumed since the run's
   start (J; each motor's positive power summed over the ticks, as the summary counts it),
-  in total and per branch, at the signals' rate: what a plot of the run's cost follows.
+  in total and per branch, at ENERGY_RATE_HZ: what a plot of the run's cost follows.
 * `/rosout` (`rcl_interfaces/msg/Log`): the run's events (profile segments, faults, the final
   status), which Foxglove's Log panel and `ros2 bag` show.
 * `/joint_states` (`sensor_msgs/msg/JointState`: position, velocity, effort = net joint torque)
@@ -56,6 +56,8 @@ LEVELS = {"fault": ros2.ERROR, "failed": ros2.ERROR, "aborted": ros2.WARN}  # el
 ROBOT_RATE_HZ = 100.0  # /joint_states and /tf: enough to watch
 WORLD = "world"
 ENERGY = ("energy_consumed_J", "energy_consumed_pb_J", "energy_consumed_esb_J")
+ENERGY_RATE_HZ = 2.0  # in the log: a cumulative sum is smooth, and a 140 s run's directory
+# is at its 25 MB budget (at 100 Hz these messages were 0.4 MB; a live view has them at its rate)
 # ROS 2 field names are lowercase: each unit suffix spelled out so that none reads as another
 # (`_Nm` lowercased would be nanometres)
 ROS2_UNITS = {
@@ -187,6 +189,7 @@ class Topics:
         signals_rate_hz: float,
         robot_rate_hz: float,
         period_s: float | None = None,
+        energy_rate_hz: float = ENERGY_RATE_HZ,
     ):
         self.context = context
         self.start_ns = start_ns
@@ -206,6 +209,7 @@ class Topics:
             self.channels.append((channel, [index[c] for c in fields], quanta(g.columns)))
         self.events_channel = self._channel(EVENTS_TOPIC, ros2.LOG_TYPE, ros2.LOG)
         self.period_s = period_s  # of the ticks, to sum power into energy (None: no energy)
+        self.energy_rate_hz = energy_rate_hz
         if period_s is not None:
             branch = {b: [i for c, i in index.items() if c.startswith(f"power_{b}_")]
                       for b in ("pb", "esb")}  # fmt: skip
@@ -332,8 +336,9 @@ class Topics:
             for k, m in zip(due.tolist(), cdr_messages(sub[:, cols], quantum), strict=True):
                 messages[k].append((log, m))
         if self.period_s is not None:
-            log = _raw_log(self.energy_channel)
-            for k, m in zip(due.tolist(), self._energy_messages(rows, due), strict=True):
+            log, energy_due = _raw_log(self.energy_channel), self._due(t, self.energy_rate_hz)
+            energy = self._energy_messages(rows, energy_due)
+            for k, m in zip(energy_due.tolist(), energy, strict=True):
                 messages[k].append((log, m))
         if self.robot is not None:
             robot_due = self._due(t, self.robot_rate_hz)
