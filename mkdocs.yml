@@ -11,6 +11,7 @@ nav:
   - Configs: configs.md
   - Commands: commands.md
   - The run directory: run-directory.md
+  - Watching live: live.md
   - Hardware: hardware.md
   - Results: results.md
   - Development: development.md
