@@ -9,7 +9,9 @@ every RPDO, against a device in another process that answers each bus's SYNC at 
 * python-can: `udp_multicast` buses with pre-built frames and no eleg code, the transport's
   floor;
 * eleg: `eleg emulate` and `eleg run-hardware --yes`, as a user runs them (the run ends at its
-  first trip; every tick it ran counts, the controlled stop's too).
+  first trip; every tick it ran counts, the controlled stop's too);
+* eleg --live: the same with `--live`, a viewer (a WebSocket client in this process)
+  subscribed to every topic, to show what watching a run costs it.
 
 For a serial config (eleg-serial), two: a bare exchange over a pty pair between two processes
 with frames of the sizes eleg's CYCLE and STATE have on the wire (the host takes the STATE
@@ -23,6 +25,8 @@ usage: [sudo] .venv/bin/python benchmarks/bench_realtime.py [SECONDS] [HARDWARE]
 """
 
 import argparse
+import asyncio
+import contextlib
 import inspect
 import json
 import os
@@ -33,6 +37,7 @@ import struct
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Callable
 from multiprocessing import Event, Process
@@ -185,8 +190,47 @@ def floor(kind, hw, seconds: float) -> np.ndarray:
     return beside(device, (kind, hw), lambda: host(kind, hw, seconds))
 
 
-def eleg_run(hw_name: str, seconds: float) -> tuple[pd.DataFrame, str]:
-    """`eleg emulate` and `eleg run-hardware` as two processes; the run's timing columns."""
+def viewer(port: int, received: list[int]) -> threading.Thread:
+    """A Foxglove WebSocket client subscribed to every topic of ws://127.0.0.1:port until the
+    server closes; `received[0]` counts its messages."""
+    import websockets
+
+    async def watch() -> None:
+        for _ in range(1200):  # the server starts after commissioning
+            try:
+                ws = await websockets.connect(
+                    f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"], max_size=None
+                )
+                break
+            except OSError:
+                await asyncio.sleep(0.05)
+        else:
+            return
+        async with ws:
+            with contextlib.suppress(websockets.ConnectionClosed):
+                async for raw in ws:
+                    if isinstance(raw, bytes):
+                        received[0] += 1
+                        continue
+                    msg = json.loads(raw)
+                    if msg["op"] == "advertise":
+                        subs = [{"id": c["id"], "channelId": c["id"]} for c in msg["channels"]]
+                        await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+
+    thread = threading.Thread(target=asyncio.run, args=(watch(),), daemon=True)
+    thread.start()
+    return thread
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def eleg_run(hw_name: str, seconds: float, live: bool = False) -> tuple[pd.DataFrame, str]:
+    """`eleg emulate` and `eleg run-hardware` as two processes; the run's timing columns.
+    `live`: with --live and a viewer attached (the outcome says how many messages it got)."""
     eleg = str(Path(sys.executable).with_name("eleg"))
     with tempfile.TemporaryDirectory() as tmp:
         err = Path(tmp) / "emulate.err"
@@ -201,7 +245,14 @@ def eleg_run(hw_name: str, seconds: float) -> tuple[pd.DataFrame, str]:
                 time.sleep(0.1)
             cmd = [eleg, "run-hardware", "--config", "mono", "--hardware", hw_name, "--yes"]
             cmd += ["--duration", str(seconds), "--out", tmp, "--json"]
+            received, watching = [0], None
+            if live:
+                port = free_port()
+                cmd += ["--live", str(port)]
+                watching = viewer(port, received)
             done = subprocess.run(cmd, capture_output=True, text=True)
+            if watching is not None:
+                watching.join(timeout=10)
         finally:
             emulator.send_signal(signal.SIGINT)
             emulator.wait()
@@ -214,6 +265,8 @@ def eleg_run(hw_name: str, seconds: float) -> tuple[pd.DataFrame, str]:
         outcome = summary["status"]
         if summary.get("failure_reason"):
             outcome += f": {summary['failure_reason']}"
+        if live:
+            outcome += f"; the viewer got {received[0]} messages"
         return samples[["tick_lateness_s", "host_work_s"]], outcome
 
 
@@ -309,6 +362,12 @@ def ratios(ours: np.ndarray, floor_: np.ndarray, period: float) -> str:
     )
 
 
+def live_cost(watched: np.ndarray, alone: np.ndarray) -> str:
+    """What a viewer costs: eleg --live against eleg, p50 and p99 lateness."""
+    p50, p99 = np.percentile(watched, [50, 99]) / np.percentile(alone, [50, 99])
+    return f"eleg --live / eleg: lateness p50 {p50:.2f}, p99 {p99:.2f}"
+
+
 TABLE_HEAD = (
     "| loop | ticks | lateness p50 [µs] | p90 [µs] | p99 [µs] | later than half a period [%] "
     "| p50 / floor | |\n|---|---|---|---|---|---|---|---|"
@@ -331,7 +390,13 @@ def serial_main(hw, hw_name: str, seconds: float) -> None:
     note = first_run(missing, stale, period, "answers missing", "the stale-feedback trip")
     print(row("pty, bare exchange", bare, period, floor_p50, note))
     print(row("eleg", ours, period, floor_p50, outcome))
+    watched, watched_outcome = eleg_run(hw_name, seconds, live=True)
+    watched_lateness = watched["tick_lateness_s"].to_numpy()
+    print(
+        row("eleg --live, a viewer attached", watched_lateness, period, floor_p50, watched_outcome)
+    )
     print(ratios(ours, bare, period))
+    print(live_cost(watched_lateness, ours))
     us = [np.percentile(x, [50, 99]) * 1e6 for x in (bare_work, work)]
     print(
         f"host work (feedback in hand → commands written) p50 / p99: floor {us[0][0]:.0f} / "
@@ -375,7 +440,11 @@ def main() -> None:
         note = first_run(floor_ > 0.5 * period, late, period, "late", "the missed-deadlines trip")
         print(row(name, floor_, period, raw_p50, note))
     print(row("eleg", ours, period, raw_p50, outcome))
+    watched, watched_outcome = eleg_run(hw_name, seconds, live=True)
+    watched_lateness = watched["tick_lateness_s"].to_numpy()
+    print(row("eleg --live, a viewer attached", watched_lateness, period, raw_p50, watched_outcome))
     print(ratios(ours, pycan, period).replace("floor", "python-can"))
+    print(live_cost(watched_lateness, ours))
 
 
 if __name__ == "__main__":
