@@ -70,9 +70,9 @@ def parse_address(text: str, rate_hz: float = LIVE_RATE_HZ) -> LiveAddress:
     elif ":" in host:
         host = ""  # an IPv6 address without brackets: its port is ambiguous
     if not port_text.isdigit() or not 1 <= int(port_text) <= 65535 or not host:
-        raise LiveError(f"--live: expected PORT or HOST:PORT (port 1-65535), got {text!r}")
+        raise LiveError(f"--live: expected PORT, HOST:PORT or [IPv6]:PORT (port 1-65535), got {text!r}")
     if any(c.isspace() for c in host):
-        raise LiveError(f"--live: expected PORT or HOST:PORT (port 1-65535), got {text!r}")
+        raise LiveError(f"--live: expected PORT, HOST:PORT or [IPv6]:PORT (port 1-65535), got {text!r}")
     return LiveAddress(host, int(port_text), rate_hz)
 
 
