@@ -172,7 +172,8 @@ def test_a_sigkilled_run_hardware_leaves_its_writer_to_finish_quietly(tmp_path):
 
 @pytest.mark.skipif(bool(netns_available()), reason=str(netns_available()))
 def test_bench_realtime_measures_raw_sockets_python_can_and_eleg_side_by_side():
-    """`make bench-realtime`, shortened: three rows, the floors with every tick they ran."""
+    """`make bench-realtime`, shortened: the two floors with every tick they ran, eleg, and
+    eleg --live with a viewer that received messages."""
     repo = Path(__file__).resolve().parent.parent
     bench = [sys.executable, str(repo / "benchmarks" / "bench_realtime.py"), "0.3"]
     done = subprocess.run(bench, capture_output=True, text=True, timeout=300)
@@ -180,14 +181,23 @@ def test_bench_realtime_measures_raw_sockets_python_can_and_eleg_side_by_side():
     rows = [line.split("|")[1:-1] for line in done.stdout.splitlines() if line.startswith("| ")]
     header, table = rows[0], rows[1:]
     assert "later than half a period [%]" in header[5]
-    assert [r[0].strip() for r in table] == ["raw sockets", "python-can", "eleg"]
+    live = "eleg --live, a viewer attached"
+    assert [r[0].strip() for r in table] == ["raw sockets", "python-can", "eleg", live]
     assert [int(r[1]) for r in table[:2]] == [300, 300] and int(table[2][1]) > 0
     assert all(0.0 <= float(r[5]) <= 100.0 for r in table)
+    assert_a_viewer_watched(table[3], done.stdout)
+
+
+def assert_a_viewer_watched(row: list[str], stdout: str) -> None:
+    """The --live row's viewer got messages, and the cost of watching is printed."""
+    (got,) = re.findall(r"the viewer got (\d+) messages", row[-1])
+    assert int(got) > 0 and int(row[1]) > 0
+    assert re.search(r"eleg --live / eleg: lateness p50 [\d.]+, p99 [\d.]+", stdout)
 
 
 def test_bench_realtime_measures_the_bare_pty_exchange_and_eleg_side_by_side(tmp_path):
     """`make bench-realtime`'s serial half, shortened (no root: a pty): the bare exchange with
-    every tick it ran, eleg's run, and eleg's ratios to that floor."""
+    every tick it ran, eleg's run (and with --live), and eleg's ratios to that floor."""
     repo = Path(__file__).resolve().parent.parent
     shipped = (repo / "configs" / "hardware" / "eleg-serial.toml").read_text()
     hw = tmp_path / "eleg-serial.toml"
@@ -197,8 +207,10 @@ def test_bench_realtime_measures_the_bare_pty_exchange_and_eleg_side_by_side(tmp
     assert done.returncode == 0, done.stderr
     rows = [line.split("|")[1:-1] for line in done.stdout.splitlines() if line.startswith("| ")]
     table = rows[1:]
-    assert [r[0].strip() for r in table] == ["pty, bare exchange", "eleg"]
+    live = "eleg --live, a viewer attached"
+    assert [r[0].strip() for r in table] == ["pty, bare exchange", "eleg", live]
     assert int(table[0][1]) == 300 and int(table[1][1]) > 0
+    assert_a_viewer_watched(table[2], done.stdout)
     assert all(0.0 <= float(r[5]) <= 100.0 for r in table)
     assert re.search(
         r"eleg / floor: lateness p50 [\d.]+, p99 [\d.]+, late ticks [\d.]+", done.stdout
