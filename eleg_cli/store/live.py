@@ -69,10 +69,10 @@ def parse_address(text: str, rate_hz: float = LIVE_RATE_HZ) -> LiveAddress:
         host = host[1:-1]
     elif ":" in host:
         host = ""  # an IPv6 address without brackets: its port is ambiguous
-    if not port_text.isdigit() or not 1 <= int(port_text) <= 65535 or not host:
-        raise LiveError(f"--live: expected PORT, HOST:PORT or [IPv6]:PORT (port 1-65535), got {text!r}")
-    if any(c.isspace() for c in host):
-        raise LiveError(f"--live: expected PORT, HOST:PORT or [IPv6]:PORT (port 1-65535), got {text!r}")
+    valid_port = port_text.isdigit() and 1 <= int(port_text) <= 65535
+    if not valid_port or not host or any(c.isspace() for c in host):
+        expected = "PORT, HOST:PORT or [IPv6]:PORT (port 1-65535)"
+        raise LiveError(f"--live: expected {expected}, got {text!r}")
     return LiveAddress(host, int(port_text), rate_hz)
 
 

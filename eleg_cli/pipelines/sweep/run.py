@@ -4,6 +4,7 @@ results gathered as they finish."""
 
 import logging
 import os
+import socket
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -105,6 +106,16 @@ def check_scheduler(address: str) -> str:
     return address.strip()
 
 
+def reach(address: str, timeout_s: float = 10.0) -> None:
+    """Raise OSError unless a TCP connection to the scheduler's host and port opens: a port that
+    refuses is said at once, where Dask's client would retry it for its whole timeout."""
+    from urllib.parse import urlsplit
+
+    parts = urlsplit(address)
+    if parts.scheme != "ucx":  # every other scheme runs over TCP
+        socket.create_connection((parts.hostname, parts.port), timeout=timeout_s).close()
+
+
 def open_client(scheduler: str | None, workers: int):
     """A Dask client: of the scheduler at `scheduler`, or of a new LocalCluster of `workers`
     single-threaded worker processes (the compiled loop is CPU-bound)."""
@@ -112,6 +123,7 @@ def open_client(scheduler: str | None, workers: int):
 
     if scheduler is not None:
         try:
+            reach(check_scheduler(scheduler))
             return Client(check_scheduler(scheduler), timeout="10s"), None
         except (OSError, TimeoutError, ValueError) as e:
             raise SweepError(f"--scheduler {scheduler}: cannot connect ({e})") from None
