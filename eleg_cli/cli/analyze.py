@@ -74,6 +74,7 @@ def as_dict(results: "list[RunAnalysis]", baseline: str) -> dict:
             r.label: {
                 "run_dir": str(r.run.path),
                 "incomplete": r.run.incomplete,
+                "plant_differs": r.run.plant_differs,
                 "energy": r.energy,
                 "reduction": r.reduction,
                 "torques": r.torques.to_dict(orient="records"),
@@ -104,6 +105,7 @@ def format_tables(results: "list[RunAnalysis]", baseline: str) -> str:
         for r in results
         if r.run.incomplete
     ]
+    lines += [f"note: {r.label}: {r.run.describe_plant()}" for r in results if r.run.plant_differs]
     lines += [f"energy summary (reductions against {baseline})", head]
     for key, label in ENERGY_ROWS:
         cells = []

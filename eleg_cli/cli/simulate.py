@@ -27,6 +27,15 @@ from eleg_cli.errors import ElegError
 @click.command()
 @config_options("control.pretension.gain=1e-6")
 @click.option(
+    "--plant-set",
+    "plant_overrides",
+    multiple=True,
+    metavar="KEY=VALUE",
+    help="Simulate a leg that differs from what its controller believes: KEY (of leg, contact, "
+    "power_branch, esb_motor, tendon, esb) takes VALUE in the plant only, e.g. "
+    "leg.trunk.mass_kg=22.5 (repeatable; recorded in plant.toml and metadata.json).",
+)
+@click.option(
     "--profile",
     default=None,
     shell_complete=complete_profile,
@@ -58,6 +67,7 @@ def simulate(
     config_name,
     config_dirs,
     overrides,
+    plant_overrides,
     profile,
     esb_file,
     duration,
@@ -79,17 +89,20 @@ def simulate(
       eleg simulate --config mono
       eleg simulate --config sea --set control.pretension.gain=0 --json
       eleg simulate --config mono --pace 1 --live 8765   # watch it in Foxglove
+      eleg simulate --config mono --plant-set leg.trunk.mass_kg=22.5   # a heavier leg
       eleg simulate --config configs/my-leg.toml --profile configs/profiles/eleg140.toml --out runs/
     """
     with signal_stop(as_json) as stop, Progress(stop, as_json, "tick", True, False) as bar:
         try:
             from eleg_cli.config.loader import (
                 load_config,
+                load_plant,
                 load_profile,
                 resolve_profile_path,
             )  # here: pydantic and the schema cost 40 ms of --help
 
             config, config_path = load_config(config_name, overrides, esb_file, config_dirs)
+            plant = load_plant(config_name, overrides, plant_overrides, esb_file, config_dirs)
             profile_def = load_profile(
                 resolve_profile_path(config, config_path, profile, config_dirs)
             )
@@ -99,7 +112,7 @@ def simulate(
                 out_root, sys.argv, duration, label, log_rate_hz, stop, bar.start, bar.update,
                 serve_live(live, live_rate_hz), pace,
             )  # fmt: skip
-            outcome = run_simulation(config, profile_def, settings)
+            outcome = run_simulation(config, profile_def, settings, plant)
         except ElegError as e:
             raise CliError(e) from None
     if as_json:

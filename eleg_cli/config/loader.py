@@ -157,14 +157,14 @@ def one_line(text: str, width: int = 80) -> str:
     return text if len(text) <= width else text[: width - 3] + "..."
 
 
-def parse_override(text: str) -> tuple[list[str], Any]:
+def parse_override(text: str, option: str = "--set") -> tuple[list[str], Any]:
     """`a.b.c=value` → (['a','b','c'], value); the value is read as TOML, else as a string."""
     key, sep, raw = text.partition("=")
     key = key.strip()
     if not sep or not key or any(not part for part in key.split(".")):
-        raise ConfigError("--set", f"expected dotted.key=value, got '{text}'")
+        raise ConfigError(option, f"expected dotted.key=value, got '{text}'")
     try:
-        value = parse_toml(f"v = {raw.strip()}", f"--set {key}")["v"]
+        value = parse_toml(f"v = {raw.strip()}", f"{option} {key}")["v"]
     except tomllib.TOMLDecodeError:
         value = raw.strip()
     return key.split("."), value
@@ -259,6 +259,43 @@ def load_config(
     `search`: extra directories for named configs (`--config-dir`)."""
     data, path, source = load_config_data(name_or_path, overrides, esb_file, search)
     return validate_config(data, source), path
+
+
+PLANT_TABLES = ("leg", "contact", "power_branch", "esb_motor", "tendon", "esb")
+
+
+def load_plant(
+    name_or_path: str,
+    overrides: Iterable[str],
+    plant_overrides: Iterable[str],
+    esb_file: str | None = None,
+    search: Sequence[Path] = (),
+) -> Config | None:
+    """The simulated plant's config when it differs from what the controller believes: the
+    config with its `--set`s, then each `--plant-set KEY=VALUE` (None without any). Only the
+    physical tables can differ (PLANT_TABLES), and the plant has the config's tendons."""
+    plant_overrides = list(plant_overrides)
+    if not plant_overrides:
+        return None
+    data, path, _ = load_config_data(name_or_path, overrides, esb_file, search)
+    slots = set(data.get("esb", {}))
+    for text in plant_overrides:
+        parts, value = parse_override(text, "--plant-set")
+        key = ".".join(parts)
+        if parts[0] not in PLANT_TABLES:
+            raise ConfigError(
+                "--plant-set",
+                f"the plant is the leg, its contact and actuators ({', '.join(PLANT_TABLES)}); "
+                "this key is the controller's or the run's: use --set",
+                key=key,
+            )
+        set_key(data, parts, value, "--plant-set")
+    if set(data.get("esb", {})) != slots:
+        raise ConfigError(
+            "--plant-set", "the plant has the config's tendons: it cannot add one", key="esb"
+        )
+    shown = ", ".join(map(one_line, plant_overrides))
+    return validate_config(data, f"{path} (with --plant-set {shown})")
 
 
 def resolve_profile_path(

@@ -187,9 +187,11 @@ class RecordedRun:
     goes on."""
 
     def __init__(
-        self, config, profile, backend, settings: RunSettings, n_ticks: int, hardware=None
-    ):
+        self, config, profile, backend, settings: RunSettings, n_ticks: int, hardware=None,
+        plant: Config | None = None,
+    ):  # fmt: skip
         self.config, self.profile, self.backend = config, profile, backend
+        self.plant = plant  # the simulated leg, where it differs from `config` (--plant-set)
         self.settings, self.n_ticks, self.hardware = settings, n_ticks, hardware
         self.columns = names.columns(backend.esb_slots, backend.with_truth)
         self.groups = names.signal_groups(backend.esb_slots, backend.with_truth)
@@ -209,6 +211,11 @@ class RecordedRun:
         texts = {"config.toml": dump_toml(config), "profile.toml": dump_toml(self.profile)}
         run.write(layout.CONFIG, texts["config.toml"])
         run.write(layout.PROFILE, texts["profile.toml"])
+        if self.plant is not None:
+            texts["plant.toml"] = dump_toml(self.plant)
+            run.write(layout.PLANT, texts["plant.toml"])
+            run.metadata["plant_differs"] = plant_difference(config, self.plant)
+            run.save_metadata()
         if hw is not None:
             texts["hardware.toml"] = hw.hardware_toml
             run.write("hardware.toml", hw.hardware_toml)
@@ -216,7 +223,7 @@ class RecordedRun:
             run.save_metadata()
         kwargs = recorder_kwargs(
             run, config, self.profile, self.backend.name, self.columns, self.groups, texts,
-            s.log_rate_hz, s.live,
+            s.log_rate_hz, s.live, self.plant,
         )  # fmt: skip
         run.write(layout.URDF, kwargs["robot"].urdf)
         index = {c: i for i, c in enumerate(self.columns)}
@@ -320,12 +327,13 @@ def recorder_kwargs(
     texts: dict[str, str],
     log_rate_hz: float = SIGNALS_RATE_HZ,
     live: LiveAddress | None = None,
+    plant: Config | None = None,
 ) -> dict:
     """The arguments of a run's `Recorder` but its consumers; `texts` (file name → TOML) go
     into the log as metadata and attachments, and the run's identity into every Parquet part;
     `log_rate_hz`: the rate of the log's /eleg/* topics (inf: every tick); `live`: where the
-    run is served as it goes. Parts are gathered to CHUNK_TICKS rows whatever the loop's
-    chunks."""
+    run is served as it goes; `plant`: the leg simulated, whose URDF and frames the log
+    shows. Parts are gathered to CHUNK_TICKS rows whatever the loop's chunks."""
     identity = {"config": config.name, "profile": profile.name, "backend": backend_name}
     return dict(
         run_path=run.path,
@@ -350,12 +358,32 @@ def recorder_kwargs(
             "config": texts,
         },
         attachments=texts,
-        robot=robot_of(config),
+        robot=robot_of(plant if plant is not None else config),
         signals_rate_hz=log_rate_hz,
         live=live,
         part_rows=CHUNK_TICKS,
         period_s=config.simulation.control_period_s,  # /eleg/energy sums power per tick
     )
+
+
+def plant_difference(config: Config, plant: Config) -> dict[str, dict]:
+    """{dotted key: {"plant": value, "config": value}} of every value the simulated plant has
+    that its controller's config does not: what `--plant-set` changed, and what follows."""
+
+    def flat(data: dict, prefix: str = "") -> dict:
+        out = {}
+        for k, v in data.items():
+            key = f"{prefix}{k}"
+            out |= flat(v, key + ".") if isinstance(v, dict) else {key: v}
+        return out
+
+    believed = flat(config.model_dump(mode="json"))
+    actual = flat(plant.model_dump(mode="json"))
+    return {
+        k: {"plant": v, "config": believed.get(k)}
+        for k, v in actual.items()
+        if believed.get(k) != v
+    }
 
 
 def log_groups(config: Config, groups: list[Group]) -> list[Group]:

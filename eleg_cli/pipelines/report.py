@@ -347,10 +347,11 @@ def config_differences(runs: list) -> pd.DataFrame | None:
     )
 
 
-def _provenance_row(m: dict, label: str | None) -> dict:
+def _provenance_row(m: dict, label: str | None, plant: str | None = None) -> dict:
     return {
         "label": label,
         "backend": m.get("backend"),
+        "plant": plant or "-",
         "status": m.get("status"),
         "eleg": m.get("eleg_version"),
         "git revision": m.get("git_revision"),
@@ -361,10 +362,13 @@ def _provenance_row(m: dict, label: str | None) -> dict:
 
 
 def provenance_section(runs: list, sweeps: list[Path]) -> Section:
-    """Which runs, written by which eleg (version, git revision), when, by which command; and
-    how the compared runs' configs differ."""
+    """Which runs, written by which eleg (version, git revision), when, by which command, on a
+    plant that differed from its config or not; and how the compared runs' configs differ."""
     rows = {
-        str(r.path): _provenance_row(r.metadata, r.metadata.get("label") or r.name) for r in runs
+        str(r.path): _provenance_row(
+            r.metadata, r.metadata.get("label") or r.name, r.describe_plant()
+        )
+        for r in runs
     }
     for path in sweeps:
         m = json.loads(read_text(path / "metadata.json"))

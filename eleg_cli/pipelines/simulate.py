@@ -55,11 +55,14 @@ def paced(record: Callable[[np.ndarray], None], pace: float, period_s: float):
     return record_paced
 
 
-def run_simulation(config: Config, profile: Profile, settings: RunSettings) -> SimulationOutcome:
-    """Set up (fails before any directory exists on bad input), run, record while running."""
-    sim = Simulation(config, profile, settings.duration_s)
+def run_simulation(
+    config: Config, profile: Profile, settings: RunSettings, plant: Config | None = None
+) -> SimulationOutcome:
+    """Set up (fails before any directory exists on bad input), run, record while running;
+    `plant`: the leg simulated, where it differs from what the controller believes."""
+    sim = Simulation(config, profile, settings.duration_s, plant)
     period = config.simulation.control_period_s
-    with RecordedRun(config, profile, sim.backend, settings, sim.n_ticks) as rec:
+    with RecordedRun(config, profile, sim.backend, settings, sim.n_ticks, plant=plant) as rec:
         record = rec.recorder_for(sim.refs)
         if settings.pace is not None:
             record = paced(record, settings.pace, period)

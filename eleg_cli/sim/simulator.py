@@ -15,7 +15,7 @@ from eleg_cli.control.profile import references_for
 from eleg_cli.control.safety import OK, safety_limits
 from eleg_cli.errors import ModelError
 from eleg_cli.loop import CHUNK_TICKS, Controller, LoopOutcome, describe_outcome, run_loop
-from eleg_cli.model.params import esb_slots
+from eleg_cli.model.params import actuator_params, esb_slots
 from eleg_cli.sim.backend import SimBackend
 
 
@@ -47,12 +47,21 @@ class Simulation:
     is only created once nothing but the run itself can fail.
     """
 
-    def __init__(self, config: Config, profile: Profile, duration_s: float | None = None):
+    def __init__(
+        self,
+        config: Config,
+        profile: Profile,
+        duration_s: float | None = None,
+        plant: Config | None = None,
+    ):
+        """`plant`: the leg simulated, when it differs from the `config` its controller (and
+        the profile's inverse kinematics) believes in (`--plant-set`); by default the same."""
         self.config = config
+        self.plant = plant if plant is not None else config
         self.esb_slots = esb_slots(config)
         try:
             self.refs = references_for(config, profile, duration_s)
-            self.backend = SimBackend(config, self.refs.chunk(0, 1).q_ref_rad[0])
+            self.backend = SimBackend(self.plant, self.refs.chunk(0, 1).q_ref_rad[0])
         except ArithmeticError as e:  # e.g. a length of 1e154 squared
             raise ModelError(
                 f"config {config.name}: the model cannot be set up: {e} (a value far outside "
@@ -62,7 +71,7 @@ class Simulation:
             control_params(config),
             initial_controller_state(self.backend.pretension_m),
             safety_limits(config),
-            self.backend.ap,
+            actuator_params(config),  # what the controller records with: its own constants
         )
         self.groups = names.signal_groups(self.esb_slots)
         self.columns = names.columns(self.esb_slots)

@@ -24,7 +24,8 @@ PROFILE = "profile.toml"
 SAMPLES = "samples.parquet"
 LOG = "log.mcap"
 SUMMARY = "summary.json"
-URDF = "robot.urdf"  # the configured leg, for ROS tools, Foxglove and Pinocchio
+URDF = "robot.urdf"  # the simulated leg, for ROS tools, Foxglove and Pinocchio
+PLANT = "plant.toml"  # the simulated leg's resolved config, where it differs (--plant-set)
 PART_GLOB = "part-*.parquet"
 # the log's /eleg/* topics: every 10th tick of 1 kHz unless --log-rate says otherwise, like
 # /joint_states and /tf (a 140 s log of 6 MB instead of 33 MB); samples.parquet holds every tick

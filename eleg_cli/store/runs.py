@@ -49,6 +49,23 @@ class Run:
         return self.metadata.get("status", "?")
 
     @property
+    def plant_differs(self) -> dict[str, dict]:
+        """{key: {"plant", "config"}} where the simulated leg differed from its controller's
+        config (`--plant-set`); empty for most runs."""
+        differs = self.metadata.get("plant_differs") or {}
+        return differs if isinstance(differs, dict) else {}
+
+    def describe_plant(self) -> str | None:
+        """One line saying how the simulated leg differed from its config, or None."""
+        if not self.plant_differs:
+            return None
+        parts = []
+        for key, v in self.plant_differs.items():
+            if isinstance(v, dict):
+                parts.append(f"{key} = {v.get('plant')!r} (config {v.get('config')!r})")
+        return "the plant differs from its controller's config: " + ", ".join(parts)
+
+    @property
     def incomplete(self) -> str | None:
         """None for a completed run, else what happened to it."""
         if self.status == "completed":
