@@ -59,14 +59,9 @@ def serving(err: Path) -> Callable[[], bool]:
 
 
 @contextmanager
-def serial_bridge(tmp_path: Path):
-    """`eleg emulate` serving the serial bridge on a pseudo-terminal linked at tmp_path/bridge,
-    step-locked; yields (the link, the hardware config's path). Stopped with SIGINT after."""
-    shipped = Path(__file__).resolve().parents[1] / "configs" / "hardware"
-    link = tmp_path / "bridge"
-    text = (shipped / "eleg-serial.toml").read_text().replace("/tmp/eleg-serial", str(link))
-    hw = tmp_path / "eleg-serial.toml"
-    hw.write_text(text)
+def emulating(hw: Path, tmp_path: Path):
+    """`eleg emulate --step-locked` of the hardware config `hw` (stderr in tmp_path/emu.err),
+    once it serves; stopped with SIGINT after."""
     err = (tmp_path / "emu.err").open("w")
     emu = subprocess.Popen(
         [ELEG, "emulate", "--config", "mono", "--hardware", str(hw), "--step-locked"],
@@ -75,11 +70,24 @@ def serial_bridge(tmp_path: Path):
     )
     try:
         wait_until(serving(tmp_path / "emu.err"), emu, "serving")
-        yield link, hw
+        yield emu
     finally:
         emu.send_signal(signal.SIGINT)
         emu.wait(timeout=30)
         err.close()
+
+
+@contextmanager
+def serial_bridge(tmp_path: Path):
+    """`eleg emulate` serving the serial bridge on a pseudo-terminal linked at tmp_path/bridge,
+    step-locked; yields (the link, the hardware config's path). Stopped with SIGINT after."""
+    shipped = Path(__file__).resolve().parents[1] / "configs" / "hardware"
+    link = tmp_path / "bridge"
+    text = (shipped / "eleg-serial.toml").read_text().replace("/tmp/eleg-serial", str(link))
+    hw = tmp_path / "eleg-serial.toml"
+    hw.write_text(text)
+    with emulating(hw, tmp_path):
+        yield link, hw
 
 
 def assert_logged_pitch_is_the_simulated_foot(run_dir, duration_s):

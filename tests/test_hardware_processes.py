@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-from conftest import ELEG, serial_bridge, serving, wait_until
+from conftest import ELEG, emulating, serial_bridge, wait_until
 
 from eleg_cli import names
 
@@ -90,14 +90,7 @@ def test_run_hardware_over_emulated_slcan_adapters(tmp_path):
     hw = tmp_path / "eleg-slcan.toml"
     hw.write_text(text)
     shutil.copy(shipped / "eleg-drive.eds", tmp_path)
-    err = (tmp_path / "emu.err").open("w")
-    emu = subprocess.Popen(
-        [ELEG, "emulate", "--config", "mono", "--hardware", str(hw), "--step-locked"],
-        stdout=subprocess.DEVNULL,
-        stderr=err,
-    )
-    try:
-        wait_until(serving(tmp_path / "emu.err"), emu, "serving")
+    with emulating(hw, tmp_path):
         assert sorted(p.name for p in tmp_path.glob("slcan-*")) == ["slcan-a", "slcan-b", "slcan-c"]
         host = [ELEG, "run-hardware", "--config", "mono", "--hardware", str(hw)]
         dry = subprocess.run([*host, "--dry-run"], capture_output=True, text=True, timeout=120)
@@ -113,10 +106,6 @@ def test_run_hardware_over_emulated_slcan_adapters(tmp_path):
         meta = json.loads((Path(summary["run_dir"]) / "metadata.json").read_text())
         df = pd.read_parquet(Path(summary["run_dir"]) / "samples.parquet")
         assert len(df) == meta["ticks"] >= 300 and df[names.q("knee")].notna().all()
-    finally:
-        emu.send_signal(signal.SIGINT)
-        emu.wait(timeout=30)
-        err.close()
     assert not list(tmp_path.glob("slcan-*"))  # the links went with the adapters
 
 
