@@ -11,6 +11,7 @@ import pytest
 from click.testing import CliRunner
 
 from eleg_cli.cli.main import cli
+from eleg_cli.errors import ConfigError
 
 DURATION = ["--duration", "1"]
 HEAVIER = "leg.trunk.mass_kg=22.5"
@@ -106,3 +107,31 @@ def test_a_bad_plant_key_is_one_line_before_anything_is_made(tmp_path, value, wo
     (line,) = result.output.strip().splitlines()
     assert "--plant-set" in line and words in line
     assert not (tmp_path / "r").exists()
+
+
+def test_a_sweep_simulates_every_point_on_the_plant_and_resumes_with_it(runs, tmp_path):
+    """sweep --plant-set: each point's plant takes the --plant-set after the point's values,
+    its controller the point's config; a point equal to `simulate --plant-set` gives its
+    numbers, and the sweep's definition keeps the plant for --resume."""
+    from eleg_cli.pipelines.sweep import load_plan, plan_sweep, run_point
+    from eleg_cli.pipelines.sweep.plan import write_definition
+    from eleg_cli.store.rundir import RunDir
+
+    plan = plan_sweep(
+        ["mono"], ["control.pretension.gain=[3e-7, 1e-6]"], [], duration_s=1.0,
+        plant_set=[HEAVIER],
+    )  # fmt: skip
+    point = plan.points[0]  # the shipped gain: simulate's heavier run
+    assert plan.config(point).leg.trunk.mass_kg == 20.0
+    assert plan.plant(point).leg.trunk.mass_kg == 22.5
+    row = run_point(plan.config(point), plan.profiles["mono"], 1.0, None, plan.plant(point))
+    heavier, _ = runs["heavier"]
+    assert row["status"] == "completed"
+    assert row["energy_consumed_J"] == pytest.approx(heavier["energy_consumed_J"], rel=1e-12)
+    run = RunDir.create(tmp_path, "mono", "sweep", ["eleg sweep"])
+    write_definition(run, plan)
+    resumed = load_plan(run.path)
+    assert resumed.plant_set == [HEAVIER]
+    assert resumed.plant(resumed.points[1]).leg.trunk.mass_kg == 22.5
+    with pytest.raises(ConfigError, match="--plant-set"):
+        plan_sweep(["mono"], ["control.pretension.gain=[3e-7]"], [], plant_set=["control.x=1"])

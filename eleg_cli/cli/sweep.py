@@ -44,6 +44,14 @@ def _best_path(path: Path, config: str, several: bool) -> Path:
 )
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="As in simulate.")
 @click.option(
+    "--plant-set",
+    "plant_overrides",
+    multiple=True,
+    metavar="KEY=VALUE",
+    help="As in simulate: every point's simulated leg takes VALUE, after the point's values; "
+    "its controller keeps the point's config.",
+)
+@click.option(
     "--config-dir",
     "config_dirs",
     multiple=True,
@@ -104,6 +112,7 @@ def sweep(
     grid,
     zipped,
     overrides,
+    plant_overrides,
     config_dirs,
     profile,
     esb_file,
@@ -126,8 +135,10 @@ def sweep(
       eleg sweep --grid 'leg.trunk.mass_kg=10:30:5' --grid 'esb.knee.stiffness_N_per_m=[4000,8600]'
       eleg sweep --config bi --zip 'a=[1,2]' --zip 'b=[3,4]' --duration 60
       eleg sweep ... --scheduler tcp://10.0.0.5:8786
+      eleg sweep --grid 'control.pretension.gain=[1e-7,3e-7]' --plant-set leg.trunk.mass_kg=25
     """
-    if resume is not None and (config_names or grid or zipped or overrides or duration):
+    given = config_names or grid or zipped or overrides or plant_overrides or duration
+    if resume is not None and given:
         raise click.UsageError("--resume reads the sweep from its directory: give only --resume")
     counts = {"done": 0, "failed": 0}
 
@@ -155,6 +166,7 @@ def sweep(
                     profile,
                     duration,
                     list(config_dirs),
+                    list(plant_overrides),
                 )
             _say_capped(pipeline, scheduler, workers, len(plan.points))
             settings = RunSettings(out_root, sys.argv, stop=stop, on_start=bar.start)

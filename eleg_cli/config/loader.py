@@ -264,6 +264,34 @@ def load_config(
 PLANT_TABLES = ("leg", "contact", "power_branch", "esb_motor", "tendon", "esb")
 
 
+def with_plant(data: dict, plant_overrides: Iterable[str]) -> dict:
+    """A copy of config `data` with each `--plant-set KEY=VALUE` applied: the simulated leg,
+    where it differs from what the controller believes. Only the physical tables can differ
+    (PLANT_TABLES), and the plant has the config's tendons."""
+    slots = set(data.get("esb", {}))
+    data = deep_merge({}, data)
+    for text in plant_overrides:
+        parts, value = parse_override(text, "--plant-set")
+        if parts[0] not in PLANT_TABLES:
+            raise ConfigError(
+                "--plant-set",
+                f"the plant is the leg, its contact and actuators ({', '.join(PLANT_TABLES)}); "
+                "this key is the controller's or the run's: use --set",
+                key=".".join(parts),
+            )
+        set_key(data, parts, value, "--plant-set")
+    if set(data.get("esb", {})) != slots:
+        raise ConfigError(
+            "--plant-set", "the plant has the config's tendons: it cannot add one", key="esb"
+        )
+    return data
+
+
+def plant_source(source: str, plant_overrides: Sequence[str]) -> str:
+    """What errors in a plant's config name: the config's source and the --plant-sets."""
+    return f"{source} (with --plant-set {', '.join(map(one_line, plant_overrides))})"
+
+
 def load_plant(
     name_or_path: str,
     overrides: Iterable[str],
@@ -271,31 +299,14 @@ def load_plant(
     esb_file: str | None = None,
     search: Sequence[Path] = (),
 ) -> Config | None:
-    """The simulated plant's config when it differs from what the controller believes: the
-    config with its `--set`s, then each `--plant-set KEY=VALUE` (None without any). Only the
-    physical tables can differ (PLANT_TABLES), and the plant has the config's tendons."""
+    """The simulated plant's config: the config with its `--set`s, then `with_plant` (None
+    without any --plant-set)."""
     plant_overrides = list(plant_overrides)
     if not plant_overrides:
         return None
     data, path, _ = load_config_data(name_or_path, overrides, esb_file, search)
-    slots = set(data.get("esb", {}))
-    for text in plant_overrides:
-        parts, value = parse_override(text, "--plant-set")
-        key = ".".join(parts)
-        if parts[0] not in PLANT_TABLES:
-            raise ConfigError(
-                "--plant-set",
-                f"the plant is the leg, its contact and actuators ({', '.join(PLANT_TABLES)}); "
-                "this key is the controller's or the run's: use --set",
-                key=key,
-            )
-        set_key(data, parts, value, "--plant-set")
-    if set(data.get("esb", {})) != slots:
-        raise ConfigError(
-            "--plant-set", "the plant has the config's tendons: it cannot add one", key="esb"
-        )
-    shown = ", ".join(map(one_line, plant_overrides))
-    return validate_config(data, f"{path} (with --plant-set {shown})")
+    plant = with_plant(data, plant_overrides)
+    return validate_config(plant, plant_source(str(path), plant_overrides))
 
 
 def resolve_profile_path(

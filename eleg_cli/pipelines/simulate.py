@@ -76,11 +76,11 @@ def run_simulation(
 
 
 def simulate_one(
-    config: Config, profile: Profile, duration_s: float | None = None
+    config: Config, profile: Profile, duration_s: float | None = None, plant: Config | None = None
 ) -> tuple[dict, str | None]:
     """The summary.json numbers of one simulation and its failure reason, without writing
-    anything: what a sweep point computes."""
-    sim = Simulation(config, profile, duration_s)
+    anything: what a sweep point computes (`plant`: its leg, where it differs)."""
+    sim = Simulation(config, profile, duration_s, plant)
     acc = new_accumulator(sim.esb_slots, sim.config.simulation.control_period_s)
     index = {c: i for i, c in enumerate(sim.columns)}
     result = sim.run(lambda rows: acc.feed_rows(rows, index), reuse_rows=True)

@@ -12,10 +12,12 @@ from eleg_cli.config.loader import (
     dump_toml,
     load_config_data,
     load_profile,
+    plant_source,
     read_toml,
     resolve_profile_path,
     validate,
     validate_config,
+    with_plant,
     with_values,
 )
 from eleg_cli.config.schema import Config, Profile
@@ -58,6 +60,7 @@ class SweepPlan:
     profiles: dict[str, Profile]
     sources: dict[str, str] = field(default_factory=dict)  # config name → what errors name
     points: list[Point] = field(default_factory=list)
+    plant_set: list[str] = field(default_factory=list)  # --plant-set: every point's plant
 
     @property
     def keys(self) -> list[str]:
@@ -75,6 +78,18 @@ class SweepPlan:
             with_values(self.bases[point.config_name], point.values, source), source
         )
 
+    def plant(self, point: Point) -> Config | None:
+        """The simulated leg of `point` where it differs from its config (`--plant-set`, applied
+        after the point's values), else None."""
+        if not self.plant_set:
+            return None
+        shown = ", ".join(f"{k}={v}" for k, v in point.values.items())
+        source = f"{self.sources.get(point.config_name, point.config_name)} (sweep point {shown})"
+        data = with_values(self.bases[point.config_name], point.values, source)
+        return validate_config(
+            with_plant(data, self.plant_set), plant_source(source, self.plant_set)
+        )
+
 
 def _points(plan: SweepPlan) -> list[Point]:
     grid_points = plan_points(plan.grid, plan.zipped)
@@ -86,6 +101,7 @@ def _points(plan: SweepPlan) -> list[Point]:
         for values in grid_points:
             point = Point(len(points), name, values)
             plan.config(point)  # every point is refused up front, not when it runs
+            plan.plant(point)
             points.append(point)
     return points
 
@@ -99,6 +115,7 @@ def plan_sweep(
     profile: str | None = None,
     duration_s: float | None = None,
     search: list[Path] = (),
+    plant_set: list[str] = (),
 ) -> SweepPlan:
     """Every point of the sweep, validated before any runs (a bad key or value is a ConfigError
     naming the point)."""
@@ -122,6 +139,7 @@ def plan_sweep(
         bases,
         profiles,
         sources,
+        plant_set=list(plant_set),
     )
     plan.points = _points(plan)
     return plan
@@ -142,6 +160,8 @@ def write_definition(run: RunDir, plan: SweepPlan) -> None:
     }
     if plan.duration_s is not None:
         definition["duration_s"] = plan.duration_s
+    if plan.plant_set:
+        definition["plant_set"] = plan.plant_set
     run.write(SWEEP, tomli_w.dumps(definition))
 
 
@@ -165,8 +185,9 @@ def load_plan(sweep_dir: Path) -> SweepPlan:
         profiles[name] = validate(Profile, read_toml(path), str(path))
     sources = {n: str(sweep_dir / CONFIGS_DIR / f"{n}.toml") for n in configs}
     plan = SweepPlan(
-        configs, axes["grid"], axes["zip"], definition.get("duration_s"), bases, profiles, sources
-    )
+        configs, axes["grid"], axes["zip"], definition.get("duration_s"), bases, profiles, sources,
+        plant_set=list(definition.get("plant_set", [])),
+    )  # fmt: skip
     plan.points = _points(plan)
     return plan
 

@@ -40,22 +40,26 @@ def _worker_name() -> str:
 
 
 def run_point(
-    config: Config, profile: Profile, duration_s: float | None, runs_dir: str | None = None
+    config: Config,
+    profile: Profile,
+    duration_s: float | None,
+    runs_dir: str | None = None,
+    plant: Config | None = None,
 ) -> dict[str, Any]:
     """One point: its summary metrics, status and reason, wall time and worker, and its run
-    directory if it writes one into `runs_dir`. Metrics of a failed point are null (a run cut
-    short by a fault would look cheap), except how far it got. Never raises for a bad point:
-    one point must not stop a sweep."""
+    directory if it writes one into `runs_dir`; `plant`: its simulated leg, where it differs.
+    Metrics of a failed point are null (a run cut short by a fault would look cheap), except
+    how far it got. Never raises for a bad point: one point must not stop a sweep."""
     from eleg_cli.pipelines.simulate import RunSettings, run_simulation, simulate_one
 
     start = time.perf_counter()
     run_dir = None
     try:
         if runs_dir is None:
-            summary, reason = simulate_one(config, profile, duration_s)
+            summary, reason = simulate_one(config, profile, duration_s, plant)
         else:
             settings = RunSettings(Path(runs_dir), ["eleg sweep"], duration_s)
-            outcome = run_simulation(config, profile, settings)
+            outcome = run_simulation(config, profile, settings, plant)
             summary, reason, run_dir = outcome.summary, outcome.failure, str(outcome.run.path)
         status = summary["status"]
         metrics = flatten_summary(summary)
@@ -271,7 +275,13 @@ def _gather(client, plan, todo, writer, stop, on_result, keep_runs) -> tuple[str
     finished, lost = 0, []
     while True:
         while not lost and len(in_flight) < window and (p := next(queue, None)) is not None:
-            args = (plan.config(p), profiles[p.config_name], plan.duration_s, runs_dir)
+            args = (
+                plan.config(p),
+                profiles[p.config_name],
+                plan.duration_s,
+                runs_dir,
+                plan.plant(p),
+            )
             f = client.submit(run_point, *args, key=f"{prefix}-point-{p.index}", pure=False)
             in_flight[f.key] = (f, p)
             pending.add(f)
