@@ -97,6 +97,7 @@ def test_analyze_and_report_say_the_plant_differs(runs, tmp_path):
         ("control.pretension.gain=1e-6", "this key is the controller's or the run's: use --set"),
         ("simulation.control_period_s=0.002", "use --set"),
         ("esb.hip.stiffness_N_per_m=1000", "esb"),
+        ("leg.trunk.mass_kg=1e9", "the plant of --plant-set: config mono: leg: no static"),
     ],
 )
 def test_a_bad_plant_key_is_one_line_before_anything_is_made(tmp_path, value, words):

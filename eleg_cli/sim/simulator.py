@@ -61,7 +61,7 @@ class Simulation:
         self.esb_slots = esb_slots(config)
         try:
             self.refs = references_for(config, profile, duration_s)
-            self.backend = SimBackend(self.plant, self.refs.chunk(0, 1).q_ref_rad[0])
+            self.backend = self._plant_backend()
         except ArithmeticError as e:  # e.g. a length of 1e154 squared
             raise ModelError(
                 f"config {config.name}: the model cannot be set up: {e} (a value far outside "
@@ -76,6 +76,17 @@ class Simulation:
         self.groups = names.signal_groups(self.esb_slots)
         self.columns = names.columns(self.esb_slots)
         self.backend.run_chunk(self.refs.chunk(0, 0), self.controller, self._rows(0))  # compile
+
+    def _plant_backend(self) -> SimBackend:
+        """The simulated leg at rest at the first pose; a plant of --plant-set that cannot
+        stand is said to be that plant."""
+        q0 = self.refs.chunk(0, 1).q_ref_rad[0]
+        if self.plant is self.config:
+            return SimBackend(self.plant, q0)
+        try:
+            return SimBackend(self.plant, q0)
+        except ModelError as e:
+            raise ModelError(f"the plant of --plant-set: {e}") from None
 
     @property
     def n_ticks(self) -> int:
