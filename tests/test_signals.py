@@ -162,11 +162,22 @@ def test_memory_is_flat_in_the_length_of_the_run(tmp_path):
     assert long_rss <= 1.5 * short_rss, (short_rss, long_rss)
 
 
+def catches(pid: int, signum: int) -> bool:
+    """Whether process `pid` has a handler for `signum` (its SigCgt mask in /proc)."""
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("SigCgt:"):
+            return bool(int(line.split()[1], 16) >> (signum - 1) & 1)
+    return False
+
+
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
 def test_a_signal_during_start_up_is_one_line_and_128_plus_its_number(tmp_path, signum):
     """At every moment of start-up (imports, config, compile, the run): never a traceback,
-    never a death by the signal; exit 130 (SIGINT) or 143 (SIGTERM)."""
-    for delay_s in (0.1, 0.2, 0.35):  # the interpreter itself starts first; then imports
+    never a death by the signal; exit 130 (SIGINT) or 143 (SIGTERM). Timed from eleg's first
+    act, which is to handle them: before it, the interpreter is still starting (and importing
+    the package, a few ms), which a fixed delay after the process starts cannot tell apart on
+    a loaded machine (a CI run sent one at 0.1 s, into the interpreter's imports)."""
+    for delay_s in (0.0, 0.1, 0.25):  # then the imports of NumPy, SciPy, numba, click, ...
         out = tmp_path / f"runs-{delay_s}"
         proc = subprocess.Popen(
             [ELEG, "simulate", "--config", "mono", "--duration", "1", "--out", str(out)],
@@ -174,6 +185,9 @@ def test_a_signal_during_start_up_is_one_line_and_128_plus_its_number(tmp_path, 
             stderr=subprocess.PIPE,
             text=True,
         )
+        # eleg handles both at once; Python catches SIGINT itself from its first instant
+        handled = lambda pid=proc.pid: catches(pid, signal.SIGTERM)  # noqa: E731
+        wait_until(handled, proc, "signal handlers", timeout_s=30)
         time.sleep(delay_s)
         proc.send_signal(signum)
         _, err = proc.communicate(timeout=60)
