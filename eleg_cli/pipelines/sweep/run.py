@@ -2,6 +2,7 @@
 runs), on a LocalCluster of single-threaded worker processes or an existing scheduler, the
 results gathered as they finish."""
 
+import contextlib
 import logging
 import os
 import socket
@@ -210,11 +211,31 @@ def run_sweep(
             raise SweepError(f"--out {settings.out_root}: {describe_os_error(e)}") from None
         raise run.fail_writing(e, summary=False) from None
     finally:
-        if client is not None:
-            client.close()
-        if cluster is not None:
-            cluster.close()
+        with quiet_shutdown():
+            if client is not None:
+                client.close()
+            if cluster is not None:
+                cluster.close()
     return _finish(run, plan, status, reason, time.perf_counter() - started)
+
+
+@contextlib.contextmanager
+def quiet_shutdown():
+    """Dask's loggers silenced while the client and cluster close: after a Ctrl-C the
+    in-process scheduler may still report to the closing client, and logs each such attempt
+    as CRITICAL with a traceback; the sweep's status already says how it ended."""
+    names = ["distributed"] + [
+        n for n in logging.root.manager.loggerDict if n.startswith("distributed.")
+    ]
+    loggers = [logging.getLogger(n) for n in names]
+    levels = [log.level for log in loggers]
+    for log in loggers:
+        log.setLevel(logging.CRITICAL + 1)
+    try:
+        yield
+    finally:
+        for log, level in zip(loggers, levels, strict=True):
+            log.setLevel(level)
 
 
 def _sweep_dir(plan: SweepPlan, settings: RunSettings, resume: Path | None, metadata) -> RunDir:
