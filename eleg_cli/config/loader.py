@@ -261,6 +261,18 @@ def load_config(
     return validate_config(data, source), path
 
 
+def dotted_values(config: Config) -> dict[str, Any]:
+    """Every value of `config` under its dotted key (`leg.trunk.mass_kg` → 20.0), as JSON."""
+
+    def flat(data: dict, prefix: str) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for k, v in data.items():
+            out |= flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v}
+        return out
+
+    return flat(config.model_dump(mode="json"), "")
+
+
 PLANT_TABLES = ("leg", "contact", "power_branch", "esb_motor", "tendon", "esb")
 
 

@@ -16,7 +16,7 @@ import numpy as np
 
 from eleg_cli import __version__, names
 from eleg_cli.analysis.accumulate import RunAccumulator
-from eleg_cli.config.loader import dump_toml
+from eleg_cli.config.loader import dotted_values, dump_toml
 from eleg_cli.config.schema import Config, Profile
 from eleg_cli.control.profile import ReferenceStream
 from eleg_cli.errors import ElegError
@@ -369,16 +369,7 @@ def recorder_kwargs(
 def plant_difference(config: Config, plant: Config) -> dict[str, dict]:
     """{dotted key: {"plant": value, "config": value}} of every value the simulated plant has
     that its controller's config does not: what `--plant-set` changed, and what follows."""
-
-    def flat(data: dict, prefix: str = "") -> dict:
-        out = {}
-        for k, v in data.items():
-            key = f"{prefix}{k}"
-            out |= flat(v, key + ".") if isinstance(v, dict) else {key: v}
-        return out
-
-    believed = flat(config.model_dump(mode="json"))
-    actual = flat(plant.model_dump(mode="json"))
+    believed, actual = dotted_values(config), dotted_values(plant)
     return {
         k: {"plant": v, "config": believed.get(k)}
         for k, v in actual.items()

@@ -14,6 +14,7 @@ import pandas as pd
 
 from eleg_cli import __version__
 from eleg_cli.analysis.power_flows import spanned_joints
+from eleg_cli.config.loader import dotted_values
 from eleg_cli.pipelines.analyze import RunAnalysis, analyze_runs, profile_samples, run_tendons
 from eleg_cli.pipelines.sweep import is_sweep, sweep_table
 from eleg_cli.report import figures, sweep_figures
@@ -319,21 +320,11 @@ def _sweep_sections(path: Path, add) -> list[Section]:
     return [Section(f"Sweep {path.name}: best points", text=text, table=table, figures=tuple(made))]
 
 
-def _flat(data: dict, prefix: str = "") -> dict[str, object]:
-    out: dict[str, object] = {}
-    for k, v in data.items():
-        if isinstance(v, dict):
-            out.update(_flat(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
-
-
 def config_differences(runs: list) -> pd.DataFrame | None:
     """The config keys whose values differ between the runs (one column per run), or None."""
     if len(runs) < 2:
         return None
-    flats = [_flat(r.config.model_dump(mode="json")) for r in runs]
+    flats = [dotted_values(r.config) for r in runs]
     keys = sorted({k for f in flats for k in f})
     differ = [k for k in keys if len({repr(f.get(k)) for f in flats}) > 1 and k != "name"]
     if not differ:

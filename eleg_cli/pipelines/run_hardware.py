@@ -167,19 +167,23 @@ def _run(backend: Backend, config: Config, hw: Hardware, refs, rec: RecordedRun,
     controller = new_controller(config, hw, backend.meas.slider_m.copy())  # p_ref(0) = p
     stop, ramp_ticks, ran = rec.settings.stop, 0, refs
     n_columns, record = len(rec.columns), rec.recorder_for(refs)
-    chunk = {"chunk_ticks": rec.settings.chunk_ticks(refs.period_s)}  # smaller when live
+    chunk_ticks = rec.settings.chunk_ticks(refs.period_s)  # smaller when watched live
     try:
         outcome = None
         if ramp is not None:  # t < 0: into the first pose, recorded, then the profile
             rec.set_phase("start_ramp")
             ramp_record = rec.recorder_for(ramp)
-            outcome = run_loop(backend, controller, ramp, ramp_record, n_columns, stop, **chunk)
+            outcome = run_loop(
+                backend, controller, ramp, ramp_record, n_columns, stop, chunk_ticks=chunk_ticks
+            )
             ramp_ticks, ran = outcome.ticks, ramp
             if outcome.code == OK and not outcome.stopped:
                 outcome, ran = None, refs
         if outcome is None:
             rec.set_phase(PROFILE)
-            outcome = run_loop(backend, controller, refs, record, n_columns, stop, **chunk)
+            outcome = run_loop(
+                backend, controller, refs, record, n_columns, stop, chunk_ticks=chunk_ticks
+            )
     except RecorderError:  # nothing more can be recorded (`len`: rows go nowhere)
         hold = replace(refs.chunk(0, 1), q_ref_rad=backend.meas.q_rad.reshape(1, 3).copy())
         controlled_stop(backend, controller, hold, hw.safety.stop_ramp_s, len, n_columns)

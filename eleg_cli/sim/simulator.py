@@ -80,12 +80,11 @@ class Simulation:
     def _plant_backend(self) -> SimBackend:
         """The simulated leg at rest at the first pose; a plant of --plant-set that cannot
         stand is said to be that plant."""
-        q0 = self.refs.chunk(0, 1).q_ref_rad[0]
-        if self.plant is self.config:
-            return SimBackend(self.plant, q0)
         try:
-            return SimBackend(self.plant, q0)
+            return SimBackend(self.plant, self.refs.chunk(0, 1).q_ref_rad[0])
         except ModelError as e:
+            if self.plant is self.config:
+                raise
             raise ModelError(f"the plant of --plant-set: {e}") from None
 
     @property

@@ -24,7 +24,6 @@ from eleg_cli.names import Group
 from eleg_cli.store.mcap_log import Robot, Topics
 
 LIVE_RATE_HZ = 50.0  # what a person watches; the log's own rates are higher
-MAX_LIVE_RATE_HZ = 1000.0  # one message per tick at 1 kHz
 LOOPBACK = "127.0.0.1"
 
 _log = logging.getLogger(__name__)

@@ -70,22 +70,22 @@ class SweepPlan:
     def name(self) -> str:
         return "-".join(self.configs)[:80]
 
-    def config(self, point: Point) -> Config:
-        """The validated config of `point` (the plan validated it once already)."""
+    def _data(self, point: Point) -> tuple[dict, str]:
+        """The merged config data of `point` and the source its errors name."""
         shown = ", ".join(f"{k}={v}" for k, v in point.values.items())
         source = f"{self.sources.get(point.config_name, point.config_name)} (sweep point {shown})"
-        return validate_config(
-            with_values(self.bases[point.config_name], point.values, source), source
-        )
+        return with_values(self.bases[point.config_name], point.values, source), source
+
+    def config(self, point: Point) -> Config:
+        """The validated config of `point` (the plan validated it once already)."""
+        return validate_config(*self._data(point))
 
     def plant(self, point: Point) -> Config | None:
         """The simulated leg of `point` where it differs from its config (`--plant-set`, applied
         after the point's values), else None."""
         if not self.plant_set:
             return None
-        shown = ", ".join(f"{k}={v}" for k, v in point.values.items())
-        source = f"{self.sources.get(point.config_name, point.config_name)} (sweep point {shown})"
-        data = with_values(self.bases[point.config_name], point.values, source)
+        data, source = self._data(point)
         return validate_config(
             with_plant(data, self.plant_set), plant_source(source, self.plant_set)
         )
