@@ -4,7 +4,13 @@ import numpy as np
 import pytest
 from conftest import config_and_profile
 
-from eleg_cli.control.profile import hip_path, inverse_kinematics, sample_references
+from eleg_cli.control.profile import (
+    Precomputed,
+    hip_path,
+    inverse_kinematics,
+    references_for,
+    sample_references,
+)
 
 
 @pytest.fixture(scope="module")
@@ -72,3 +78,19 @@ def test_inverse_kinematics_matches_the_model_formula_and_forward_kinematics(ele
 def test_unreachable_hip_is_refused():
     with pytest.raises(ValueError, match="out of reach"):
         inverse_kinematics(np.array([[0.0, 0.75]]), np.zeros((1, 2)), 0.35, 0.35)
+
+
+def test_precomputed_references_are_the_streams_chunks_bit_for_bit():
+    """run-hardware slices references computed up front; they must be those a chunked
+    simulation computes, in every chunk, the profile's end clipped the same way."""
+    config, profile = config_and_profile("mono")
+    stream = references_for(config, profile, 7.5)
+    computed = Precomputed(stream)
+    assert computed.n_ticks == stream.n_ticks == 7500
+    for k0 in range(0, 8000, 2000):
+        a, b = stream.chunk(k0, k0 + 2000), computed.chunk(k0, k0 + 2000)
+        for field in ("t_s", "hip_m", "q_ref_rad", "qd_ref_radps", "segment_starts_s"):
+            np.testing.assert_array_equal(getattr(a, field), getattr(b, field))
+            assert getattr(b, field).flags.c_contiguous  # what the compiled tick is typed for
+        assert a.segment_labels == b.segment_labels
+    assert computed.chunk(7000, 9000).t_s.size == 500

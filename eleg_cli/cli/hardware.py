@@ -3,7 +3,6 @@
 import json
 import math
 import sys
-import threading
 
 import click
 
@@ -323,7 +322,6 @@ def emulate_command(
       eleg emulate --config bi --hardware eleg-udp --fault emcy:knee_esb@5000
     """
     from eleg_cli.hardware.emulated_drive import Faults
-    from eleg_cli.hardware.realtime import pin_thread
     from eleg_cli.pipelines.emulate import build_emulator
 
     with signal_stop() as stop:
@@ -359,22 +357,18 @@ def emulate_command(
         click.echo(
             f"emulating {hw.name} ({config.name}): {where}, {pace}; Ctrl-C to stop", err=True
         )
-        # this thread too: holding the GIL on the host's CPU, it would stall the serving thread
-        pin_thread(hw.timing.emulator_cpu)
-        died: list[BaseException] = []
-
-        def serve() -> None:
-            try:
-                emulator.run(stop)
-            except BaseException as e:  # noqa: BLE001 - the command says so and exits 1
-                died.append(e)
-
-        worker = threading.Thread(target=serve, daemon=True)
-        worker.start()
-        while worker.is_alive():
-            worker.join(timeout=0.2)
+        # served on this thread, which the signals reach: a second thread waiting beside it
+        # (a join with a timeout) cost the host a late STATE every 512 ms
+        failure = None
+        try:
+            emulator.run(stop)
+        except Exception as e:  # noqa: BLE001 - the command says so and exits 1
+            failure = e
     click.echo(f"emulator stopped after {emulator.ticks} ticks", err=True)
-    if died:
-        cause = died[0]
-        detail = str(cause) if isinstance(cause, ElegError) else f"{type(cause).__name__}: {cause}"
+    if failure is not None:
+        detail = (
+            str(failure)
+            if isinstance(failure, ElegError)
+            else f"{type(failure).__name__}: {failure}"
+        )
         raise click.ClickException(f"the emulator failed: {one_line(detail)}")

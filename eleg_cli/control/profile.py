@@ -4,7 +4,7 @@ MODEL.md 6: every move is a quintic in hip space matching position, velocity and
 at both ends; joint references come from two-link inverse kinematics with the trunk upright.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -316,3 +316,27 @@ class StartRamp:
         hip = forward_kinematics(q, self.shank_m, self.thigh_m)
         t = tau - self.duration_s
         return References(t, hip, q, qd, self.segment_starts_s, self.segment_labels)
+
+
+class Precomputed:
+    """A stream's references computed for every tick at once, so that a chunk is a slice: a
+    loop that must keep its deadline (hardware) cannot spend the millisecond that computing a
+    chunk of 2000 ticks takes between two of its ticks. 140 s at 1 kHz hold 10 MB. Everything
+    else (n_ticks, period_s, segments, lengths) is the stream's."""
+
+    def __init__(self, stream: ReferenceStream | StartRamp):
+        self.stream = stream
+        self.all = stream.chunk(0, stream.n_ticks)
+
+    def __getattr__(self, name: str):
+        return getattr(self.stream, name)
+
+    def chunk(self, k0: int, k1: int) -> References:
+        a, s = self.all, slice(k0, min(k1, self.stream.n_ticks))
+        return replace(
+            a,
+            t_s=a.t_s[s],
+            hip_m=a.hip_m[s],
+            q_ref_rad=a.q_ref_rad[s],
+            qd_ref_radps=a.qd_ref_radps[s],
+        )

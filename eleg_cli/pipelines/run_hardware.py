@@ -4,6 +4,7 @@ run directory as a simulation."""
 
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +16,7 @@ from eleg_cli.config.loader import dump_toml
 from eleg_cli.config.schema import Config, Profile
 from eleg_cli.control.controller import initial_controller_state
 from eleg_cli.control.params import control_params
-from eleg_cli.control.profile import References, StartRamp, references_for
+from eleg_cli.control.profile import Precomputed, References, StartRamp, references_for
 from eleg_cli.control.safety import OK, SafetyLimits, safety_limits
 from eleg_cli.hardware.cyclic import (
     COMMUNICATION_FAULTS,
@@ -114,7 +115,7 @@ def run_hardware(
     options: HardwareOptions = HardwareOptions(),  # noqa: B008 - frozen
 ) -> HardwareOutcome:
     """Commission, check, run the profile, stop under control, and write the run directory."""
-    refs = references_for(config, profile, settings.duration_s)
+    refs = Precomputed(references_for(config, profile, settings.duration_s))
     backend = hardware_backend(hw, hw_file, config, options.step_locked, options.buses)
     n_columns = len(names.columns(backend.esb_slots, with_truth=False))
     backend.prepare(new_controller(config, hw, np.zeros(len(backend.esb_slots))), n_columns)
@@ -138,7 +139,7 @@ def run_hardware(
 
 def _start_check(
     backend: Backend, first: References, hw: Hardware, leg: tuple[float, float]
-) -> StartRamp | None:
+) -> Precomputed | None:
     """Every drive must answer. A leg within 3° of the profile's first pose starts at once; one
     farther off but within `safety.start_ramp_max_deg` is first ramped there from where it is
     (the ramp to run); farther than that is refused."""
@@ -147,7 +148,8 @@ def _start_check(
     if err.max() <= START_POSE_TOLERANCE_RAD:
         return None
     if err.max() <= np.radians(hw.safety.start_ramp_max_deg):
-        return StartRamp(q, first, backend.period_s, *leg, hw.safety.start_ramp_speed_radps)
+        ramp = StartRamp(q, first, backend.period_s, *leg, hw.safety.start_ramp_speed_radps)
+        return Precomputed(ramp)
     backend.disable()
     j = int(err.argmax())
     raise CommissioningError(
@@ -167,23 +169,23 @@ def _run(backend: Backend, config: Config, hw: Hardware, refs, rec: RecordedRun,
     controller = new_controller(config, hw, backend.meas.slider_m.copy())  # p_ref(0) = p
     stop, ramp_ticks, ran = rec.settings.stop, 0, refs
     n_columns, record = len(rec.columns), rec.recorder_for(refs)
-    chunk_ticks = rec.settings.chunk_ticks(refs.period_s)  # smaller when watched live
+    # chunks are smaller when watched live; one row buffer for all of them (the recorder
+    # process copies a chunk out before `record` returns): no fresh pages between two ticks
+    chunk_ticks = rec.settings.chunk_ticks(refs.period_s)
+    loop = partial(run_loop, backend, controller, n_columns=n_columns, stop=stop)
+    loop = partial(loop, reuse_rows=True, chunk_ticks=chunk_ticks)
     try:
         outcome = None
         if ramp is not None:  # t < 0: into the first pose, recorded, then the profile
             rec.set_phase("start_ramp")
             ramp_record = rec.recorder_for(ramp)
-            outcome = run_loop(
-                backend, controller, ramp, ramp_record, n_columns, stop, chunk_ticks=chunk_ticks
-            )
+            outcome = loop(ramp, ramp_record)
             ramp_ticks, ran = outcome.ticks, ramp
             if outcome.code == OK and not outcome.stopped:
                 outcome, ran = None, refs
         if outcome is None:
             rec.set_phase(PROFILE)
-            outcome = run_loop(
-                backend, controller, refs, record, n_columns, stop, chunk_ticks=chunk_ticks
-            )
+            outcome = loop(refs, record)
     except RecorderError:  # nothing more can be recorded (`len`: rows go nowhere)
         hold = replace(refs.chunk(0, 1), q_ref_rad=backend.meas.q_rad.reshape(1, 3).copy())
         controlled_stop(backend, controller, hold, hw.safety.stop_ramp_s, len, n_columns)

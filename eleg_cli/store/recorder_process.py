@@ -50,6 +50,7 @@ class RecorderProcess:
         self.slot_rows = slot_rows
         self.shm = SharedMemory(create=True, size=RING_SLOTS * slot_rows * n_columns * 8)
         self.ring = np.ndarray((RING_SLOTS, slot_rows, n_columns), np.float64, self.shm.buf)
+        self.ring.fill(0.0)  # its pages faulted in now: a first copy into a slot costs 2 ms
         self.conn, child_end = ctx.Pipe()
         shape = self.ring.shape
         self.process = ctx.Process(
