@@ -59,12 +59,12 @@ def serving(err: Path) -> Callable[[], bool]:
 
 
 @contextmanager
-def emulating(hw: Path, tmp_path: Path):
-    """`eleg emulate --step-locked` of the hardware config `hw` (stderr in tmp_path/emu.err),
-    once it serves; stopped with SIGINT after."""
+def emulating(hw: Path, tmp_path: Path, extra: tuple[str, ...] = ()):
+    """`eleg emulate --step-locked` of the hardware config `hw` (stderr in tmp_path/emu.err;
+    `extra`: more of its arguments), once it serves; stopped with SIGINT after."""
     err = (tmp_path / "emu.err").open("w")
     emu = subprocess.Popen(
-        [ELEG, "emulate", "--config", "mono", "--hardware", str(hw), "--step-locked"],
+        [ELEG, "emulate", "--config", "mono", "--hardware", str(hw), "--step-locked", *extra],
         stdout=subprocess.DEVNULL,
         stderr=err,
     )
@@ -78,15 +78,16 @@ def emulating(hw: Path, tmp_path: Path):
 
 
 @contextmanager
-def serial_bridge(tmp_path: Path):
+def serial_bridge(tmp_path: Path, extra: tuple[str, ...] = ()):
     """`eleg emulate` serving the serial bridge on a pseudo-terminal linked at tmp_path/bridge,
-    step-locked; yields (the link, the hardware config's path). Stopped with SIGINT after."""
+    step-locked (`extra`: more of its arguments, such as `--set`s of the emulated leg); yields
+    (the link, the hardware config's path). Stopped with SIGINT after."""
     shipped = Path(__file__).resolve().parents[1] / "configs" / "hardware"
     link = tmp_path / "bridge"
     text = (shipped / "eleg-serial.toml").read_text().replace("/tmp/eleg-serial", str(link))
     hw = tmp_path / "eleg-serial.toml"
     hw.write_text(text)
-    with emulating(hw, tmp_path):
+    with emulating(hw, tmp_path, extra):
         yield link, hw
 
 

@@ -4,6 +4,7 @@ import click
 
 from eleg_cli.cli.analyze import analyze
 from eleg_cli.cli.hardware import emulate_command, run_hardware_command
+from eleg_cli.cli.identify import identify
 from eleg_cli.cli.optimize import optimize
 from eleg_cli.cli.report import report
 from eleg_cli.cli.simulate import simulate
@@ -21,5 +22,6 @@ cli.add_command(optimize)
 cli.add_command(sweep)
 cli.add_command(analyze)
 cli.add_command(report)
+cli.add_command(identify)
 cli.add_command(run_hardware_command)
 cli.add_command(emulate_command)
