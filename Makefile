@@ -63,6 +63,7 @@ bench: install-dev
 	$(PY) -m pip install -q -e '.[dev,bench]'
 	$(PY) benchmarks/bench_simulate.py
 	$(PY) benchmarks/bench_sweep.py
+	$(PY) benchmarks/bench_identify.py
 
 # real time at 1 kHz, eleg beside its floor: a bare pty exchange and the serial bridge; raw
 # sockets, python-can and CAN over udp_multicast (as root: a network namespace)
