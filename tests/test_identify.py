@@ -92,17 +92,18 @@ def test_the_identify_directory_holds_its_tables_figure_fitted_config_and_replay
 def test_a_key_the_run_cannot_inform_is_reported_not_identifiable(tmp_path):
     """A SEA-only leg has no ESB: its ESB motor's resistance changes nothing in the run."""
     run = simulated_run(tmp_path / "runs", "sea", 3)
-    s = identified(run, tmp_path / "out", "--fit", "esb_motor.resistance_ohm", "--fit", TRUNK)
+    # --workers 1: in this process (the slow test below fits two keys on a local cluster)
+    keys = ["--fit", "esb_motor.resistance_ohm", "--fit", TRUNK, "--workers", 1]
+    text = eleg("identify", run, *keys, "--out", tmp_path / "out").stdout
+    assert "not identifiable from this run: it does not change" in text
+    out = Path(text.splitlines()[0].split()[1])  # "run  <identify directory>"
+    s = json.loads((out / "summary.json").read_text())
     esb = s["parameters"]["esb_motor.resistance_ohm"]
     assert esb["fitted"] is None and esb["sigma"] is None
     assert "does not change" in esb["not_identifiable"]
     assert s["parameters"][TRUNK]["fitted"] == pytest.approx(20.0, rel=1e-4)
     fitted = Path(s["fitted_config"]).read_text()
     assert "resistance_ohm = 0.797" in fitted  # the start value kept, not a random one
-    text = eleg(
-        "identify", run, "--fit", "esb_motor.resistance_ohm", "--out", tmp_path / "o"
-    ).stdout
-    assert "not identifiable from this run" in text
 
 
 @pytest.fixture(scope="module")

@@ -9,6 +9,7 @@ residual tables, the energies, `fitted.toml` (the run's config with the fitted v
 figure, and the replay of the fitted plant as a run directory of its own.
 """
 
+import contextlib
 import difflib
 import math
 import time
@@ -285,31 +286,32 @@ def identify(
     if replay.rows(x0) is None:
         raise IdentifyError(f"{path}: the run's own config cannot replay its profile")
     started = time.perf_counter()
-    client, cluster = open_client(scheduler, capped_workers(workers, len(keys)))
+    noise = np.array([resolution[k] for k in kinds])
+    with replays(replay, scheduler, capped_workers(workers, len(keys))) as many:
+        fit = fit_signals(keys, target, noise, x0, (lower, upper), replay.signals, many)
+    fit_s = time.perf_counter() - started
+    return write_identify(measured, replay, fit, (lower, upper), fit_s, settings)
+
+
+@contextlib.contextmanager
+def replays(replay: Replay, scheduler: str | None, workers: int):
+    """`many(points)`: the replays of several points at once, on a Dask cluster (the local one
+    of `workers` processes, or `scheduler`'s); in this process when one local worker is all
+    there would be (a single key's Jacobian is one replay: a cluster would only add its start)."""
+    if scheduler is None and workers == 1:
+        yield lambda points: [replay.signals(x) for x in points]
+        return
+    client, cluster = open_client(scheduler, workers)
     try:
         on_cluster = client.scatter(replay, broadcast=True)
-
-        def many(points: list[np.ndarray]) -> list[np.ndarray]:
-            return client.gather(
-                client.map(replay_signals, [on_cluster] * len(points), points, pure=False)
-            )
-
-        fit = fit_signals(
-            keys,
-            target,
-            np.array([resolution[k] for k in kinds]),
-            x0,
-            (lower, upper),
-            replay.signals,
-            many,
+        yield lambda points: client.gather(
+            client.map(replay_signals, [on_cluster] * len(points), points, pure=False)
         )
     finally:
         with quiet_shutdown():
             client.close()
             if cluster is not None:
                 cluster.close()
-    fit_s = time.perf_counter() - started
-    return write_identify(measured, replay, fit, (lower, upper), fit_s, settings)
 
 
 def fitted_values(fit: Fit) -> np.ndarray:
