@@ -8,7 +8,7 @@ from pathlib import Path
 import click
 
 from eleg_cli.cli.errors import CliError
-from eleg_cli.cli.options import output_options
+from eleg_cli.cli.options import cluster_options, output_options
 from eleg_cli.cli.signals import signal_stop
 from eleg_cli.errors import ElegError
 
@@ -35,18 +35,7 @@ from eleg_cli.errors import ElegError
     metavar="START:END",
     help="Fit only the samples from START to END seconds of the profile [default: all].",
 )
-@click.option(
-    "--scheduler",
-    default=None,
-    metavar="ADDRESS",
-    help="An existing Dask scheduler (tcp://host:8786) [default: a local cluster].",
-)
-@click.option(
-    "--workers",
-    type=click.IntRange(1, 1024),
-    default=None,
-    help="Worker processes of the local cluster [default: one per fitted key, up to the cores].",
-)
+@cluster_options("one per fitted key, up to the cores")
 @output_options("Print summary.json as one JSON object.")
 def identify(run_dir, keys, bounds, window, scheduler, workers, out_root, as_json):
     """Fit the plant's parameters to a run (hardware or simulated): its profile is replayed under

@@ -85,6 +85,26 @@ def output_options(json_help: str):
     return decorate
 
 
+def cluster_options(workers_default: str):
+    """--scheduler and --workers: where Dask runs a command's simulations (sweep, identify)."""
+
+    def decorate(f):
+        f = click.option(
+            "--workers",
+            type=click.IntRange(1, 1024),
+            default=None,
+            help=f"Worker processes of the local cluster [default: {workers_default}].",
+        )(f)
+        return click.option(
+            "--scheduler",
+            default=None,
+            metavar="ADDRESS",
+            help="An existing Dask scheduler (tcp://host:8786) [default: a local cluster].",
+        )(f)
+
+    return decorate
+
+
 def finite_duration(ctx, param, value):
     """--duration: a finite number of seconds > 0 (click's FloatRange lets NaN and inf pass)."""
     if value is not None and not (math.isfinite(value) and value > 0):

@@ -7,7 +7,7 @@ from pathlib import Path
 import click
 
 from eleg_cli.cli.errors import CliError, for_terminal
-from eleg_cli.cli.options import complete_config, complete_profile, duration_option
+from eleg_cli.cli.options import cluster_options, complete_config, complete_profile, duration_option
 from eleg_cli.cli.progress import Progress
 from eleg_cli.cli.signals import signal_stop
 from eleg_cli.errors import ElegError
@@ -68,18 +68,7 @@ def _best_path(path: Path, config: str, several: bool) -> Path:
     "--esb", "esb_file", default=None, type=click.Path(dir_okay=False), help="As in simulate."
 )
 @duration_option("Simulate only the first DURATION seconds of the profile at every point.")
-@click.option(
-    "--scheduler",
-    default=None,
-    metavar="ADDRESS",
-    help="An existing Dask scheduler (tcp://host:8786) [default: a local cluster].",
-)
-@click.option(
-    "--workers",
-    type=click.IntRange(1, 1024),
-    default=None,
-    help="Worker processes of the local cluster [default: one per core].",
-)
+@cluster_options("one per core")
 @click.option(
     "--resume",
     type=click.Path(file_okay=False, exists=True, path_type=Path),
