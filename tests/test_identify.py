@@ -155,6 +155,22 @@ def test_a_run_too_short_or_whose_config_no_longer_loads_is_refused(short_run, t
     assert not (tmp_path / "out").exists()
 
 
+def test_a_failed_run_ending_in_nan_is_fitted_only_before(short_run, tmp_path):
+    copy = tmp_path / "failed"
+    shutil.copytree(short_run, copy)
+    meta = json.loads((copy / "metadata.json").read_text())
+    (copy / "metadata.json").write_text(json.dumps(meta | {"status": "failed"}))
+    part = sorted((copy / "samples.parquet").glob("part-*.parquet"))[-1]
+    table = pq.read_table(part)
+    i = table.column_names.index("q_knee_rad")
+    values = table.column(i).to_numpy().copy()
+    values[-10:] = np.nan
+    pq.write_table(table.set_column(i, table.schema.field(i), pa.array(values)), part)
+    done = eleg("identify", copy, "--fit", TRUNK, "--out", tmp_path / "out", check=False)
+    assert done.returncode == 2 and "non-finite measured samples from t = 2.990 s" in done.stderr
+    assert not (tmp_path / "out").exists()
+
+
 def with_sensor_noise(run: Path, tmp: Path, seed: int = 7) -> Path:
     """A copy of `run` whose compared columns carry uniform noise of ±1 count of their sensor."""
     copy = tmp / "noisy"

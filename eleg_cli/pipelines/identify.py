@@ -283,6 +283,12 @@ def identify(
         tuple(columns),
     )
     target = measured.samples[list(columns)].to_numpy()[window].T
+    if not np.isfinite(target).all():  # a run that failed may end in NaN (its cause)
+        first = int(np.argmin(np.isfinite(target).all(axis=0))) + window.start
+        raise IdentifyError(
+            f"{path}: non-finite measured samples from t = {first * measured.period_s:.3f} s: "
+            "fit a --window that ends before"
+        )
     if replay.rows(x0) is None:
         raise IdentifyError(f"{path}: the run's own config cannot replay its profile")
     started = time.perf_counter()
