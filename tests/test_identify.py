@@ -89,6 +89,18 @@ def test_the_identify_directory_holds_its_tables_figure_fitted_config_and_replay
     assert "eleg identify" not in eleg("analyze", replay).stderr  # the replay is a run like any
 
 
+def test_on_an_existing_dask_scheduler_the_fit_is_the_one_made_in_process(heavy_leg, tmp_path):
+    """The Jacobian's replays on a cluster's workers give the same numbers as in the command's
+    own process (heavy_leg's fit: one key, one local worker)."""
+    from distributed import LocalCluster
+
+    run, alone, _ = heavy_leg
+    with LocalCluster(n_workers=1, threads_per_worker=1, dashboard_address=None) as cluster:
+        s = identified(run, tmp_path, "--fit", TRUNK, "--scheduler", cluster.scheduler_address)
+    assert s["parameters"][TRUNK] == alone["parameters"][TRUNK]
+    assert s["solver"]["evaluations"] == alone["solver"]["evaluations"]
+
+
 def test_a_key_the_run_cannot_inform_is_reported_not_identifiable(tmp_path):
     """A SEA-only leg has no ESB: its ESB motor's resistance changes nothing in the run."""
     run = simulated_run(tmp_path / "runs", "sea", 3)
@@ -134,6 +146,7 @@ def broken_config(run: Path, tmp: Path) -> Path:
         (["--fit", TRUNK, "--window", "0.5:1.5"], "at least 2 s"),
         (["--fit", TRUNK, "--bounds", f"{TRUNK}=30:40"], "(the run's value)"),
         (["--fit", TRUNK, "--bounds", "leg.foot.mass_kg=1:2"], "with KEY one of --fit"),
+        (["--fit", TRUNK, "--scheduler", "tcp://127.0.0.1:9"], "tcp://127.0.0.1:9: cannot connect"),
     ],
 )
 def test_bad_input_is_one_line_exit_2_and_no_directory(short_run, tmp_path, args, says):
