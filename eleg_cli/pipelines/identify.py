@@ -166,7 +166,7 @@ class Replay:
         values = {k: float(v) for k, v in zip(self.keys, x, strict=True)}
         return validate_config(with_values(self.data, values, "identify"), "the fitted plant")
 
-    def rows(self, x: np.ndarray) -> np.ndarray | None:
+    def rows(self, x: np.ndarray) -> pd.DataFrame | None:
         """Every sample of the replay with the plant at `x`; None if it cannot run it (a leg
         that cannot stand, a fault before the window's end)."""
         try:
