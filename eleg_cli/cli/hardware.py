@@ -357,8 +357,8 @@ def emulate_command(
         click.echo(
             f"emulating {hw.name} ({config.name}): {where}, {pace}; Ctrl-C to stop", err=True
         )
-        # served on this thread, which the signals reach: a second thread waiting beside it
-        # (a join with a timeout) cost the host a late STATE every 512 ms
+        # served on this thread, which the signals reach (the handler sets `stop`, which the
+        # serving loop asks between frames): no second thread beside it on the emulator's CPU
         failure = None
         try:
             emulator.run(stop)
