@@ -362,8 +362,11 @@ def test_a_corrupted_results_part_is_named_by_resume_and_report(cli_sweep, tmp_p
 @pytest.mark.slow
 def test_a_sweeps_memory_is_flat_in_its_point_count(tmp_path):
     """Points build their config when submitted and only a few per worker are in flight: the
-    client's memory after 6 000 points is within 25 MiB of its memory after 2 000 (it grew by
-    85 KB a point when every config and future was held at once)."""
+    client's memory after 10 000 points is within 20 MiB of its memory after 4 000 (it grew by
+    85 KB a point, 500 MiB over these 6 000, when every config and future was held at once).
+    The first few thousand points are left out: Dask's in-memory logs of the in-process
+    scheduler fill to their fixed lengths over them (measured: +29 MiB from 1 000 to 4 000
+    points, then +3 MiB from 8 000 to 16 000)."""
 
     def rss_mib() -> float:
         status = Path("/proc/self/status").read_text()
@@ -373,10 +376,10 @@ def test_a_sweeps_memory_is_flat_in_its_point_count(tmp_path):
 
     def watch(row):
         seen["n"] = seen.get("n", 0) + 1
-        if seen["n"] in (2000, 6000):
+        if seen["n"] % 1000 == 0:
             seen[seen["n"]] = rss_mib()
 
-    plan = S.plan_sweep(["mono"], [f"{GAIN}=linspace(1e-8, 1e-6, 6000)"], [], duration_s=0.002)
+    plan = S.plan_sweep(["mono"], [f"{GAIN}=linspace(1e-8, 1e-6, 10000)"], [], duration_s=0.002)
     outcome = S.run_sweep(plan, RunSettings(tmp_path, ["test"]), S.SweepOptions(workers=2), watch)
-    assert outcome.completed == 6000
-    assert seen[6000] - seen[2000] < 25, seen
+    assert outcome.completed == 10000
+    assert seen[10000] - seen[4000] < 20, seen
