@@ -5,6 +5,7 @@ points one by one, a worker killed mid-sweep, Ctrl-C then --resume, the report's
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -242,31 +243,44 @@ def test_ctrl_c_keeps_finished_points_and_resume_finishes_the_rest(tmp_path):
 
 @pytest.fixture(scope="module")
 def cli_sweep(tmp_path_factory):
-    """A small two-config sweep through the command, with --best-config."""
+    """A small two-config sweep through the command, with --best-config, while another
+    program holds Dask's default dashboard port, as a lab's own cluster would."""
     out = tmp_path_factory.mktemp("sweep")
     best = out / "best.toml"
     args = ["--config", "mono", "--config", "bi", "--grid", f"{GAIN}=[1e-7, 1e-6, 1e-5]"]
-    result = subprocess.run(
-        [
-            *ELEG,
-            "sweep",
-            *args,
-            "--duration",
-            "1",
-            "--out",
-            str(out / "runs"),
-            "--best-config",
-            str(best),
-        ],
-        capture_output=True,
-        text=True,
-    )
+    with socket.socket() as other:
+        try:
+            other.bind(("127.0.0.1", 8787))
+            other.listen()
+        except OSError:  # held already: what the fixture needs
+            pass
+        result = subprocess.run(
+            [
+                *ELEG,
+                "sweep",
+                *args,
+                "--duration",
+                "1",
+                "--out",
+                str(out / "runs"),
+                "--best-config",
+                str(best),
+            ],
+            capture_output=True,
+            text=True,
+        )
     assert result.returncode == 0, result.stderr
-    return out, result.stdout
+    return out, result.stdout, result.stderr
+
+
+def test_a_sweep_prints_nothing_on_stderr_when_dasks_default_port_is_taken(cli_sweep):
+    """The local cluster's HTTP routes take a free port, so Dask has no port clash to warn of."""
+    *_, stderr = cli_sweep
+    assert [line for line in stderr.splitlines() if not line.startswith("eleg: compiling")] == []
 
 
 def test_the_best_point_is_printed_and_written_as_a_config_simulate_reproduces(cli_sweep):
-    out, stdout = cli_sweep
+    out, stdout, _ = cli_sweep
     (run_dir,) = (out / "runs").iterdir()
     df = _results(run_dir)
     for config in ("mono", "bi"):
@@ -293,7 +307,7 @@ def test_the_best_point_is_printed_and_written_as_a_config_simulate_reproduces(c
 
 
 def test_report_on_a_sweep_draws_fig_13_and_the_best_points(cli_sweep, tmp_path):
-    out, _ = cli_sweep
+    out, *_ = cli_sweep
     (run_dir,) = (out / "runs").iterdir()
     result = CliRunner().invoke(cli, ["report", str(run_dir), "--out", str(tmp_path / "r")])
     assert result.exit_code == 0, result.output
@@ -342,7 +356,7 @@ def test_a_scheduler_out_of_reach_is_one_line_and_leaves_nothing(tmp_path):
 def test_a_corrupted_results_part_is_named_by_resume_and_report(cli_sweep, tmp_path):
     import shutil
 
-    out, _ = cli_sweep
+    out, *_ = cli_sweep
     (source,) = (out / "runs").iterdir()
     run = tmp_path / source.name
     shutil.copytree(source, run)

@@ -123,7 +123,9 @@ def reach(address: str, timeout_s: float = 10.0) -> None:
 
 def open_client(scheduler: str | None, workers: int):
     """A Dask client: of the scheduler at `scheduler`, or of a new LocalCluster of `workers`
-    single-threaded worker processes (the compiled loop is CPU-bound)."""
+    single-threaded worker processes (the compiled loop is CPU-bound). The local scheduler's
+    HTTP routes (health, metrics), which Dask starts even without a dashboard, listen on a free
+    loopback port: at Dask's default, 8787, it warns whenever another cluster holds that."""
     from distributed import Client, LocalCluster
 
     if scheduler is not None:
@@ -137,6 +139,7 @@ def open_client(scheduler: str | None, workers: int):
         threads_per_worker=1,
         processes=True,
         dashboard_address=None,
+        scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
         silence_logs=logging.ERROR,
         preload=["eleg_cli.pipelines.sweep_worker"],
     )
