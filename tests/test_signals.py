@@ -170,6 +170,35 @@ def catches(pid: int, signum: int) -> bool:
     return False
 
 
+def signal_state(pid: int) -> tuple[str, int] | None:
+    """Process `pid`'s state letter and SigCgt mask, None once it is gone."""
+    try:
+        fields = dict(line.split(":", 1) for line in Path(f"/proc/{pid}/status").open())
+    except (FileNotFoundError, ProcessLookupError):
+        return None
+    return fields["State"].split()[0], int(fields["SigCgt"], 16)
+
+
+def test_from_its_first_handler_to_its_exit_eleg_never_leaves_sigterm_to_the_default(tmp_path):
+    """Watched through /proc tens of thousands of times over a whole `simulate`: once eleg
+    handles SIGTERM it never stops handling it, so no signal can kill it by default. There
+    were two gaps: click parsing the command line between the start-up handlers and the
+    command's (1.5 ms), and the interpreter's teardown after the command (about 200 ms)."""
+    proc = subprocess.Popen(
+        [ELEG, "simulate", "--config", "mono", "--duration", "0.5", "--out", str(tmp_path)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    handled, polls = [], 0
+    while (state := signal_state(proc.pid)) is not None and state[0] != "Z":
+        polls += 1
+        now = bool(state[1] >> (signal.SIGTERM - 1) & 1)
+        if not handled or handled[-1] != now:
+            handled.append(now)
+    assert proc.wait(timeout=60) == 0
+    assert handled in ([False, True], [True]), (handled, polls)
+
+
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
 def test_a_signal_during_start_up_is_one_line_and_128_plus_its_number(tmp_path, signum):
     """At every moment of start-up (imports, config, compile, the run): never a traceback,
@@ -193,3 +222,16 @@ def test_a_signal_during_start_up_is_one_line_and_128_plus_its_number(tmp_path, 
         _, err = proc.communicate(timeout=60)
         assert proc.returncode in (128 + signum, 0), (delay_s, proc.returncode, err)
         assert "Traceback" not in err and "KeyboardInterrupt" not in err, (delay_s, err)
+
+
+def test_every_command_that_handles_the_signals_itself_has_them_handed_over_at_start_up():
+    """The executable keeps its start-up handlers for exactly the commands that install their
+    own (`signal_stop`); the others clean up after Python's KeyboardInterrupt."""
+    import inspect
+
+    from eleg_cli.cli import entry
+    from eleg_cli.cli.main import cli
+
+    for name, command in cli.commands.items():
+        handles = "signal_stop(" in inspect.getsource(inspect.unwrap(command.callback))
+        assert handles == (name in entry.TAKE_SIGNALS), name

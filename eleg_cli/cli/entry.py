@@ -3,8 +3,11 @@
 with 130 (143) and one line, as it does later, not with a KeyboardInterrupt traceback; and
 running out of memory is one line too, not a MemoryError traceback."""
 
+import atexit
 import os
 import sys
+import threading
+from typing import NoReturn
 
 from eleg_cli.cli.signals import before_start
 
@@ -31,6 +34,9 @@ def address_space_limit() -> int | None:
 
 
 COMPILING = ("simulate", "optimize", "sweep", "run-hardware", "emulate")  # use numba's kernels
+# the commands that handle the signals themselves (`signal_stop`); the others (optimize,
+# analyze, report) clean up after a KeyboardInterrupt
+TAKE_SIGNALS = ("simulate", "sweep", "identify", "run-hardware", "emulate")
 COLD_START = (
     "eleg: compiling the model for this machine, once (15 s to a minute); later runs load it "
     "from the cache in about a second"
@@ -48,6 +54,26 @@ def announce_compiling(argv: list[str]) -> None:
         sys.stderr.flush()
 
 
+def exit_without_teardown(code) -> NoReturn:
+    """End the process as the interpreter would, less its teardown of the loaded modules
+    (NumPy, SciPy, numba, Arrow: 170 ms after a simulate, measured), during which the signals
+    are Python's defaults again and a SIGTERM kills the finished command: the threads still
+    running are waited for, the atexit hooks run (multiprocessing's children, logging), the
+    standard streams are flushed, then `os._exit`."""
+    if not isinstance(code, int | None):  # a message to print: Python's own exit does that
+        raise SystemExit(code)
+    for thread in threading.enumerate():
+        if thread is not threading.main_thread() and not thread.daemon:
+            thread.join()
+    atexit._run_exitfuncs()
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+    except OSError:  # a closed pipe: Python's own exit reports it
+        raise SystemExit(code) from None
+    os._exit(code or 0)
+
+
 def main() -> None:
     limit = address_space_limit()
     if limit is not None and limit < MIN_ADDRESS_SPACE:
@@ -56,9 +82,12 @@ def main() -> None:
         sys.exit(2)
     announce_compiling(sys.argv)
     try:
-        with before_start("--json" in sys.argv):
+        hand_over = len(sys.argv) > 1 and sys.argv[1] in TAKE_SIGNALS
+        with before_start("--json" in sys.argv, hand_over):
             from eleg_cli.cli.main import cli
         cli()
+    except SystemExit as e:  # how click ends every command
+        exit_without_teardown(e.code)
     except MemoryError as e:
         sys.stderr.write(OUT_OF_MEMORY.format(e or "MemoryError", MIN_ADDRESS_SPACE >> 20) + "\n")
         sys.exit(1)

@@ -22,6 +22,7 @@ class SignalStop(StopRequest):
         self.signum: int | None = None
         self.armed = False
         self.as_json = as_json
+        self.start_up = False  # the executable's, before a command takes the signals over
 
     def arm(self) -> None:
         self.armed = True
@@ -49,25 +50,39 @@ class SignalStop(StopRequest):
 
 
 @contextmanager
-def before_start(as_json: bool = False):
+def before_start(as_json: bool = False, hand_over: bool = False):
     """The handled signals end the process at once, as before a run starts, for the duration
-    of the block (the command's imports); the previous handlers are restored after."""
+    of the block (the command's imports). After it the previous handlers come back, unless
+    `hand_over`: then these stay until the command's `signal_stop` takes over, so that no
+    signal meets Python's own handlers in between (click's parsing: "Aborted!", exit 1)."""
     early = SignalStop(as_json)  # never armed
+    early.start_up = True
     previous = {s: signal.signal(s, early.handle) for s in HANDLED}
     try:
         yield
+    except BaseException:
+        hand_over = False
+        raise
     finally:
-        for s, handler in previous.items():
-            signal.signal(s, handler)
+        if not hand_over:
+            for s, handler in previous.items():
+                signal.signal(s, handler)
+
+
+def _is_start_up(handler) -> bool:
+    return getattr(getattr(handler, "__self__", None), "start_up", False)
 
 
 @contextmanager
 def signal_stop(as_json: bool = False):
-    """Install the handlers for the duration of a command; restore the previous ones after."""
+    """Install the handlers for the duration of a command; restore the previous ones after.
+    Where those are the executable's start-up handlers, the command's stay: a signal while it
+    prints its result is recorded, not reported as one before the run started."""
     stop = SignalStop(as_json)
     previous = {s: signal.signal(s, stop.handle) for s in HANDLED}
     try:
         yield stop
     finally:
         for s, handler in previous.items():
-            signal.signal(s, handler)
+            if not _is_start_up(handler):
+                signal.signal(s, handler)
