@@ -61,3 +61,27 @@ def test_a_first_run_on_a_cold_kernel_cache_says_it_is_compiling(tmp_path):
         proc.kill()
         proc.communicate()
     assert first.startswith("eleg: compiling the model for this machine, once"), first
+
+
+@pytest.mark.parametrize(
+    ("integrator", "used", "unused"),
+    [("semi-implicit-euler", "semi_implicit", "rk4"), ("rk4", "rk4", "semi_implicit")],
+)
+def test_an_emulated_plant_compiles_only_the_integrator_it_uses(integrator, used, unused):
+    """The emulator steps its plant from Python once per period: it compiles that integrator's
+    kernel alone (both, behind one branch, made an emulator's first start 21 s, not 8)."""
+    probe = (
+        "import json\n"
+        "from eleg_cli.config.loader import load_config\n"
+        "from eleg_cli.model import plant\n"
+        "from eleg_cli.sim.backend import SimBackend\n"
+        f"config, _ = load_config('mono', ['simulation.integrator={integrator}'])\n"
+        "SimBackend(config, (0.0, 0.3, -0.3)).warm_up()\n"
+        "print(json.dumps({n: len(getattr(plant, n).signatures) for n in\n"
+        "    ('advance_semi_implicit', 'step_semi_implicit', 'advance_rk4', 'step_rk4')}))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    compiled = json.loads(out.stdout.strip().splitlines()[-1])
+    assert compiled[f"advance_{unused}"] == compiled[f"step_{unused}"] == 0, compiled
+    assert compiled[f"advance_{used}"] == 1, compiled

@@ -286,15 +286,6 @@ def advance_rk4(pos, vel, i_pb, i_esb, period, substeps, lp, ap, ws):
 
 
 @njit(cache=True)
-def advance(pos, vel, i_pb, i_esb, period, scheme, substeps, lp, ap, ws):
-    """Advance the plant by one control period with either integrator (`scheme`)."""
-    if scheme == SCHEME_RK4:
-        advance_rk4(pos, vel, i_pb, i_esb, period, substeps, lp, ap, ws)
-    else:
-        advance_semi_implicit(pos, vel, i_pb, i_esb, period, substeps, lp, ap, ws)
-
-
-@njit(cache=True)
 def mechanical_energy(pos, vel, lp, ap):
     """Kinetic + gravitational + elastic energy of the plant (J), contact springs included."""
     n_esb = ap.topology.shape[0]

@@ -26,7 +26,6 @@ from eleg_cli.model.plant import (
     SCHEME_RK4,
     SCHEME_SEMI_IMPLICIT,
     StepScratch,
-    advance,
     advance_rk4,
     advance_semi_implicit,
     new_step_scratch,
@@ -246,15 +245,19 @@ class SimBackend:
             return "the state became non-finite (NaN or inf): the integration diverged"
         raise ValueError(f"not a simulation backend fault: {code}")
 
+    def _advance_kernel(self):
+        """The integrator's own kernel, called from Python (where `inline` has no effect): only
+        the one a run uses is compiled (RK4's is most of an emulator's first start)."""
+        return advance_rk4 if self.scheme == SCHEME_RK4 else advance_semi_implicit
+
     def advance(self) -> None:
         a = self._buffers.applied
-        advance(
+        self._advance_kernel()(
             self.pos,
             self.vel,
             a.i_pb_A,
             a.i_esb_A,
             self.period_s,
-            self.scheme,
             self.substeps,
             self.lp,
             self.ap,
@@ -270,8 +273,10 @@ class SimBackend:
         a, b = self._buffers.applied, self._buffers.step
         sense_ = compiled_call(sense, self.pos, self.vel, self.ap)
         drives_ = compiled_call(drives, out, self.vel, self.ap, a)
-        step = (self.period_s, self.scheme, self.substeps, self.lp, self.ap, b)
-        advance_ = compiled_call(advance, self.pos, self.vel, a.i_pb_A, a.i_esb_A, *step)
+        step = (self.period_s, self.substeps, self.lp, self.ap, b)
+        advance_ = compiled_call(
+            self._advance_kernel(), self.pos, self.vel, a.i_pb_A, a.i_esb_A, *step
+        )
         self.observe = lambda: sense_(self.pos, self.vel, self.ap)
         self.actuate = lambda out: drives_(out, self.vel, self.ap, a)
         self.advance = lambda: advance_(self.pos, self.vel, a.i_pb_A, a.i_esb_A, *step)
