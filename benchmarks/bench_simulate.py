@@ -6,13 +6,16 @@ from Python per tick and in one compiled loop (benchmarks/mujoco_leg.py), with b
 energies (they must agree to 1 % for the comparison to be fair); the fine-step RK4 reference;
 the whole command in a fresh process (load, simulate, write Parquet + MCAP + summary while
 running) with its peak RSS and the size of the run directory it writes. Then `--help`,
-`--version`, the writing cost per MCAP message and per Parquet row, and `make demo`.
+`--version`, the writing cost per MCAP message and per Parquet row, `make demo`, and a first
+run on an empty kernel cache. Last, the ratios issue 27 sets targets for, each against its peer
+in this same run (the machine's speed drifts 2–3× over hours).
 
 Medians with min–max over REPEATS runs. Targets (issue 10): loop ≤ 0.2 s and ≥ 8× MuJoCo,
 command ≤ 2 s, --help ≤ 0.3 s, peak RSS ≤ 300 MiB, run directory ≤ 25 MB, demo ≤ 30 s.
 """
 
 import math
+import os
 import shutil
 import statistics
 import subprocess
@@ -134,6 +137,7 @@ def main() -> None:
         "RK4 0.1 ms [s] | command [s] | peak RSS [MiB] | run dir [MB] |"
     )
     print("|" + "---|" * 12)
+    ratios = []  # (what, eleg ÷ its peer, the issue's target) from this same run
     for name in ("sea", "mono", "bi"):
         loop, energy = loop_times(name)
         ref, _ = loop_times(name, ["simulation.integrator=rk4", "simulation.substeps=10"], 1)
@@ -151,19 +155,62 @@ def main() -> None:
                 f"{statistics.median(py[0]) / fast:.0f}× / {statistics.median(cc[0]) / fast:.1f}× "
                 f"| {energy:.1f} / {cc[1]:.1f}{check} | "
             )
+        if name == "mono" and py is not None:
+            mj_loop = statistics.median(py[0])
+            ratios.append(
+                (
+                    "command ÷ MuJoCo's Python-driven loop",
+                    statistics.median(r[0] for r in runs) / mj_loop,
+                    "≤ 0.6",
+                )
+            )
+            ratios.append(("MuJoCo's Python-driven loop ÷ eleg's loop", mj_loop / fast, "≥ 15"))
         print(
             f"| {name} | {fast / TICKS * 1e6:.2f} | {spread(loop, '.3f')} | {140 / fast:.0f} | "
             f"{mj}{ref[0]:.1f} | {spread([r[0] for r in runs])} | "
             f"{max(r[1] for r in runs):.0f} | {statistics.median(r[2] for r in runs):.1f} |"
         )
-    helps = [wall([str(ELEG), "--help"]) for _ in range(REPEATS)]
-    versions = [wall([str(ELEG), "--version"]) for _ in range(REPEATS)]
+    helps, versions, subhelps, clicks = [], [], [], []
+    for _ in range(REPEATS):  # alternated, so that the machine's drift hits each alike
+        helps.append(wall([str(ELEG), "--help"]))
+        versions.append(wall([str(ELEG), "--version"]))
+        subhelps.append(wall([str(ELEG), "simulate", "--help"]))
+        clicks.append(wall([sys.executable, "-c", "import click"]))
+    click_s = statistics.median(clicks)
+    ratios.append(
+        ("`eleg --help` ÷ `python -c 'import click'`", statistics.median(helps) / click_s, "≤ 2.5")
+    )
+    ratios.append(
+        (
+            "`eleg simulate --help` ÷ `python -c 'import click'`",
+            statistics.median(subhelps) / click_s,
+            "≤ 2.5",
+        )
+    )
+    cold, warm = first_run_seconds()
+    ratios.append(
+        ("first `eleg simulate --config mono`, empty kernel cache ÷ warm", cold / warm, "≤ 4")
+    )
     per_message, per_row = writing_costs()
     print()
     print("| `eleg --help` [s] | `eleg --version` [s] | MCAP [µs/message] | Parquet [µs/row] |")
     print("|---|---|---|---|")
     print(f"| {spread(helps)} | {spread(versions)} | {per_message:.2f} | {per_row:.2f} |")
-    print(f"\n`make demo` (warm): {demo_seconds():.1f} s")
+    print(f"\n`make demo` (warm): {demo_seconds():.1f} s\n")
+    print(f"first run: {cold:.1f} s on an empty kernel cache, {warm:.1f} s warm\n")
+    print("| ratio, this run | eleg | target |\n|---|---|---|")
+    for what, ratio, target in ratios:
+        print(f"| {what} | {ratio:.2f} | {target} |")
+
+
+def first_run_seconds() -> tuple[float, float]:
+    """Wall time (s) of `eleg simulate --config mono` on an empty kernel cache (what a new
+    install meets: it compiles), and of the same command run again (it loads the cache)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        env = {**os.environ, "XDG_CACHE_HOME": tmp}
+        env.pop("NUMBA_CACHE_DIR", None)
+        cmd = [str(ELEG), "simulate", "--config", "mono", "--out", str(Path(tmp) / "runs")]
+        return wall(cmd, env=env), wall(cmd, env=env)
 
 
 def demo_seconds() -> float:
