@@ -199,6 +199,21 @@ def test_from_its_first_handler_to_its_exit_eleg_never_leaves_sigterm_to_the_def
     assert handled in ([False, True], [True]), (handled, polls)
 
 
+def test_the_exit_without_teardown_waits_for_threads_and_ends_idle_thread_pools():
+    """As the interpreter's own exit: a thread still running is waited for, and a pool's idle
+    worker (Dask's and asyncio's executors) is told to end instead of holding the exit."""
+    probe = (
+        "import threading, time\n"
+        "from concurrent.futures import ThreadPoolExecutor\n"
+        "from eleg_cli.cli.entry import exit_without_teardown\n"
+        "ThreadPoolExecutor(1).submit(lambda: 1).result()\n"
+        "threading.Thread(target=lambda: (time.sleep(0.3), print('joined', flush=True))).start()\n"
+        "exit_without_teardown(3)\n"
+    )
+    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60)
+    assert (done.returncode, done.stdout, done.stderr) == (3, "joined\n", "")
+
+
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
 def test_a_signal_during_start_up_is_one_line_and_128_plus_its_number(tmp_path, signum):
     """At every moment of start-up (imports, config, compile, the run): never a traceback,

@@ -57,14 +57,14 @@ def announce_compiling(argv: list[str]) -> None:
 def exit_without_teardown(code) -> NoReturn:
     """End the process as the interpreter would, less its teardown of the loaded modules
     (NumPy, SciPy, numba, Arrow: 170 ms after a simulate, measured), during which the signals
-    are Python's defaults again and a SIGTERM kills the finished command: the threads still
-    running are waited for, the atexit hooks run (multiprocessing's children, logging), the
-    standard streams are flushed, then `os._exit`."""
+    are Python's defaults again and a SIGTERM kills the finished command. First what that exit
+    does before the teardown: thread pools are told to end and the threads still running are
+    waited for, the atexit hooks run (multiprocessing's children, logging) and the standard
+    streams are flushed; then `os._exit`."""
     if not isinstance(code, int | None):  # a message to print: Python's own exit does that
         raise SystemExit(code)
-    for thread in threading.enumerate():
-        if thread is not threading.main_thread() and not thread.daemon:
-            thread.join()
+    threading._shutdown()  # what the interpreter's exit calls first: it tells thread pools to
+    # end (their idle workers would wait for work forever) and joins the non-daemon threads
     atexit._run_exitfuncs()
     try:
         sys.stdout.flush()
