@@ -2,8 +2,10 @@
 
 numba checks a cached kernel against its own file only, not against the files of the functions
 it inlines, so a kernel could outlive a change to its callees. Keying the cache directory by a
-hash of every source file means a changed tree never loads an old kernel. Set before numba is
-imported; a NUMBA_CACHE_DIR the user chose is left alone.
+hash of every source file means a changed tree never loads an old kernel. The hash covers
+where the package lies too: numba files its kernels by their source's absolute path, so a second
+checkout of the same tree compiles its own, and its directory must look cold to say so. Set
+before numba is imported; a NUMBA_CACHE_DIR the user chose is left alone.
 """
 
 import hashlib
@@ -14,8 +16,8 @@ PACKAGE = Path(__file__).resolve().parent
 
 
 def source_digest() -> str:
-    """A short hash of every .py file of the package (paths and contents)."""
-    h = hashlib.sha256()
+    """A short hash of where the package lies and of every .py file in it (paths, contents)."""
+    h = hashlib.sha256(str(PACKAGE).encode())
     for path in sorted(PACKAGE.rglob("*.py")):
         h.update(str(path.relative_to(PACKAGE)).encode())
         h.update(path.read_bytes())

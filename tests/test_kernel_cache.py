@@ -47,3 +47,17 @@ def test_a_cache_directory_the_user_chose_is_left_alone(tmp_path):
         [sys.executable, "-c", PROBE], env=env, capture_output=True, text=True, check=True
     )
     assert out.stdout.split()[-1] == str(tmp_path / "mine")
+
+
+def test_two_checkouts_of_the_same_source_have_kernel_caches_of_their_own(tmp_path):
+    """numba files kernels by their source's absolute path, so a second checkout of the same
+    tree (a fresh clone beside the first) compiles its own: its cache must look cold, for the
+    first run to say that it compiles."""
+    source = Path(eleg_cli.__file__).parent
+    for name in ("a", "b"):
+        shutil.copytree(
+            source, tmp_path / name / "eleg_cli", ignore=shutil.ignore_patterns("__pycache__")
+        )
+    a, b = (cache_dir_of(tmp_path / name, tmp_path / "cache") for name in ("a", "b"))
+    assert a != b
+    assert cache_dir_of(tmp_path / "a", tmp_path / "cache") == a
