@@ -414,6 +414,8 @@ def set_in(*path_and_value):
         (set_in("safety", "stop_ramp_s", 1e308), "safety.stop_ramp_s"),
         (set_in("timing", "rate_Hz", 1e9), "timing.rate_Hz"),
         (set_in("timing", "feedback_timeout_s", 1e6), "timing.feedback_timeout_s"),
+        (set_in("nodes", 3, "eds", "\x00"), "nodes.3.eds"),  # found by hypothesis in CI
+        (set_in("buses", 0, "channel", "can\x000"), "buses.0.channel"),
     ],
 )
 def test_hardware_values_that_crash_or_mislead_are_refused(tmp_path, edit, words):

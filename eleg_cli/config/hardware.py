@@ -4,13 +4,22 @@ timing and safety (../shared/docs/HARDWARE.md). Validated like the leg configs."
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import Field, model_validator
+from pydantic import AfterValidator, Field, model_validator
 
 from eleg_cli.config.schema import Description, Name, Number, Positive, Strict
 
 ROLES = ("ankle_pb", "knee_pb", "hip_pb", "ankle_esb", "knee_esb")  # the drives
 IMU = "imu"  # the foot's inclinometer node, when foot_pitch.source = "imu"
 NodeId = Annotated[int, Field(strict=True, ge=1, le=127)]
+
+
+def _no_nul(text: str) -> str:
+    if "\x00" in text:
+        raise ValueError("a file or device name cannot hold a NUL character")
+    return text
+
+
+PathText = Annotated[str, AfterValidator(_no_nul)]  # a file, a device or a port
 # python-can's keyword arguments that a [[buses]] entry sets by its own keys
 BUS_KEYS = {
     "interface": "interface",
@@ -27,7 +36,7 @@ class Bus(Strict):
 
     name: str  # what [[nodes]] call this bus
     interface: str  # socketcan, pcan, kvaser, udp_multicast, virtual, slcan, ...
-    channel: str  # the interface's channel: can0, a port, a multicast group
+    channel: PathText  # the interface's channel: can0, a port, a multicast group
     bitrate_bps: Annotated[int, Field(strict=True, ge=10_000, le=8_000_000)]  # nominal bit rate
     fd: bool = False  # CAN FD
     # CAN FD's data phase
@@ -48,7 +57,7 @@ class SerialLink(Strict):
     """A microcontroller bridge to the drives on a serial line (pyserial): one command frame
     and one state frame per tick (hardware/serial_frames.py)."""
 
-    port: str  # /dev/ttyACM0, or the link `eleg emulate` creates to its pty
+    port: PathText  # /dev/ttyACM0, or the link `eleg emulate` creates to its pty
     baudrate: Annotated[int, Field(strict=True, ge=9600, le=12_000_000)]
     vendor_id: Annotated[int, Field(strict=True, ge=0, le=0xFFFFFFFF)]  # what IDENTITY reports
     product_code: Annotated[int, Field(strict=True, ge=0, le=0xFFFFFFFF)]  # and IDENTITY too
@@ -62,7 +71,7 @@ class Node(Strict):
     role: Literal["ankle_pb", "knee_pb", "hip_pb", "ankle_esb", "knee_esb", "imu"]
     bus: str  # the name of its [[buses]] entry
     node_id: NodeId  # its CANopen node id
-    eds: str  # relative to the hardware config
+    eds: PathText  # relative to the hardware config
     vendor_id: Annotated[int, Field(strict=True, ge=0, le=0xFFFFFFFF)]  # 0x1018:1, 32-bit
     product_code: Annotated[int, Field(strict=True, ge=0, le=0xFFFFFFFF)]  # 0x1018:2
 
