@@ -73,6 +73,21 @@ class RunDir:
         how tables and figures name the run (None: by its config)."""
         started = utc_now()
         stamp = f"{started:%Y%m%dT%H%M%S}.{started.microsecond // 1000:03d}Z"
+        metadata = {  # all of it first: the version and git lookups take tens of ms, and the
+            # directory must not stand without its metadata for that long (a signal may end the
+            # command in between)
+            "format_version": FORMAT_VERSION,
+            "eleg_version": __version__,
+            "git_revision": git_revision(),
+            "backend": backend,
+            "name": name,
+            "label": label,
+            "command": command,
+            "status": "running",
+            "started_utc": started.isoformat(),
+            "ended_utc": None,
+            "failure_reason": None,
+        }
         try:
             root.mkdir(parents=True, exist_ok=True)  # a file there: FileExistsError
         except OSError as e:
@@ -88,22 +103,7 @@ class RunDir:
                 continue
         else:
             raise FileExistsError(f"could not create a new run directory under {root}")
-        run = cls(
-            path,
-            {
-                "format_version": FORMAT_VERSION,
-                "eleg_version": __version__,
-                "git_revision": git_revision(),
-                "backend": backend,
-                "name": name,
-                "label": label,
-                "command": command,
-                "status": "running",
-                "started_utc": started.isoformat(),
-                "ended_utc": None,
-                "failure_reason": None,
-            },
-        )
+        run = cls(path, metadata)
         try:
             run.save_metadata()
             (path / RESERVE).write_bytes(bytes(RESERVE_BYTES))  # real blocks, not a sparse file
