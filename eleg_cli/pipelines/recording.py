@@ -176,8 +176,8 @@ class RecordedRun:
             ...  # the loop, recording through rec.recorder_for(refs)
             rec.end(status, reason, t_s)
 
-    On entering: the directory (`running`), `settings.on_start`, then config, profile (and
-    hardware) TOML, URDF and the recorder. `end` closes the recorder, writes `summary.json` and
+    On entering: the directory (`running`), config, profile (and hardware) TOML, URDF, the
+    recorder, then `settings.on_start`. `end` closes the recorder, writes `summary.json` and
     the status, and sets the run's `exit_code` (0 unless it failed; the code given for a
     failure, 1 by default and for a recorder error; a signal's code is the CLI's). A recorder
     error (a full disk) inside ends the run `failed` with its cause and is not raised again
@@ -208,8 +208,6 @@ class RecordedRun:
         self.run = run = RunDir.create(
             s.out_root, config.name, self.backend.name, s.command, s.label
         )
-        if s.on_start is not None:  # at once: from here a signal must ask for a stop (the run
-            s.on_start(run, self.n_ticks)  # ends `aborted`), not end the command mid-setup
         texts = {"config.toml": dump_toml(config), "profile.toml": dump_toml(self.profile)}
         run.write(layout.CONFIG, texts["config.toml"])
         run.write(layout.PROFILE, texts["profile.toml"])
@@ -243,6 +241,8 @@ class RecordedRun:
         except LiveError:  # the port was taken since it was checked: nothing has run
             shutil.rmtree(run.path, ignore_errors=True)
             raise
+        if s.on_start is not None:
+            s.on_start(run, self.n_ticks)
         return self
 
     def recorder_for(self, refs: ReferenceStream) -> Callable[[np.ndarray], None]:
