@@ -14,3 +14,7 @@ class StopRequest:
 
     def __call__(self) -> bool:
         return self.reason is not None
+
+    def setting_up(self, run_dir) -> None:
+        """A run directory (a Path) now exists and its run is being set up, until `None`: one
+        who ends the command before the run starts removes it first (it holds no sample)."""

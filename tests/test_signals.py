@@ -14,7 +14,7 @@ import numpy as np
 import pandas as pd
 import pyarrow.parquet as pq
 import pytest
-from conftest import wait_until
+from conftest import config_and_profile, wait_until
 from mcap.reader import make_reader
 
 from eleg_cli import kernel_cache, names
@@ -250,3 +250,45 @@ def test_every_command_that_handles_the_signals_itself_has_them_handed_over_at_s
     for name, command in cli.commands.items():
         handles = "signal_stop(" in inspect.getsource(inspect.unwrap(command.callback))
         assert handles == (name in entry.TAKE_SIGNALS), name
+
+
+def test_a_signal_while_a_run_directory_is_set_up_removes_it_and_says_nothing_was_written(
+    tmp_path,
+):
+    """Between the directory's creation and the run's start (configs, URDF, recorder), a
+    signal ends the command at once: the directory, which holds no sample, goes too."""
+    from eleg_cli.pipelines.recording import RunSettings
+    from eleg_cli.pipelines.simulate import run_simulation
+    from eleg_cli.stop import StopRequest
+
+    class Watching(StopRequest):
+        def __init__(self):
+            super().__init__()
+            self.calls = []
+
+        def setting_up(self, run_dir):
+            self.calls.append(run_dir)
+
+    stop = Watching()
+    config, profile = config_and_profile("mono")
+    at_start = []
+    settings = RunSettings(
+        tmp_path, ["test"], 0.01, stop=stop, on_start=lambda run, n: at_start.append(stop.calls[:])
+    )
+    outcome = run_simulation(config, profile, settings)
+    assert at_start == [[outcome.run.path, None]]  # set up under watch, cleared before it starts
+
+    doomed = tmp_path / "being-set-up"
+    probe = (
+        "import os, pathlib, signal\n"
+        "from eleg_cli.cli.signals import signal_stop\n"
+        "with signal_stop() as stop:\n"
+        f"    stop.setting_up(pathlib.Path({str(doomed)!r}))\n"
+        "    os.kill(os.getpid(), signal.SIGTERM)\n"
+        "    signal.pause()\n"
+    )
+    doomed.mkdir()
+    (doomed / "metadata.json").write_text("{}")
+    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 128 + signal.SIGTERM, done.stderr
+    assert "nothing was written" in done.stderr and not doomed.exists()

@@ -1,10 +1,12 @@
-"""SIGINT and SIGTERM for a command that writes a run: before the run directory exists they
-end the process at once (nothing has been written, nothing to keep; an exception could be
-swallowed by the compiler it interrupts); once it exists they ask the loop to stop, so the run
-ends `aborted` with every sample before the signal written, and the command exits 128 + signal."""
+"""SIGINT and SIGTERM for a command that writes a run: before the run starts they end the
+process at once (nothing has been recorded, nothing to keep, and a run directory still being
+set up is removed; an exception could be swallowed by the compiler it interrupts); once it has
+started they ask the loop to stop, so the run ends `aborted` with every sample before the
+signal written, and the command exits 128 + signal."""
 
 import json
 import os
+import shutil
 import signal
 import sys
 from contextlib import contextmanager
@@ -23,9 +25,13 @@ class SignalStop(StopRequest):
         self.armed = False
         self.as_json = as_json
         self.start_up = False  # the executable's, before a command takes the signals over
+        self.unstarted_run = None  # a run directory being set up, removed if a signal ends it
 
     def arm(self) -> None:
         self.armed = True
+
+    def setting_up(self, run_dir) -> None:
+        self.unstarted_run = run_dir
 
     def handle(self, signum, frame) -> None:
         if not self.armed:
@@ -33,6 +39,8 @@ class SignalStop(StopRequest):
                 f"interrupted by {signal.Signals(signum).name} before the run started: "
                 "nothing was written"
             )
+            if self.unstarted_run is not None:  # nothing recorded yet: nothing to keep
+                shutil.rmtree(self.unstarted_run, ignore_errors=True)
             if self.as_json:
                 line = {"run_dir": None, "status": "aborted", "failure_reason": message}
                 sys.stdout.write(json.dumps(line) + "\n")

@@ -208,6 +208,7 @@ class RecordedRun:
         self.run = run = RunDir.create(
             s.out_root, config.name, self.backend.name, s.command, s.label
         )
+        s.stop.setting_up(run.path)  # until on_start: a signal removes it, and ends the command
         texts = {"config.toml": dump_toml(config), "profile.toml": dump_toml(self.profile)}
         run.write(layout.CONFIG, texts["config.toml"])
         run.write(layout.PROFILE, texts["profile.toml"])
@@ -241,6 +242,7 @@ class RecordedRun:
         except LiveError:  # the port was taken since it was checked: nothing has run
             shutil.rmtree(run.path, ignore_errors=True)
             raise
+        s.stop.setting_up(None)
         if s.on_start is not None:
             s.on_start(run, self.n_ticks)
         return self
