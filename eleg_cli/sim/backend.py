@@ -189,6 +189,9 @@ class SimBackend:
         sim = config.simulation
         self.period_s = sim.control_period_s
         self.scheme = SCHEME_RK4 if sim.integrator == "rk4" else SCHEME_SEMI_IMPLICIT
+        # the integrator's own kernel, called from Python (where `inline` has no effect): only
+        # the one a run uses is compiled (RK4's was most of an emulator's first start)
+        self._advance = advance_rk4 if self.scheme == SCHEME_RK4 else advance_semi_implicit
         self.substeps = sim.substeps
         try:
             self.pos, self.vel = rest_state(
@@ -245,14 +248,9 @@ class SimBackend:
             return "the state became non-finite (NaN or inf): the integration diverged"
         raise ValueError(f"not a simulation backend fault: {code}")
 
-    def _advance_kernel(self):
-        """The integrator's own kernel, called from Python (where `inline` has no effect): only
-        the one a run uses is compiled (RK4's is most of an emulator's first start)."""
-        return advance_rk4 if self.scheme == SCHEME_RK4 else advance_semi_implicit
-
     def advance(self) -> None:
         a = self._buffers.applied
-        self._advance_kernel()(
+        self._advance(
             self.pos,
             self.vel,
             a.i_pb_A,
@@ -274,9 +272,7 @@ class SimBackend:
         sense_ = compiled_call(sense, self.pos, self.vel, self.ap)
         drives_ = compiled_call(drives, out, self.vel, self.ap, a)
         step = (self.period_s, self.substeps, self.lp, self.ap, b)
-        advance_ = compiled_call(
-            self._advance_kernel(), self.pos, self.vel, a.i_pb_A, a.i_esb_A, *step
-        )
+        advance_ = compiled_call(self._advance, self.pos, self.vel, a.i_pb_A, a.i_esb_A, *step)
         self.observe = lambda: sense_(self.pos, self.vel, self.ap)
         self.actuate = lambda out: drives_(out, self.vel, self.ap, a)
         self.advance = lambda: advance_(self.pos, self.vel, a.i_pb_A, a.i_esb_A, *step)
