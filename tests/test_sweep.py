@@ -2,6 +2,7 @@
 points one by one, a worker killed mid-sweep, Ctrl-C then --resume, the report's Fig. 13 and
 --best-config."""
 
+import gc
 import json
 import os
 import signal
@@ -376,13 +377,16 @@ def test_a_corrupted_results_part_is_named_by_resume_and_report(cli_sweep, tmp_p
 @pytest.mark.slow
 def test_a_sweeps_memory_is_flat_in_its_point_count(tmp_path):
     """Points build their config when submitted and only a few per worker are in flight: the
-    client's memory after 10 000 points is within 20 MiB of its memory after 4 000 (it grew by
-    85 KB a point, 500 MiB over these 6 000, when every config and future was held at once).
-    The first few thousand points are left out: Dask's in-memory logs of the in-process
-    scheduler fill to their fixed lengths over them (measured: +29 MiB from 1 000 to 4 000
-    points, then +3 MiB from 8 000 to 16 000)."""
+    client's live memory after 10 000 points is within 20 MiB of its live memory after 4 000 (it
+    grew by 85 KB a point, 500 MiB over these 6 000, when every config and future was held at
+    once). Live: measured after a full garbage collection, since the scheduler's deserialised
+    task graphs are reference cycles that Python's oldest generation frees only now and then
+    (without it, +26 MiB over these 6 000 points on one CI run; with it, +6.4 MiB). The first few
+    thousand points are left out: Dask's in-memory logs of the in-process scheduler fill to
+    their fixed lengths over them (+42 MiB from 1 000 to 4 000 points)."""
 
-    def rss_mib() -> float:
+    def live_rss_mib() -> float:
+        gc.collect()
         status = Path("/proc/self/status").read_text()
         return int(status.split("VmRSS:")[1].split()[0]) / 1024
 
@@ -391,7 +395,7 @@ def test_a_sweeps_memory_is_flat_in_its_point_count(tmp_path):
     def watch(row):
         seen["n"] = seen.get("n", 0) + 1
         if seen["n"] % 1000 == 0:
-            seen[seen["n"]] = rss_mib()
+            seen[seen["n"]] = live_rss_mib()
 
     plan = S.plan_sweep(["mono"], [f"{GAIN}=linspace(1e-8, 1e-6, 10000)"], [], duration_s=0.002)
     outcome = S.run_sweep(plan, RunSettings(tmp_path, ["test"]), S.SweepOptions(workers=2), watch)
