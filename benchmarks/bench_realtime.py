@@ -228,9 +228,10 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def eleg_run(hw_name: str, seconds: float, live: bool = False) -> tuple[pd.DataFrame, str]:
-    """`eleg emulate` and `eleg run-hardware` as two processes; the run's timing columns.
-    `live`: with --live and a viewer attached (the outcome says how many messages it got)."""
+def eleg_run(hw_name: str, seconds: float, live: bool = False) -> tuple[pd.DataFrame, str, dict]:
+    """`eleg emulate` and `eleg run-hardware` as two processes; the run's timing columns, its
+    outcome and its summary. `live`: with --live and a viewer attached (the outcome says how
+    many messages it got)."""
     eleg = str(Path(sys.executable).with_name("eleg"))
     with tempfile.TemporaryDirectory() as tmp:
         err = Path(tmp) / "emulate.err"
@@ -267,7 +268,23 @@ def eleg_run(hw_name: str, seconds: float, live: bool = False) -> tuple[pd.DataF
             outcome += f": {summary['failure_reason']}"
         if live:
             outcome += f"; the viewer got {received[0]} messages"
-        return samples[["tick_lateness_s", "host_work_s"]], outcome
+        return samples[["tick_lateness_s", "host_work_s"]], outcome, summary
+
+
+def energy_against_simulate(summary: dict) -> str:
+    """The run's consumed energy against `eleg simulate --config mono` over the same span."""
+    eleg = str(Path(sys.executable).with_name("eleg"))
+    seconds = summary["duration_s"]
+    with tempfile.TemporaryDirectory() as tmp:
+        cmd = [eleg, "simulate", "--config", "mono", "--duration", f"{seconds:.6f}"]
+        done = subprocess.run([*cmd, "--out", tmp, "--json"], capture_output=True, text=True)
+    if done.returncode != 0:
+        return f"eleg simulate failed: {done.stderr.strip()}"
+    ours, simulated = summary["energy_consumed_J"], json.loads(done.stdout)["energy_consumed_J"]
+    return (
+        f"consumed energy over {seconds:g} s: eleg {ours:.2f} J, eleg simulate {simulated:.2f} J "
+        f"({100 * (ours / simulated - 1):+.2f} %)"
+    )
 
 
 def bridge(master: int, ready, stop) -> None:
@@ -377,7 +394,7 @@ TABLE_HEAD = (
 def serial_main(hw, hw_name: str, seconds: float) -> None:
     period = 1.0 / hw.timing.rate_Hz
     bare, missing, bare_work = pty_floor(hw, seconds)
-    timing, outcome = eleg_run(hw_name, seconds)
+    timing, outcome, summary = eleg_run(hw_name, seconds)
     ours, work = timing["tick_lateness_s"].to_numpy(), timing["host_work_s"].to_numpy()
     sizes = [serial_frames.wire_bytes(k) for k in (serial_frames.CYCLE, serial_frames.STATE)]
     print(
@@ -390,12 +407,13 @@ def serial_main(hw, hw_name: str, seconds: float) -> None:
     note = first_run(missing, stale, period, "answers missing", "the stale-feedback trip")
     print(row("pty, bare exchange", bare, period, floor_p50, note))
     print(row("eleg", ours, period, floor_p50, outcome))
-    watched, watched_outcome = eleg_run(hw_name, seconds, live=True)
+    watched, watched_outcome, _ = eleg_run(hw_name, seconds, live=True)
     watched_lateness = watched["tick_lateness_s"].to_numpy()
     print(
         row("eleg --live, a viewer attached", watched_lateness, period, floor_p50, watched_outcome)
     )
     print(ratios(ours, bare, period))
+    print(energy_against_simulate(summary))
     print(live_cost(watched_lateness, ours))
     us = [np.percentile(x, [50, 99]) * 1e6 for x in (bare_work, work)]
     print(
@@ -429,7 +447,7 @@ def main() -> None:
     period = 1.0 / hw.timing.rate_Hz
     raw = floor(RawLink, hw, seconds)
     pycan = floor(CanLink, hw, seconds)
-    timing, outcome = eleg_run(hw_name, seconds)
+    timing, outcome, summary = eleg_run(hw_name, seconds)
     ours = timing["tick_lateness_s"].to_numpy()
     raw_p50 = np.percentile(raw, 50) * 1e6
     frames = f"{len(hw.buses)} SYNC, {2 * len(hw.nodes)} TPDO, {len(hw.nodes)} RPDO a tick"
@@ -440,10 +458,11 @@ def main() -> None:
         note = first_run(floor_ > 0.5 * period, late, period, "late", "the missed-deadlines trip")
         print(row(name, floor_, period, raw_p50, note))
     print(row("eleg", ours, period, raw_p50, outcome))
-    watched, watched_outcome = eleg_run(hw_name, seconds, live=True)
+    watched, watched_outcome, _ = eleg_run(hw_name, seconds, live=True)
     watched_lateness = watched["tick_lateness_s"].to_numpy()
     print(row("eleg --live, a viewer attached", watched_lateness, period, raw_p50, watched_outcome))
     print(ratios(ours, pycan, period).replace("floor", "python-can"))
+    print(energy_against_simulate(summary))
     print(live_cost(watched_lateness, ours))
 
 

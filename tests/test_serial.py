@@ -11,6 +11,7 @@ import uuid
 from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pandas as pd
@@ -26,7 +27,7 @@ from eleg_cli import names
 from eleg_cli.cli.main import cli
 from eleg_cli.config.hardware import Hardware
 from eleg_cli.config.loader import dump_toml, load_hardware
-from eleg_cli.hardware import cia402, serial_frames
+from eleg_cli.hardware import cia402, serial_emulator, serial_frames
 from eleg_cli.hardware.budget import BusBudgetError, check_budget
 from eleg_cli.hardware.cia402 import State
 from eleg_cli.hardware.cyclic import CommissioningError
@@ -341,6 +342,53 @@ def test_the_bridge_ignores_garbage_and_faults_its_drives_when_cycles_stop(tmp_p
         os.close(host)
         emulator.close()
     assert not os.path.lexists(hw.serial.port)
+
+
+def test_cycles_read_together_get_one_answer_and_the_leg_moves_in_wall_time(monkeypatch):
+    """In real time, CYCLE frames that one read delivers together (the bridge's process was
+    held up, as this machine stalls one CPU for 3 to 5 ms now and then) are all taken by the
+    drives, and only the last is answered: the host waits only for the STATE that echoes its
+    last CYCLE, and answering the older ones first would delay that one. The plant moves by the
+    periods the wall clock has advanced, not by one per frame."""
+    clock = [100.0]
+    monkeypatch.setattr(serial_emulator, "time", SimpleNamespace(monotonic=lambda: clock[0]))
+    config, profile = config_and_profile("mono")
+    hw, path = serial_hardware()
+    emulator = build_emulator(config, profile, hw, path, step_locked=False)
+    moves = [0]
+    advance = emulator.plant.advance
+
+    def counted_advance():
+        moves[0] += 1
+        advance()
+
+    emulator.plant.advance = counted_advance
+    host = os.open(hw.serial.port, os.O_RDWR | os.O_NOCTTY)
+    reader = FrameReader()
+
+    def answers(*frames) -> list:
+        emulator.feed(b"".join(encode(*f) for f in frames))
+        got, _ = reader.feed(os.read(host, 4096))
+        return [f.fields for f in got]
+
+    try:
+        answers((serial_frames.SETUP, 1000, 10_000))
+        for seq, word in enumerate(cia402.path_to(State.OPERATION_ENABLED), start=1):
+            clock[0] += 1e-3
+            answers((CYCLE, seq, word, 0, 0, 0, 0, 0))
+        moves[0], ticks = 0, emulator.ticks
+        clock[0] += 4.7e-3  # four CYCLEs came in while the bridge was held up
+        word = cia402.ENABLE_OPERATION
+        states = answers(*[(CYCLE, seq + i, word, 10 * i, 0, 0, 0, 0) for i in range(1, 5)])
+        assert [s[0] for s in states] == [seq + 4]  # one STATE, the last CYCLE's
+        assert moves[0] == 5 and emulator.ticks == ticks + 4
+        assert emulator.drives["ankle_pb"].torque_permille == 40
+        clock[0] += 1.2e-3
+        assert [s[0] for s in answers((CYCLE, seq + 5, word, 0, 0, 0, 0, 0))] == [seq + 5]
+        assert moves[0] == 6  # the next CYCLE, on time again: one period
+    finally:
+        os.close(host)
+        emulator.close()
 
 
 @pytest.mark.parametrize(

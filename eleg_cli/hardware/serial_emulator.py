@@ -3,13 +3,17 @@ line, on a pty reached at the hardware config's `serial.port` (a link this emula
 with the five CiA 402 drives and the foot's IMU behind it and a plant injected from outside.
 
 Each CYCLE frame is one tick: the plant moves one period under the torques the drives hold (in
-real time first as many more as the host was late by), the drives take the CYCLE's controlword
-and torques, and one STATE answers with the sequence number echoed and the sensors sampled
-then, which the host reads at its next tick: the timing of the CAN emulator's SYNC, TPDOs and
-RPDOs, a command acting one period after the measurements it answers. In real
-time the bridge's watchdog (SETUP) puts every enabled drive in FAULT when CYCLE frames stop, as
-a microcontroller must when its host dies. Frames that do not decode are counted and ignored.
-Faults on demand as `Faults` lists them, plus corrupted and truncated STATE frames.
+real time, as many periods as the wall clock has moved on since the plant's last step), the
+drives take the CYCLE's controlword and torques, and one STATE answers with the sequence number
+echoed and the sensors sampled then, which the host reads at its next tick: the timing of the
+CAN emulator's SYNC, TPDOs and RPDOs, a command acting one period after the measurements it
+answers. In real time the bridge's watchdog (SETUP) puts every enabled drive in FAULT when
+CYCLE frames stop, as a microcontroller must when its host dies, and of CYCLE frames that
+arrive together (this process was held up: the machine stalls a few milliseconds now and then)
+only the last is answered: the host takes only the STATE that echoes its last CYCLE, and
+answering the others first would delay that one past the host's wait. Frames that do not
+decode are counted and ignored. Faults on demand as `Faults` lists them, plus corrupted and
+truncated STATE frames.
 """
 
 import contextlib
@@ -70,6 +74,8 @@ class SerialEmulator(EmulatedLeg):
         self.frame_errors = 0  # frames from the host that did not decode
         self.watchdog_s: float | None = None  # from SETUP
         self.last_cycle_time: float | None = None
+        self.plant_time: float | None = None  # real time: the instant the plant has reached
+        self.spiked: set[str] = set()  # the channels whose spike was sent
         self.meas = None  # the sensors at the last CYCLE's answer
         self.counts: list[tuple[int, ...] | None] = []  # the same in counts, per channel
         self.emcy = (0, NO_EMCY_CHANNEL)  # reported once, in the next STATE
@@ -91,8 +97,12 @@ class SerialEmulator(EmulatedLeg):
         """Bytes from the host: every frame they complete is handled."""
         frames, errors = self.reader.feed(data)
         self.frame_errors += len(errors)
+        cycles = [f for f in frames if f.kind == serial_frames.CYCLE]
         for frame in frames:
-            self._handle(frame)
+            if frame.kind == serial_frames.CYCLE:
+                self._cycle(*frame.fields, answer=self.step_locked or frame is cycles[-1])
+            else:
+                self._handle(frame)
 
     def close(self) -> None:
         self.running = False
@@ -127,25 +137,19 @@ class SerialEmulator(EmulatedLeg):
             else:
                 self.watchdog_s = watchdog_us * 1e-6
             self._send(serial_frames.SETUP_OK, result)
-        elif frame.kind == serial_frames.CYCLE:
-            self._cycle(*frame.fields)
 
-    def _cycle(self, sequence: int, controlword: int, *permille: int) -> None:
+    def _cycle(self, sequence: int, controlword: int, *permille: int, answer: bool = True) -> None:
         """One tick, the bridge's cycle with its drives: the plant moves one period under the
         torques the drives took at the last cycle, the drives take this CYCLE's controlword and
         torques (which act from now on: one period after the measurements they answer, as on
         CiA 402 drives), and the STATE answers with the sensors sampled now and the drives' new
-        states (the host reads it at its next tick)."""
+        states (the host reads it at its next tick); `answer` False: a CYCLE the host has
+        already followed with another, taken by the drives and left unanswered."""
         now = time.monotonic()
-        if not self.step_locked and self.last_cycle_time is not None:
-            # the host was late: the leg moved on under the held torques in the meantime
-            behind = round((now - self.last_cycle_time) / self.period_s) - 1
-            for _ in range(max(behind, 0)):
-                self.plant.advance()
         self.last_cycle_time = now
         if self.applied is None:
             self.applied = self.plant.actuate(self._commands())  # zero: nothing enabled yet
-        if self.ticks > 0:  # the first CYCLE samples the leg as it rests
+        for _ in range(self._periods_due(now)):
             self.plant.advance()
         for role, torque in zip(CHANNELS[:DRIVES], permille, strict=True):
             d = self.drives[role]
@@ -154,10 +158,27 @@ class SerialEmulator(EmulatedLeg):
             if d.state == State.QUICK_STOP_ACTIVE:  # the drive stops, then disables
                 d.state = State.SWITCH_ON_DISABLED
         self._inject_faults()
-        self._sample()  # with the current of the last period
+        if answer:
+            self._sample()  # with the current of the last period
         self.applied = self.plant.actuate(self._commands())
         k, self.ticks = self.ticks, self.ticks + 1
-        self._reply(sequence, k)
+        if answer:
+            self._reply(sequence, k)
+
+    def _periods_due(self, now: float) -> int:
+        """The periods the plant moves on at this CYCLE: none at the first (it samples the leg
+        as it rests), then one each when step-locked; in real time as many as have passed
+        since the instant it has reached (the host was late, or this process was held up: the
+        leg moved on under the held torques meanwhile), none for a CYCLE that came within half
+        a period of the last."""
+        if self.ticks == 0 or self.plant_time is None:
+            self.plant_time = now
+            return 0
+        if self.step_locked:
+            return 1
+        due = max(round((now - self.plant_time) / self.period_s), 0)
+        self.plant_time += due * self.period_s
+        return due
 
     def _commands(self):
         return plant_commands(self.drives, self.hw.scaling, self.esb_slots)
@@ -190,8 +211,9 @@ class SerialEmulator(EmulatedLeg):
         for c, role in enumerate(CHANNELS):
             counts = self.counts[c]
             spike_tick, spike = f.spike.get(role, (-1, 0.0))
-            if spike_tick == k:
+            if 0 <= spike_tick <= k and role not in self.spiked:  # at its tick or next answer
                 counts = self.sensor_counts.spiked(self.meas, self.applied, role, spike)
+                self.spiked.add(role)
             answers = k < f.silent.get(role, 1 << 62)
             if counts is not None and answers:
                 fresh |= 1 << c
@@ -228,7 +250,7 @@ class SerialEmulator(EmulatedLeg):
         self.applied = self.plant.actuate(self._commands())
         self.plant.advance()
         self._sample()
-        self.last_cycle_time = now
+        self.last_cycle_time = self.plant_time = now
 
 
 def corrupted(frame: bytes) -> bytes:
