@@ -15,7 +15,8 @@ every RPDO, against a device in another process that answers each bus's SYNC at 
 
 For a serial config (eleg-serial), two: a bare exchange over a pty pair between two processes
 with frames of the sizes eleg's CYCLE and STATE have on the wire (the host takes the STATE
-that answers its last CYCLE, then writes the next, as eleg's tick does), and eleg as above.
+that answers its last CYCLE, then writes the next, as eleg's tick does; each on the CPU its
+eleg process takes), and eleg as above, with its consumed energy against `eleg simulate`.
 
 Lateness is measured as run-hardware measures it (`tick_lateness_s`): commands sent minus the
 tick's deadline, and a loop that falls behind starts afresh instead of catching up in a burst.
@@ -272,7 +273,10 @@ def eleg_run(hw_name: str, seconds: float, live: bool = False) -> tuple[pd.DataF
 
 
 def energy_against_simulate(summary: dict) -> str:
-    """The run's consumed energy against `eleg simulate --config mono` over the same span."""
+    """The run's consumed energy against `eleg simulate --config mono` over the same span (a
+    run that tripped is not compared: its controlled stop is no part of the profile)."""
+    if summary["status"] != "completed":
+        return f"consumed energy: not compared, the run is {summary['status']}"
     eleg = str(Path(sys.executable).with_name("eleg"))
     seconds = summary["duration_s"]
     with tempfile.TemporaryDirectory() as tmp:
@@ -287,8 +291,11 @@ def energy_against_simulate(summary: dict) -> str:
     )
 
 
-def bridge(master: int, ready, stop) -> None:
-    """A bridge that answers every CYCLE-sized frame at once with a STATE-sized one."""
+def bridge(master: int, hw, ready, stop) -> None:
+    """A bridge that answers every CYCLE-sized frame at once with a STATE-sized one, on the
+    CPU `eleg emulate` takes."""
+    if hw.timing.emulator_cpu is not None:
+        os.sched_setaffinity(0, {hw.timing.emulator_cpu})
     state = bytes(serial_frames.wire_bytes(serial_frames.STATE) - 1) + serial_frames.DELIMITER
     ready.set()
     while not stop.is_set():
@@ -349,7 +356,7 @@ def first_run(events: np.ndarray, ticks_max: int, period: float, what: str, trip
 def pty_floor(hw, seconds: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     master, slave = raw_pty()
     try:
-        return beside(bridge, (master,), lambda: pty_host(slave, hw, seconds))
+        return beside(bridge, (master, hw), lambda: pty_host(slave, hw, seconds))
     finally:
         os.close(master)
         os.close(slave)
