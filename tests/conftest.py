@@ -3,6 +3,7 @@
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Callable
 from contextlib import contextmanager
@@ -12,7 +13,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from eleg_cli import names
+from eleg_cli import kernel_cache, names
 from eleg_cli.config.loader import load_config, load_profile, resolve_profile_path
 from eleg_cli.control.params import control_params
 from eleg_cli.model.params import actuator_params, leg_params
@@ -21,6 +22,25 @@ from eleg_cli.sim.simulator import Simulation
 DATA = Path(__file__).parent / "data"
 CONFIGS = ("sea", "mono", "bi")
 ELEG = str(Path(sys.executable).with_name("eleg"))
+
+
+def pytest_sessionstart(session):
+    """On a cold kernel cache (a fresh clone), compile the simulator's kernels, both
+    integrators at once, before the workers start: else each xdist worker, and each Dask
+    worker of a sweep test, compiles the same kernels at the same time, on two cores."""
+    if hasattr(session.config, "workerinput") or not kernel_cache.is_cold():
+        return
+    with tempfile.TemporaryDirectory() as out:
+        warming = [
+            subprocess.Popen(
+                [ELEG, "simulate", "--config", "mono", "--duration", "0.01", "--out", out, *more],
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+            for more in ((), ("--set", "simulation.integrator=rk4"))
+        ]
+        for process in warming:
+            process.wait()
 
 
 def config_and_profile(name, overrides=(), profile=None):

@@ -91,6 +91,7 @@ def test_analysing_a_read_only_run_is_one_line(tmp_path):
     assert "cannot write the analysis tables (Read-only file system)" in done.stderr
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(bool(mount_namespace_available()), reason=str(mount_namespace_available()))
 def test_a_full_disk_fails_optimize_sweep_and_report_in_one_line(tmp_path, report_source):
     """300 KiB: room for the run directories' start, not for their tables and figures."""

@@ -46,7 +46,7 @@ def test_sigint_to_run_hardware_is_a_controlled_stop(tmp_path):
             --duration 30 --out {out} --json > {tmp_path}/host.json 2> {tmp_path}/host.err &
         HOST=$!
         for i in $(seq 1 600); do
-            ls {out}/*/samples.parquet/part-000001.parquet > /dev/null 2>&1 && break
+            ls {out}/*/samples.parquet/part-000000.parquet > /dev/null 2>&1 && break
             sleep 0.1
         done
         kill -INT $HOST
@@ -79,6 +79,7 @@ def test_sigint_to_run_hardware_is_a_controlled_stop(tmp_path):
     assert result["energy"]["energy_consumed_J"] == pytest.approx(kept["energy_consumed_J"], 1e-6)
 
 
+@pytest.mark.slow
 def test_run_hardware_over_emulated_slcan_adapters(tmp_path):
     """No root needed: `eleg emulate` opens three emulated SLCAN adapters on pseudo-terminals,
     `eleg run-hardware` reaches them through python-can's `slcan` interface, as it would a
@@ -159,6 +160,7 @@ def test_a_sigkilled_run_hardware_leaves_its_writer_to_finish_quietly(tmp_path):
     assert len(pd.read_parquet(killed / "samples.parquet")) >= 2000
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(bool(netns_available()), reason=str(netns_available()))
 def test_bench_realtime_measures_raw_sockets_python_can_and_eleg_side_by_side():
     """`make bench-realtime`, shortened: the two floors with every tick they ran, eleg, and
@@ -184,6 +186,7 @@ def assert_a_viewer_watched(row: list[str], stdout: str) -> None:
     assert re.search(r"eleg --live / eleg: lateness p50 [\d.]+, p99 [\d.]+", stdout)
 
 
+@pytest.mark.slow
 def test_bench_realtime_measures_the_bare_pty_exchange_and_eleg_side_by_side(tmp_path):
     """`make bench-realtime`'s serial half, shortened (no root: a pty): the bare exchange with
     every tick it ran, eleg's run (and with --live), and eleg's ratios to that floor."""

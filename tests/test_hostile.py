@@ -173,6 +173,7 @@ def test_optimize_inputs_that_make_the_design_arbitrary_are_refused(tmp_path, ov
     refused(["optimize", "--config", "mono", "--set", override], tmp_path / "r", words)
 
 
+@pytest.mark.slow
 def test_the_designed_tendons_do_not_depend_on_the_objective_scale(tmp_path):
     """area_element and a common factor of the weights scale the objective, not its optimum."""
 

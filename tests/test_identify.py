@@ -89,6 +89,7 @@ def test_the_identify_directory_holds_its_tables_figure_fitted_config_and_replay
     assert "eleg identify" not in eleg("analyze", replay).stderr  # the replay is a run like any
 
 
+@pytest.mark.slow
 def test_on_an_existing_dask_scheduler_the_fit_is_the_one_made_in_process(heavy_leg, tmp_path):
     """The Jacobian's replays on a cluster's workers give the same numbers as in the command's
     own process (heavy_leg's fit: one key, one local worker)."""
