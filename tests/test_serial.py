@@ -45,6 +45,7 @@ from eleg_cli.pipelines.run_hardware import (
     RunSettings,
     run_hardware,
 )
+from eleg_cli.stop import StoppedBeforeStart
 from eleg_cli.store.mcap_log import read_events
 
 STATE_FIELDS = serial_frames.BODIES[STATE]
@@ -342,6 +343,55 @@ def test_the_bridge_ignores_garbage_and_faults_its_drives_when_cycles_stop(tmp_p
         os.close(host)
         emulator.close()
     assert not os.path.lexists(hw.serial.port)
+
+
+@pytest.mark.parametrize("when", ["set-up", "confirmation"])
+def test_a_stop_before_the_first_tick_never_enables_the_drives(tmp_path, when):
+    """A stop asked for while the run directory is being set up, or at the confirmation (the
+    pre-roll follows it), ends the run before its first tick: no drive ever reaches Operation
+    Enabled (the first command would enable operation, only for the controlled stop to ramp it
+    down again), no run directory is left, and the error says so with an interrupt's exit
+    code."""
+    config, profile = config_and_profile("mono")
+    hw, path = serial_hardware()
+    emulator = build_emulator(config, profile, hw, path, step_locked=True)
+    states = []
+    for drive in emulator.drives.values():
+
+        def command(word, drive=drive, take=drive.command):
+            take(word)
+            states.append(drive.state)
+
+        drive.command = command
+    done = threading.Event()
+    thread = threading.Thread(target=emulator.run, args=(done.is_set,), daemon=True)
+    thread.start()
+    stop = StopRequest()
+
+    def asks_then_is_stopped() -> bool:
+        stop.set("a test")
+        return True
+
+    settings = RunSettings(tmp_path, ["test"], 1.0, stop=stop)
+    if when == "set-up":
+        settings = replace(settings, on_start=lambda run, n: stop.set("a test"))
+    confirm = asks_then_is_stopped if when == "confirmation" else (lambda: True)
+    try:
+        with pytest.raises(StoppedBeforeStart, match="a test before the drives were enabled"):
+            run_hardware(
+                config,
+                profile,
+                hw,
+                path,
+                settings,
+                HardwareOptions(confirm=confirm, step_locked=True),
+            )
+    finally:
+        done.set()
+        thread.join(timeout=5)
+    assert State.SWITCHED_ON in states and State.OPERATION_ENABLED not in states
+    assert not any(tmp_path.iterdir())
+    assert StoppedBeforeStart(stop).exit_code == 130
 
 
 def test_cycles_read_together_get_one_answer_and_the_leg_moves_in_wall_time(monkeypatch):

@@ -24,7 +24,7 @@ from eleg_cli.loop import CHUNK_TICKS
 from eleg_cli.model.params import leg_params
 from eleg_cli.model.urdf import leg_urdf
 from eleg_cli.names import Group
-from eleg_cli.stop import StopRequest
+from eleg_cli.stop import StoppedBeforeStart, StopRequest
 from eleg_cli.store import layout
 from eleg_cli.store.layout import SIGNALS_RATE_HZ
 from eleg_cli.store.live import LIVE_RATE_HZ, LiveAddress, LiveError
@@ -300,9 +300,10 @@ class RecordedRun:
             self._finish("failed", str(error), {})
             return True
         refused = isinstance(error, ElegError) and error.exit_code == 2
-        if refused and self.recorder.rows_written == 0:
+        stopped = isinstance(error, StoppedBeforeStart)
+        if (refused or stopped) and self.recorder.rows_written == 0:
             shutil.rmtree(self.run.path, ignore_errors=True)  # ours, made for this run
-            self.status, self.reason = "refused", str(error)
+            self.status, self.reason = "aborted" if stopped else "refused", str(error)
             return False
         reason = str(error) if isinstance(error, ElegError) else f"{type(error).__name__}: {error}"
         self.run.finish("failed", reason, ticks=self.recorder.rows_written)

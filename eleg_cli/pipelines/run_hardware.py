@@ -32,6 +32,7 @@ from eleg_cli.loop import (
 )
 from eleg_cli.model.params import actuator_params, esb_slots
 from eleg_cli.pipelines.recording import PROFILE, HardwareRecord, RecordedRun, RunSettings
+from eleg_cli.stop import StoppedBeforeStart
 from eleg_cli.store.recorder import RecorderError
 from eleg_cli.store.rundir import RunDir
 
@@ -162,12 +163,21 @@ def _start_check(
 def _run(backend: Backend, config: Config, hw: Hardware, refs, rec: RecordedRun, confirm):
     """Enable; run the profile (after a start ramp, for a leg off its first pose); stop under
     control, disable and end the record. If the recorder fails (a full disk), the leg is still
-    stopped under control before the error ends the run."""
+    stopped under control before the error ends the run. A stop asked for before the first tick
+    (a signal while the run directory is set up, at the confirmation, in the pre-roll or the
+    start check) never enables the drives: their first command would enable operation, only
+    for the controlled stop to ramp them down again."""
+    stop = rec.settings.stop
+    if stop():
+        raise StoppedBeforeStart(stop)
     backend.enable(confirm)
     leg = (refs.shank_m, refs.thigh_m)
     ramp = _start_check(backend, refs.chunk(0, 1), hw, leg)  # the loop follows: no SYNC gap
+    if stop():  # the drives are still Switched On: walk them down
+        backend.disable()
+        raise StoppedBeforeStart(stop)
     controller = new_controller(config, hw, backend.meas.slider_m.copy())  # p_ref(0) = p
-    stop, ramp_ticks, ran = rec.settings.stop, 0, refs
+    ramp_ticks, ran = 0, refs
     n_columns, record = len(rec.columns), rec.recorder_for(refs)
     # chunks are smaller when watched live; one row buffer for all of them (the recorder
     # process copies a chunk out before `record` returns): no fresh pages between two ticks
