@@ -30,3 +30,14 @@ class RunFailed(ElegError):
     """A run that started and ended in a fault (joint limit, fall, pretension range, NaN)."""
 
     exit_code = 1
+
+
+class StoppedBeforeStart(ElegError):
+    """A stop asked for (by `reason`) before a hardware run's first tick: the drives are never
+    enabled, and the run directory, which holds no sample, is removed."""
+
+    def __init__(self, reason: str, exit_code: int):
+        super().__init__(
+            f"interrupted by {reason} before the drives were enabled: nothing was written"
+        )
+        self.exit_code = exit_code

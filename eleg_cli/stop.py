@@ -3,8 +3,6 @@ by the loop. Its own module, so that the CLI can hold one without importing the 
 
 import signal
 
-from eleg_cli.errors import ElegError
-
 
 class StopRequest:
     """Calling it says whether a stop was requested; `reason` says by whom."""
@@ -27,14 +25,3 @@ class StopRequest:
     def setting_up(self, run_dir) -> None:
         """A run directory (a Path) now exists and its run is being set up, until `None`: one
         who ends the command before the run starts removes it first (it holds no sample)."""
-
-
-class StoppedBeforeStart(ElegError):
-    """A stop asked for before a hardware run's first tick: the drives are never enabled, and
-    the run directory, which holds no sample, is removed."""
-
-    def __init__(self, stop: StopRequest):
-        super().__init__(
-            f"interrupted by {stop.reason} before the drives were enabled: nothing was written"
-        )
-        self.exit_code = stop.exit_code

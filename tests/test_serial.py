@@ -27,6 +27,7 @@ from eleg_cli import names
 from eleg_cli.cli.main import cli
 from eleg_cli.config.hardware import Hardware
 from eleg_cli.config.loader import dump_toml, load_hardware
+from eleg_cli.errors import StoppedBeforeStart
 from eleg_cli.hardware import cia402, serial_emulator, serial_frames
 from eleg_cli.hardware.budget import BusBudgetError, check_budget
 from eleg_cli.hardware.cia402 import State
@@ -45,7 +46,6 @@ from eleg_cli.pipelines.run_hardware import (
     RunSettings,
     run_hardware,
 )
-from eleg_cli.stop import StoppedBeforeStart
 from eleg_cli.store.mcap_log import read_events
 
 STATE_FIELDS = serial_frames.BODIES[STATE]
@@ -391,7 +391,7 @@ def test_a_stop_before_the_first_tick_never_enables_the_drives(tmp_path, when):
         thread.join(timeout=5)
     assert State.SWITCHED_ON in states and State.OPERATION_ENABLED not in states
     assert not any(tmp_path.iterdir())
-    assert StoppedBeforeStart(stop).exit_code == 130
+    assert stop.exit_code == 130
 
 
 def test_cycles_read_together_get_one_answer_and_the_leg_moves_in_wall_time(monkeypatch):

@@ -19,12 +19,12 @@ from eleg_cli.analysis.accumulate import RunAccumulator
 from eleg_cli.config.loader import dotted_values, dump_toml
 from eleg_cli.config.schema import Config, Profile
 from eleg_cli.control.profile import ReferenceStream
-from eleg_cli.errors import ElegError
+from eleg_cli.errors import ElegError, StoppedBeforeStart
 from eleg_cli.loop import CHUNK_TICKS
 from eleg_cli.model.params import leg_params
 from eleg_cli.model.urdf import leg_urdf
 from eleg_cli.names import Group
-from eleg_cli.stop import StoppedBeforeStart, StopRequest
+from eleg_cli.stop import StopRequest
 from eleg_cli.store import layout
 from eleg_cli.store.layout import SIGNALS_RATE_HZ
 from eleg_cli.store.live import LIVE_RATE_HZ, LiveAddress, LiveError

@@ -18,6 +18,7 @@ from eleg_cli.control.controller import initial_controller_state
 from eleg_cli.control.params import control_params
 from eleg_cli.control.profile import Precomputed, References, StartRamp, references_for
 from eleg_cli.control.safety import OK, SafetyLimits, safety_limits
+from eleg_cli.errors import StoppedBeforeStart
 from eleg_cli.hardware.cyclic import (
     COMMUNICATION_FAULTS,
     DRIVE_FAULTS,
@@ -32,7 +33,6 @@ from eleg_cli.loop import (
 )
 from eleg_cli.model.params import actuator_params, esb_slots
 from eleg_cli.pipelines.recording import PROFILE, HardwareRecord, RecordedRun, RunSettings
-from eleg_cli.stop import StoppedBeforeStart
 from eleg_cli.store.recorder import RecorderError
 from eleg_cli.store.rundir import RunDir
 
@@ -169,13 +169,13 @@ def _run(backend: Backend, config: Config, hw: Hardware, refs, rec: RecordedRun,
     for the controlled stop to ramp them down again."""
     stop = rec.settings.stop
     if stop():
-        raise StoppedBeforeStart(stop)
+        raise StoppedBeforeStart(stop.reason, stop.exit_code)
     backend.enable(confirm)
     leg = (refs.shank_m, refs.thigh_m)
     ramp = _start_check(backend, refs.chunk(0, 1), hw, leg)  # the loop follows: no SYNC gap
     if stop():  # the drives are still Switched On: walk them down
         backend.disable()
-        raise StoppedBeforeStart(stop)
+        raise StoppedBeforeStart(stop.reason, stop.exit_code)
     controller = new_controller(config, hw, backend.meas.slider_m.copy())  # p_ref(0) = p
     ramp_ticks, ran = 0, refs
     n_columns, record = len(rec.columns), rec.recorder_for(refs)
