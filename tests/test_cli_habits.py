@@ -47,6 +47,7 @@ def test_a_bad_label_is_refused(tmp_path, label):
     assert not any(tmp_path.iterdir())
 
 
+@pytest.mark.slow
 def test_labels_name_runs_in_tables_and_figures_and_are_escaped(tmp_path):
     labels = ["γ = 3e-7 <b>&'\"", "γ = 3e-7 / knee"]  # HTML specials and a path separator
     runs = []

@@ -207,6 +207,7 @@ def _results(run_dir: Path) -> pd.DataFrame:
     return pd.read_parquet(run_dir / S.RESULTS)
 
 
+@pytest.mark.slow
 def test_ctrl_c_keeps_finished_points_and_resume_finishes_the_rest(tmp_path):
     """SIGINT to the whole process group, as a terminal's Ctrl-C sends it: the sweep ends
     `aborted` with exit 130 and no worker traceback; --resume runs only the missing points."""
