@@ -43,8 +43,8 @@ class Backend(Protocol):
     def prepare(self, ctl, n_columns: int) -> None:
         """Compile (or load) the tick for this controller and row width before anything moves."""
 
-    def enable(self, confirm: Callable[[], bool]) -> None:
-        """Ask `confirm()`, then switch the drives on; refused (nothing enabled) if it says no."""
+    def enable(self) -> None:
+        """Switch the drives on (the run has asked its user before making its directory)."""
 
     def first_feedback(self) -> np.ndarray:
         """The joint angles (rad) once every drive has answered; refused if one never does."""

@@ -5,6 +5,9 @@ run that follows `simulate`, corrupted and truncated frames, and the trips of HA
 import binascii
 import os
 import re
+import select
+import signal
+import subprocess
 import threading
 import time
 import uuid
@@ -18,7 +21,7 @@ import pandas as pd
 import pytest
 from click.testing import CliRunner
 from cobs import cobs
-from conftest import assert_logged_pitch_is_the_simulated_foot, config_and_profile
+from conftest import ELEG, assert_logged_pitch_is_the_simulated_foot, config_and_profile
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from pydantic import ValidationError
@@ -347,11 +350,11 @@ def test_the_bridge_ignores_garbage_and_faults_its_drives_when_cycles_stop(tmp_p
 
 @pytest.mark.parametrize("when", ["set-up", "confirmation"])
 def test_a_stop_before_the_first_tick_never_enables_the_drives(tmp_path, when):
-    """A stop asked for while the run directory is being set up, or at the confirmation (the
-    pre-roll follows it), ends the run before its first tick: no drive ever reaches Operation
-    Enabled (the first command would enable operation, only for the controlled stop to ramp it
-    down again), no run directory is left, and the error says so with an interrupt's exit
-    code."""
+    """A stop asked for while the run directory is being set up, or at the confirmation (asked
+    before the directory is made), ends the run before its first tick: no drive ever reaches
+    Operation Enabled (the first command would enable operation, only for the controlled stop
+    to ramp it down again), no run directory is left, and the error says so with an
+    interrupt's exit code."""
     config, profile = config_and_profile("mono")
     hw, path = serial_hardware()
     emulator = build_emulator(config, profile, hw, path, step_locked=True)
@@ -392,6 +395,45 @@ def test_a_stop_before_the_first_tick_never_enables_the_drives(tmp_path, when):
     assert State.SWITCHED_ON in states and State.OPERATION_ENABLED not in states
     assert not any(tmp_path.iterdir())
     assert stop.exit_code == 130
+
+
+def test_ctrl_c_at_the_question_before_enabling_ends_the_command_and_leaves_nothing(tmp_path):
+    """A real SIGINT to `eleg run-hardware` while it asks, on its terminal, whether to enable
+    the drives: the question comes before the run directory is made, so the command ends at
+    once (exit 130, one line), with nothing enabled and no directory."""
+    with emulated_bridge() as (config, profile, hw, path):
+        asks = tmp_path / "asks.toml"
+        asks.write_text(dump_toml(hw.model_copy(update={"confirm_before_enable": True})))
+        out = tmp_path / "runs"
+        master, terminal = os.openpty()
+        host = subprocess.Popen(
+            [ELEG, "run-hardware", "--config", "mono", "--hardware", str(asks), "--step-locked"]
+            + ["--duration", "1", "--out", str(out)],
+            stdin=terminal,
+            stdout=terminal,
+            stderr=terminal,
+        )
+        os.close(terminal)
+        said = b""
+
+        def read_some() -> bytes:
+            try:
+                return os.read(master, 4096) if select.select([master], [], [], 0.2)[0] else b""
+            except OSError:  # the terminal's other end closed: the command has ended
+                return b""
+
+        deadline = time.monotonic() + 120  # a cold kernel cache compiles first
+        while b"Enable the drives" not in said and host.poll() is None:
+            assert time.monotonic() < deadline, said
+            said += read_some()
+        host.send_signal(signal.SIGINT)
+        code = host.wait(timeout=30)
+        said += read_some()
+        os.close(master)
+    assert code == 130, said
+    assert b"interrupted by SIGINT before the run started: nothing was written" in said
+    assert b"Traceback" not in said
+    assert not out.exists() or not any(out.iterdir())
 
 
 def test_cycles_read_together_get_one_answer_and_the_leg_moves_in_wall_time(monkeypatch):
@@ -553,6 +595,34 @@ def test_the_compiled_cycle_is_the_documented_frame(seq, controlword, torques):
     raw, tx = np.zeros(64, np.uint8), np.zeros(64, np.uint8)
     n = write_cycle(seq, controlword, np.array(torques, np.int64), raw, tx)
     assert bytes(tx[:n]) == encode(CYCLE, seq, controlword, *torques)
+
+
+@given(
+    seq=st.integers(0, 0xFFFF),
+    fresh=st.integers(0, 0b111111),
+    status=st.lists(st.integers(0, 0xFF), min_size=5, max_size=5),
+    emcy=st.tuples(st.integers(0, 0xFFFF), st.integers(0, 0xFF)),
+    seed=st.integers(0, 2**32 - 1),
+)
+def test_the_compiled_state_is_the_documented_frame(seq, fresh, status, emcy, seed):
+    """The emulated bridge's STATE, encoded compiled, is `encode`'s, with zeros for every
+    channel that is not fresh."""
+    from eleg_cli.hardware.channels import N_CHANNELS, VALUES, WIDTHS
+    from eleg_cli.hardware.serial_frames import write_state
+
+    rng = np.random.default_rng(seed)
+    counts = np.zeros((N_CHANNELS, VALUES), np.int64)
+    for c, width in enumerate(WIDTHS):  # each field within its type (i: 32 bits, h: 16)
+        bits = [
+            32 if code == "i" else 16 for code in ("iihhh" if c < 3 else "iihh" if c < 5 else "i")
+        ]
+        counts[c, :width] = [rng.integers(-(2 ** (b - 1)), 2 ** (b - 1)) for b in bits]
+    raw, tx = np.zeros(256, np.uint8), np.zeros(256, np.uint8)
+    n = write_state(seq, fresh, np.array(status, np.int64), *emcy, counts, raw, tx)
+    values = []
+    for c, width in enumerate(WIDTHS):
+        values += list(counts[c, :width]) if fresh >> c & 1 else [0] * width
+    assert bytes(tx[:n]) == encode(STATE, seq, fresh, *status, *emcy, *map(int, values))
 
 
 def test_the_compiled_state_reader_takes_only_the_answer_it_waits_for():

@@ -5,7 +5,6 @@ the compiled tick latches (HARDWARE.md, "Safety"). Per tick, Python here only re
 the link; everything between is one compiled call."""
 
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -142,14 +141,12 @@ class CyclicBackend:
         args = (0, refs, 1.0, 0.0, self.host, ctl, self._out, np.zeros(n_columns))
         self._tick = compiled_call(self._tick_function(), *self._tick_head(), *args)
 
-    def enable(self, confirm: Callable[[], bool] = lambda: True) -> None:
-        """Ask; then hand the link to this thread and run the cyclic exchange with the drives
+    def enable(self) -> None:
+        """Hand the link to this thread and run the cyclic exchange with the drives
         still Switched On (`preroll_s`: warms every path of the exchange, so that the profile's
         first ticks are not its slowest). The first command of the loop enables operation
         (controlword 0x0F, taken at the drives' next tick), and from then on the exchange must
         not stop for longer than the drives' watchdog."""
-        if not confirm():
-            raise CommissioningError("not confirmed: the drives were not enabled")
         tight_timer_slack()
         pin_thread(self.hw.timing.loop_cpu)
         self._take_over()

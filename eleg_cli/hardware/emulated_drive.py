@@ -154,9 +154,18 @@ class SensorCounts:
         self._call = compiled_call(counts_into, *args)
 
     def __call__(self, meas: Measurements, applied: Applied) -> list[tuple[int, ...] | None]:
+        self.fill(meas, applied)
+        return self.tuples()
+
+    def fill(self, meas: Measurements, applied: Applied) -> None:
+        """Every channel's counts into `rows` (compiled, no Python objects: an emulator's frame
+        can be encoded from them as they are)."""
         if self._call is None:
             self._compile(meas, applied)
         self._call(meas, applied, self.per_unit, self.esb_index, self.rows)
+
+    def tuples(self) -> list[tuple[int, ...] | None]:
+        """`rows` per channel as a tuple of its counts (None for an ESB without a tendon)."""
         return [
             tuple(row[: WIDTHS[c]]) if self.present[c] else None
             for c, row in enumerate(self.rows.tolist())

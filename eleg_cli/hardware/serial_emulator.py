@@ -23,6 +23,8 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
+
 from eleg_cli.config.hardware import IMU
 from eleg_cli.errors import ConfigError
 from eleg_cli.hardware import serial_frames
@@ -40,6 +42,7 @@ from eleg_cli.hardware.emulated_drive import (
 from eleg_cli.hardware.pty_link import claim_link, raw_pty, release_link
 from eleg_cli.hardware.realtime import pin_thread, without_gc_pauses
 from eleg_cli.hardware.serial_frames import NO_EMCY_CHANNEL, SERIAL_BUS, FrameReader
+from eleg_cli.kernel_cache import compiled_call
 
 BRIDGE = "bridge"  # the --fault target of the bridge itself (identity, reject-mapping)
 FIRMWARE = 1
@@ -76,9 +79,17 @@ class SerialEmulator(EmulatedLeg):
         self.last_cycle_time: float | None = None
         self.plant_time: float | None = None  # real time: the instant the plant has reached
         self.spiked: set[str] = set()  # the channels whose spike was sent
-        self.meas = None  # the sensors at the last CYCLE's answer
-        self.counts: list[tuple[int, ...] | None] = []  # the same in counts, per channel
+        self.meas = None  # the sensors at the last CYCLE's answer (in counts: sensor_counts.rows)
         self.emcy = (0, NO_EMCY_CHANNEL)  # reported once, in the next STATE
+        # a STATE frame encoded compiled, from the counts as they are (no fault alters them)
+        present = self.sensor_counts.present
+        self.answering = sum(1 << c for c, here in enumerate(present) if here)
+        self.status = np.zeros(DRIVES, np.int64)
+        self.raw = np.zeros(2 * serial_frames.STATE_PAYLOAD, np.uint8)
+        self.tx = np.zeros(2 * serial_frames.wire_bytes(serial_frames.STATE), np.uint8)
+        rows = self.sensor_counts.rows
+        example = (0, 0, self.status, 0, 0, rows, self.raw, self.tx)
+        self._write_state = compiled_call(serial_frames.write_state, *example)
 
     def run(self, stop: Callable[[], bool] = lambda: False) -> None:
         """Serve until `stop()`; then remove the link."""
@@ -189,7 +200,7 @@ class SerialEmulator(EmulatedLeg):
             return
         if f.drop_every and (k + 1) % f.drop_every == 0:
             return
-        frame = serial_frames.encode(serial_frames.STATE, sequence, *self._state(k))
+        frame = self._state_frame(sequence, k)
         if f.corrupt_every and (k + 1) % f.corrupt_every == 0:
             frame = corrupted(frame)
         elif f.truncate_every and (k + 1) % f.truncate_every == 0:
@@ -202,14 +213,29 @@ class SerialEmulator(EmulatedLeg):
     def _sample(self) -> None:
         """The sensors now, in counts, for the STATE (compiled: this is every cycle's work)."""
         self.meas = self.plant.observe()
-        self.counts = self.sensor_counts(self.meas, self.applied)
+        self.sensor_counts.fill(self.meas, self.applied)
+
+    def _state_frame(self, sequence: int, k: int) -> bytes:
+        """The STATE answering CYCLE `sequence` at tick k, on the wire: encoded compiled from
+        the counts as sampled, unless a fault changes what a channel reports (a silent channel,
+        a spike), which `_state` composes."""
+        f = self.faults
+        if f.silent or f.spike:
+            return serial_frames.encode(serial_frames.STATE, sequence, *self._state(k))
+        for c, role in enumerate(CHANNELS[:DRIVES]):
+            self.status[c] = int(self.drives[role].state) & 0xFF
+        emcy, self.emcy = self.emcy, (0, NO_EMCY_CHANNEL)
+        rows = self.sensor_counts.rows
+        n = self._write_state(sequence, self.answering, self.status, *emcy, rows, self.raw, self.tx)
+        return self.tx[:n].tobytes()
 
     def _state(self, k: int) -> tuple:
         """A STATE frame's fields after the sequence: fresh channels, statuses, EMCY, values."""
         f = self.faults
         fresh, values = 0, []
+        sampled = self.sensor_counts.tuples()
         for c, role in enumerate(CHANNELS):
-            counts = self.counts[c]
+            counts = sampled[c]
             spike_tick, spike = f.spike.get(role, (-1, 0.0))
             if 0 <= spike_tick <= k and role not in self.spiked:  # at its tick or next answer
                 counts = self.sensor_counts.spiked(self.meas, self.applied, role, spike)

@@ -285,3 +285,24 @@ def write_cycle(sequence, controlword, permille, raw, tx):
     crc = crc16(raw, 0, CYCLE_PAYLOAD)
     put_le(raw, CYCLE_PAYLOAD, 2, crc)
     return cobs_encode(raw, CYCLE_PAYLOAD + 2, tx)
+
+
+@njit(cache=True)
+def write_state(sequence, fresh, status, emcy_code, emcy_channel, counts, raw, tx):
+    """One STATE frame on the wire in tx, the bridge's answer; its length: the sequence echoed,
+    the fresh channels (a bit each), each drive's statusword low byte, the EMCY and its channel,
+    then each channel's row of `counts` (zeros for a channel that is not fresh)."""
+    raw[0], raw[1] = VERSION, STATE
+    put_le(raw, HEAD, 2, sequence)
+    raw[HEAD + 2] = fresh
+    for c in range(DRIVES):
+        raw[HEAD + 3 + c] = status[c]
+    put_le(raw, HEAD + 3 + DRIVES, 2, emcy_code)
+    raw[HEAD + 5 + DRIVES] = emcy_channel
+    for c in range(N_CHANNELS):
+        on = (fresh >> c) & 1
+        for f in range(WIDTHS_ARRAY[c]):
+            value = counts[c, f] if on else 0
+            put_le(raw, STATE_VALUES[c, f, 0], STATE_VALUES[c, f, 1], value)
+    put_le(raw, STATE_PAYLOAD, 2, crc16(raw, 0, STATE_PAYLOAD))
+    return cobs_encode(raw, STATE_PAYLOAD + 2, tx)

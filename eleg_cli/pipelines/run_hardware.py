@@ -126,13 +126,16 @@ def run_hardware(
         report = commissioning_report(backend)
         if options.dry_run:
             return HardwareOutcome(None, {}, "commissioned", None, 0, report)
+        # asked before the run directory exists: a signal at the question ends the command
+        if not options.confirm():
+            raise CommissioningError("not confirmed: the drives were not enabled")
         record = HardwareRecord(
             dump_toml(hw), {"name": hw.name, **report}, cpus_except(hw.timing.loop_cpu)
         )
         with without_gc_pauses():  # from before enabling: a collection takes ~ the watchdog
             with RecordedRun(config, profile, backend, settings, refs.n_ticks, record) as rec:
                 rec.extra["bus_errors"] = backend.bus_errors  # error frames recovered from
-                _run(backend, config, hw, refs, rec, options.confirm)
+                _run(backend, config, hw, refs, rec)
         return HardwareOutcome(rec.run, rec.summary, rec.status, rec.reason, rec.exit_code, report)
     finally:
         backend.close()
@@ -160,17 +163,17 @@ def _start_check(
     )
 
 
-def _run(backend: Backend, config: Config, hw: Hardware, refs, rec: RecordedRun, confirm):
+def _run(backend: Backend, config: Config, hw: Hardware, refs, rec: RecordedRun):
     """Enable; run the profile (after a start ramp, for a leg off its first pose); stop under
     control, disable and end the record. If the recorder fails (a full disk), the leg is still
     stopped under control before the error ends the run. A stop asked for before the first tick
-    (a signal while the run directory is set up, at the confirmation, in the pre-roll or the
-    start check) never enables the drives: their first command would enable operation, only
+    (a signal while the run directory is set up, in the pre-roll or the start check) never
+    enables the drives: their first command would enable operation, only
     for the controlled stop to ramp them down again."""
     stop = rec.settings.stop
     if stop():
         raise StoppedBeforeStart(stop.reason, stop.exit_code)
-    backend.enable(confirm)
+    backend.enable()
     leg = (refs.shank_m, refs.thigh_m)
     ramp = _start_check(backend, refs.chunk(0, 1), hw, leg)  # the loop follows: no SYNC gap
     if stop():  # the drives are still Switched On: walk them down

@@ -215,7 +215,7 @@ class SimBackend:
     def prepare(self, ctl, n_columns: int) -> None:
         pass  # Simulation loads the fused loop when it is built
 
-    def enable(self, confirm=lambda: True) -> None:
+    def enable(self) -> None:
         pass
 
     def first_feedback(self) -> np.ndarray:
