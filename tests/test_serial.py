@@ -397,43 +397,65 @@ def test_a_stop_before_the_first_tick_never_enables_the_drives(tmp_path, when):
     assert stop.exit_code == 130
 
 
+def read_some(master: int) -> bytes:
+    """What the command wrote to its terminal within 0.2 s (nothing once it has ended)."""
+    try:
+        return os.read(master, 4096) if select.select([master], [], [], 0.2)[0] else b""
+    except OSError:  # the terminal's other end closed: the command has ended
+        return b""
+
+
+def at_the_question(hw, tmp_path: Path):
+    """`eleg run-hardware` of `hw` (made to ask before enabling) with a pty as its terminal,
+    once it asks: (the process, the pty's master, what it wrote so far)."""
+    asks = tmp_path / "asks.toml"
+    asks.write_text(dump_toml(hw.model_copy(update={"confirm_before_enable": True})))
+    master, terminal = os.openpty()
+    host = subprocess.Popen(
+        [ELEG, "run-hardware", "--config", "mono", "--hardware", str(asks), "--step-locked"]
+        + ["--duration", "1", "--out", str(tmp_path / "runs")],
+        stdin=terminal,
+        stdout=terminal,
+        stderr=terminal,
+    )
+    os.close(terminal)
+    said, deadline = b"", time.monotonic() + 120  # a cold kernel cache compiles first
+    while b"Enable the drives" not in said and host.poll() is None:
+        assert time.monotonic() < deadline, said
+        said += read_some(master)
+    return host, master, said
+
+
 def test_ctrl_c_at_the_question_before_enabling_ends_the_command_and_leaves_nothing(tmp_path):
     """A real SIGINT to `eleg run-hardware` while it asks, on its terminal, whether to enable
-    the drives: the question comes before the run directory is made, so the command ends at
-    once (exit 130, one line), with nothing enabled and no directory."""
+    the drives: the question comes before the run directory is made, and is read in short
+    waits (another thread may take the signal), so the command ends at once (exit 130, one
+    line), with nothing enabled and no directory."""
     with emulated_bridge() as (config, profile, hw, path):
-        asks = tmp_path / "asks.toml"
-        asks.write_text(dump_toml(hw.model_copy(update={"confirm_before_enable": True})))
-        out = tmp_path / "runs"
-        master, terminal = os.openpty()
-        host = subprocess.Popen(
-            [ELEG, "run-hardware", "--config", "mono", "--hardware", str(asks), "--step-locked"]
-            + ["--duration", "1", "--out", str(out)],
-            stdin=terminal,
-            stdout=terminal,
-            stderr=terminal,
-        )
-        os.close(terminal)
-        said = b""
-
-        def read_some() -> bytes:
-            try:
-                return os.read(master, 4096) if select.select([master], [], [], 0.2)[0] else b""
-            except OSError:  # the terminal's other end closed: the command has ended
-                return b""
-
-        deadline = time.monotonic() + 120  # a cold kernel cache compiles first
-        while b"Enable the drives" not in said and host.poll() is None:
-            assert time.monotonic() < deadline, said
-            said += read_some()
+        host, master, said = at_the_question(hw, tmp_path)
         host.send_signal(signal.SIGINT)
         code = host.wait(timeout=30)
-        said += read_some()
+        said += read_some(master)
         os.close(master)
     assert code == 130, said
     assert b"interrupted by SIGINT before the run started: nothing was written" in said
     assert b"Traceback" not in said
-    assert not out.exists() or not any(out.iterdir())
+    assert not (tmp_path / "runs").exists() or not any((tmp_path / "runs").iterdir())
+
+
+def test_the_question_before_enabling_asks_again_until_answered_and_no_enables_nothing(tmp_path):
+    with emulated_bridge() as (config, profile, hw, path):
+        host, master, said = at_the_question(hw, tmp_path)
+        os.write(master, b"maybe\n")
+        while said.count(b"Enable the drives") < 2 and host.poll() is None:
+            said += read_some(master)
+        os.write(master, b"n\n")
+        code = host.wait(timeout=30)
+        said += read_some(master)
+        os.close(master)
+    assert code == 2, said
+    assert b"answer y or n" in said and b"not confirmed: the drives were not enabled" in said
+    assert not (tmp_path / "runs").exists() or not any((tmp_path / "runs").iterdir())
 
 
 def test_cycles_read_together_get_one_answer_and_the_leg_moves_in_wall_time(monkeypatch):

@@ -2,6 +2,8 @@
 
 import json
 import math
+import os
+import select
 import sys
 
 import click
@@ -161,9 +163,31 @@ def confirmation(hw, yes: bool):
                 "--yes",
                 "the drives ask for confirmation: no terminal to ask on, pass --yes to enable them",
             )
-        return click.confirm(f"Enable the drives of {hw.name} and run?", err=True)
+        return ask(f"Enable the drives of {hw.name} and run?")
 
     return confirm
+
+
+def ask(question: str) -> bool:
+    """A yes/no question on the terminal (default no), read in short waits: the process's
+    other threads (Arrow's, numba's) may take a SIGINT meant for it, and a read blocked in the
+    main thread would then never see it; between waits the handler runs, so Ctrl-C at the
+    question ends the command at once."""
+    while True:
+        click.echo(f"{question} [y/N]: ", err=True, nl=False)
+        line = b""
+        while not line.endswith(b"\n"):
+            if select.select([sys.stdin], [], [], 0.1)[0]:
+                chunk = os.read(sys.stdin.fileno(), 1024)
+                if not chunk:  # the terminal closed: no answer is a no
+                    return False
+                line += chunk
+        answer = line.decode(errors="replace").strip().lower()
+        if answer in ("y", "yes"):
+            return True
+        if answer in ("", "n", "no"):
+            return False
+        click.echo("Error: answer y or n", err=True)
 
 
 def print_outcome(outcome, as_json: bool, step_locked: bool) -> None:
