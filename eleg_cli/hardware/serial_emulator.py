@@ -182,7 +182,7 @@ class SerialEmulator(EmulatedLeg):
         since the instant it has reached (the host was late, or this process was held up: the
         leg moved on under the held torques meanwhile), none for a CYCLE that came within half
         a period of the last."""
-        if self.ticks == 0 or self.plant_time is None:
+        if self.ticks == 0:
             self.plant_time = now
             return 0
         if self.step_locked:
@@ -218,19 +218,20 @@ class SerialEmulator(EmulatedLeg):
     def _state_frame(self, sequence: int, k: int) -> bytes:
         """The STATE answering CYCLE `sequence` at tick k, on the wire: encoded compiled from
         the counts as sampled, unless a fault changes what a channel reports (a silent channel,
-        a spike), which `_state` composes."""
-        f = self.faults
-        if f.silent or f.spike:
-            return serial_frames.encode(serial_frames.STATE, sequence, *self._state(k))
+        a spike), whose values `_values` composes."""
         for c, role in enumerate(CHANNELS[:DRIVES]):
             self.status[c] = int(self.drives[role].state) & 0xFF
-        emcy, self.emcy = self.emcy, (0, NO_EMCY_CHANNEL)
+        emcy, self.emcy = self.emcy, (0, NO_EMCY_CHANNEL)  # reported once
+        if self.faults.silent or self.faults.spike:
+            fresh, values = self._values(k)
+            fields = (sequence, fresh, *self.status.tolist(), *emcy, *values)
+            return serial_frames.encode(serial_frames.STATE, *fields)
         rows = self.sensor_counts.rows
         n = self._write_state(sequence, self.answering, self.status, *emcy, rows, self.raw, self.tx)
         return self.tx[:n].tobytes()
 
-    def _state(self, k: int) -> tuple:
-        """A STATE frame's fields after the sequence: fresh channels, statuses, EMCY, values."""
+    def _values(self, k: int) -> tuple[int, list[int]]:
+        """A STATE's fresh channels and values at tick k under a silent or spike fault."""
         f = self.faults
         fresh, values = 0, []
         sampled = self.sensor_counts.tuples()
@@ -246,9 +247,7 @@ class SerialEmulator(EmulatedLeg):
                 values.extend(counts)
             else:
                 values.extend((0,) * WIDTHS[c])
-        statuses = [int(self.drives[role].state) & 0xFF for role in CHANNELS[:DRIVES]]
-        emcy, self.emcy = self.emcy, (0, NO_EMCY_CHANNEL)
-        return (fresh, *statuses, *emcy, *values)
+        return fresh, values
 
     def _inject_faults(self) -> None:
         f, k = self.faults, self.ticks

@@ -168,8 +168,8 @@ def _run(backend: Backend, config: Config, hw: Hardware, refs, rec: RecordedRun)
     control, disable and end the record. If the recorder fails (a full disk), the leg is still
     stopped under control before the error ends the run. A stop asked for before the first tick
     (a signal while the run directory is set up, in the pre-roll or the start check) never
-    enables the drives: their first command would enable operation, only
-    for the controlled stop to ramp them down again."""
+    enables the drives: their first command would enable operation, only for the controlled
+    stop to ramp them down again."""
     stop = rec.settings.stop
     if stop():
         raise StoppedBeforeStart(stop.reason, stop.exit_code)
