@@ -243,6 +243,29 @@ def test_ctrl_c_keeps_finished_points_and_resume_finishes_the_rest(tmp_path):
     assert (kept_rows["worker"].to_numpy() == kept["worker"].to_numpy()).all()  # not rerun
 
 
+def test_a_worker_that_took_ctrl_c_neither_dies_nor_logs():
+    """A local-cluster worker, set up as eleg preloads it, takes the terminal's SIGINT: it
+    lives on (the sweep decides), and Dask's error logs from then on (a heartbeat to a
+    scheduler that closed first, as the fresh-clone CI met) stay off the user's terminal."""
+    script = (
+        "import logging, os, signal\n"
+        "from distributed import Worker\n"  # Dask's own loggers exist, as in a worker
+        "from eleg_cli.pipelines.sweep_worker import dask_setup\n"
+        "logging.basicConfig()\n"
+        "log = logging.getLogger('distributed.worker')\n"
+        "dask_setup(None)\n"
+        "log.error('before the signal')\n"
+        "os.kill(os.getpid(), signal.SIGINT)\n"
+        "log.error('Failed to communicate with scheduler during heartbeat.')\n"
+        "logging.getLogger('distributed').critical('after it')\n"
+        "print('alive')\n"
+    )
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
+    assert (done.returncode, done.stdout) == (0, "alive\n"), done.stderr
+    assert "before the signal" in done.stderr  # errors were shown until then
+    assert "heartbeat" not in done.stderr and "after it" not in done.stderr, done.stderr
+
+
 @pytest.fixture(scope="module")
 def cli_sweep(tmp_path_factory):
     """A small two-config sweep through the command, with --best-config, while another

@@ -25,6 +25,7 @@ from eleg_cli.pipelines.sweep.results import (
     read_results,
     results_schema,
 )
+from eleg_cli.pipelines.sweep_worker import dask_loggers, silence_dask
 from eleg_cli.store.layout import describe_os_error
 from eleg_cli.store.rundir import RunDir
 
@@ -227,13 +228,9 @@ def quiet_shutdown():
     """Dask's loggers silenced while the client and cluster close: after a Ctrl-C the
     in-process scheduler may still report to the closing client, and logs each such attempt
     as CRITICAL with a traceback; the sweep's status already says how it ended."""
-    names = ["distributed"] + [
-        n for n in logging.root.manager.loggerDict if n.startswith("distributed.")
-    ]
-    loggers = [logging.getLogger(n) for n in names]
+    loggers = dask_loggers()
     levels = [log.level for log in loggers]
-    for log in loggers:
-        log.setLevel(logging.CRITICAL + 1)
+    silence_dask()
     try:
         yield
     finally:
