@@ -359,13 +359,13 @@ def test_a_stop_before_the_first_tick_never_enables_the_drives(tmp_path, when):
     hw, path = serial_hardware()
     emulator = build_emulator(config, profile, hw, path, step_locked=True)
     states = []
-    for drive in emulator.drives.values():
+    take = emulator._take
 
-        def command(word, drive=drive, take=drive.command):
-            take(word)
-            states.append(drive.state)
+    def take_and_note(*cycle):
+        take(*cycle)
+        states.extend(State(s) for s in emulator.drives.state)
 
-        drive.command = command
+    emulator._take = take_and_note
     done = threading.Event()
     thread = threading.Thread(target=emulator.run, args=(done.is_set,), daemon=True)
     thread.start()
@@ -470,13 +470,13 @@ def test_cycles_read_together_get_one_answer_and_the_leg_moves_in_wall_time(monk
     hw, path = serial_hardware()
     emulator = build_emulator(config, profile, hw, path, step_locked=False)
     moves = [0]
-    advance = emulator.plant.advance
+    period = emulator.plant.period
 
-    def counted_advance():
-        moves[0] += 1
-        advance()
+    def counted_period(due, out, sensed):
+        moves[0] += due
+        period(due, out, sensed)
 
-    emulator.plant.advance = counted_advance
+    emulator.plant.period = counted_period
     host = os.open(hw.serial.port, os.O_RDWR | os.O_NOCTTY)
     reader = FrameReader()
 
@@ -496,7 +496,7 @@ def test_cycles_read_together_get_one_answer_and_the_leg_moves_in_wall_time(monk
         states = answers(*[(CYCLE, seq + i, word, 10 * i, 0, 0, 0, 0) for i in range(1, 5)])
         assert [s[0] for s in states] == [seq + 4]  # one STATE, the last CYCLE's
         assert moves[0] == 5 and emulator.ticks == ticks + 4
-        assert emulator.drives["ankle_pb"].torque_permille == 40
+        assert emulator.drives.torque_permille[0] == 40
         clock[0] += 1.2e-3
         assert [s[0] for s in answers((CYCLE, seq + 5, word, 0, 0, 0, 0, 0))] == [seq + 5]
         assert moves[0] == 6  # the next CYCLE, on time again: one period
@@ -700,9 +700,38 @@ def test_the_emulated_channels_report_the_documented_counts(rng):
                 i16(a.i_esb_A[e] * s.current_counts_per_A),
             )
         assert rows[5] == (i32(m.foot_pitch_rad * s.imu_counts_per_rad),)
-        spiked = counts.spiked(m, a, "knee_pb", 0.3)
+        spiked = counts.spiked("knee_pb", 0.3)
         assert spiked == (i32((m.q_rad[1] + 0.3) * s.joint_counts_per_rad), *rows[1][1:])
     assert SensorCounts(s, ("knee",))(m, a._replace(i_esb_A=a.i_esb_A[:1]))[3] is None
+
+
+@pytest.mark.parametrize("integrator", ["semi-implicit-euler", "rk4"])
+def test_the_bridges_compiled_plant_cycle_is_the_can_emulators_steps(rng, integrator):
+    """`Plant.period` (the serial bridge's one call) and the CAN emulator's steps one by one
+    (advance × due, observe, the currents of the last period, actuate) give the same sensed
+    values and the same plant, bit for bit, over cycles that skip periods and sample or not."""
+    from eleg_cli.control.records import ControlOutput, sensed_size, write_sensed
+    from eleg_cli.pipelines.emulate import references_for
+    from eleg_cli.sim.backend import SimBackend
+
+    config, profile = config_and_profile("bi", [f"simulation.integrator={integrator!r}"])
+    q0 = references_for(config, profile, None).chunk(0, 1).q_ref_rad[0]
+    bridge, steps = SimBackend(config, q0), SimBackend(config, q0)
+    bridge.warm_up(whole_cycles=True)
+    steps.warm_up()
+    n = len(bridge.esb_slots)
+    sensed, expected, none = np.zeros(sensed_size(n)), np.zeros(sensed_size(n)), np.zeros(0)
+    for k in range(300):
+        out = ControlOutput(rng.normal(0, 3, 3), rng.normal(0, 1, n), np.zeros(3), np.zeros(3))
+        due, sample = (0 if k == 0 else int(rng.choice([0, 1, 1, 1, 3]))), k % 4 != 1
+        bridge.period(due, out, sensed if sample else none)
+        for _ in range(due):
+            steps.advance()
+        if sample:
+            write_sensed(steps.observe(), steps._buffers.applied, expected)
+            assert sensed.tolist() == expected.tolist()
+        steps.actuate(out)
+    assert bridge.pos.tolist() == steps.pos.tolist() and bridge.vel.tolist() == steps.vel.tolist()
 
 
 def test_every_hardware_tick_records_the_hosts_own_work(serial_run):

@@ -50,30 +50,31 @@ def state_of(status: int) -> State | None:
     return None if code < 0 else State(code)
 
 
-def next_state(state: State, controlword: int, previous_controlword: int) -> State:
-    """The drive's state after it receives `controlword` in `state`."""
-    if state == State.FAULT:
+@njit(cache=True)
+def next_state_code(state: int, controlword: int, previous_controlword: int) -> int:
+    """The `State` value of a drive in `state` after it receives `controlword` (compiled: an
+    emulated bridge's cycle steps its drives with it)."""
+    if state == 0x08:  # FAULT
         if controlword & FAULT_RESET and not previous_controlword & FAULT_RESET:
-            return State.SWITCH_ON_DISABLED
-        return State.FAULT
+            return 0x40  # SWITCH_ON_DISABLED
+        return state
     low = controlword & 0x0F
     if low & 0x02 == 0:  # disable voltage
-        return State.SWITCH_ON_DISABLED
-    if low & 0x04 == 0:  # quick stop
-        if state == State.OPERATION_ENABLED:
-            return State.QUICK_STOP_ACTIVE
-        return State.SWITCH_ON_DISABLED
-    if low == 0x06:  # shutdown
-        return State.READY_TO_SWITCH_ON if state != State.NOT_READY else state
-    if low == 0x07:  # switch on / disable operation
-        if state in (State.READY_TO_SWITCH_ON, State.OPERATION_ENABLED, State.SWITCHED_ON):
-            return State.SWITCHED_ON
-        return state
-    if low == 0x0F:  # enable operation
-        if state in (State.SWITCHED_ON, State.OPERATION_ENABLED):
-            return State.OPERATION_ENABLED
-        return state
+        return 0x40
+    if low & 0x04 == 0:  # quick stop: from OPERATION_ENABLED to QUICK_STOP_ACTIVE
+        return 0x07 if state == 0x27 else 0x40
+    if low == 0x06:  # shutdown: READY_TO_SWITCH_ON, but not from NOT_READY
+        return 0x21 if state != 0x00 else state
+    if low == 0x07:  # switch on / disable operation: SWITCHED_ON from three states
+        return 0x23 if state == 0x21 or state == 0x27 or state == 0x23 else state
+    if low == 0x0F:  # enable operation: OPERATION_ENABLED from SWITCHED_ON
+        return 0x27 if state == 0x23 or state == 0x27 else state
     return state
+
+
+def next_state(state: State, controlword: int, previous_controlword: int) -> State:
+    """The drive's state after it receives `controlword` in `state`."""
+    return State(next_state_code(int(state), controlword, previous_controlword))
 
 
 def path_to(target: State) -> list[int]:

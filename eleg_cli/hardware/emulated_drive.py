@@ -11,10 +11,31 @@ import numpy as np
 from numba import njit
 
 from eleg_cli.config.hardware import Hardware, Scaling
-from eleg_cli.control.records import Applied, ControlOutput, Measurements
+from eleg_cli.control.records import (
+    SENSED_ESB,
+    SENSED_FOOT_PITCH,
+    SENSED_I_PB,
+    SENSED_MOTOR,
+    SENSED_MOTOR_RATE,
+    SENSED_Q,
+    SENSED_QD,
+    Applied,
+    ControlOutput,
+    Measurements,
+    sensed_size,
+    write_sensed,
+)
 from eleg_cli.errors import ConfigError
 from eleg_cli.hardware import cia402
-from eleg_cli.hardware.channels import CHANNELS, FIRST_ESB, IMU_CHANNEL, N_CHANNELS, VALUES, WIDTHS
+from eleg_cli.hardware.channels import (
+    CHANNELS,
+    DRIVES,
+    FIRST_ESB,
+    IMU_CHANNEL,
+    N_CHANNELS,
+    VALUES,
+    WIDTHS,
+)
 from eleg_cli.hardware.cia402 import State
 from eleg_cli.hardware.realtime import check_cpu
 from eleg_cli.kernel_cache import compiled_call
@@ -23,6 +44,9 @@ from eleg_cli.names import JOINTS
 EMCY_GENERIC = 0x1000
 EMCY_HEARTBEAT = 0x8130  # life guard / heartbeat error
 EMCY_SYNC_LOST = 0x8240  # unexpected SYNC data length / SYNC lost (manufacturer use)
+# the states the compiled drive steps test (cia402.State's values, as numba's constants)
+FAULT, OPERATION_ENABLED = int(State.FAULT), int(State.OPERATION_ENABLED)
+QUICK_STOP_ACTIVE, SWITCH_ON_DISABLED = int(State.QUICK_STOP_ACTIVE), int(State.SWITCH_ON_DISABLED)
 
 
 class Plant(Protocol):
@@ -33,6 +57,10 @@ class Plant(Protocol):
     def actuate(self, out: ControlOutput) -> Applied: ...
 
     def advance(self) -> None: ...
+
+    def period(self, due: int, out: ControlOutput, sensed: np.ndarray) -> None:
+        """`due` periods, the sensors and the delivered currents into `sensed` (control.records'
+        flat layout; skipped when empty), then the drives take `out`: a bridge's cycle."""
 
 
 @dataclass
@@ -67,6 +95,24 @@ def refuse_unknown(targets: dict[str, dict], known: list[str], what: str, hw_fil
                 )
 
 
+@njit(cache=True)
+def drive_command(state, controlword, previous, stuck, refuses_enable):
+    """A drive's state after a controlword (cia402), when it may be stuck in FAULT for good or
+    refuse to enable operation (faults on demand)."""
+    new = cia402.next_state_code(state, controlword, previous)
+    if refuses_enable and new == OPERATION_ENABLED:
+        return state
+    if stuck and state == FAULT:
+        return state
+    return new
+
+
+@njit(cache=True, inline="always")
+def drive_current(state, torque_permille, rated_A):
+    """The current a drive delivers: its torque command in ‰ of rated, none unless enabled."""
+    return torque_permille * rated_A / 1000.0 if state == OPERATION_ENABLED else 0.0
+
+
 class Cia402Drive:
     """An emulated drive's CiA 402 state machine and torque command (‰ of rated current),
     with the faults that concern it: stuck in FAULT, refusing to enable."""
@@ -80,17 +126,57 @@ class Cia402Drive:
         self.torque_permille = 0
 
     def command(self, controlword: int) -> None:
-        new = cia402.next_state(self.state, controlword, self.controlword)
-        if self.refuses_enable and new == State.OPERATION_ENABLED:
-            new = self.state
-        if not (self.stuck and self.state == State.FAULT):
-            self.state = new
+        new = drive_command(
+            int(self.state), controlword, self.controlword, self.stuck, self.refuses_enable
+        )
+        self.state = State(new)
         self.controlword = controlword
 
     def current_A(self, rated_A: float) -> float:
-        if self.state != State.OPERATION_ENABLED:
-            return 0.0
-        return self.torque_permille * rated_A / 1000.0
+        return drive_current(int(self.state), self.torque_permille, rated_A)
+
+
+class DriveBank:
+    """The bridge's five drives (channels.CHANNELS order) as arrays, for `take_cycle`: state
+    (State values), last controlword, torque (‰), and the faults on demand that concern them;
+    `esb_drive[e]` the drive of ESB slot e; `rated_A` each drive's rated current."""
+
+    def __init__(self, faults: Faults, scaling: Scaling, esb_slots: tuple[str, ...]):
+        roles = CHANNELS[:DRIVES]
+        self.stuck = np.array([r in faults.stuck_in_fault for r in roles])
+        self.refuses_enable = np.array([r in faults.refuse_enable for r in roles])
+        self.state = np.where(self.stuck, int(State.FAULT), int(State.SWITCH_ON_DISABLED))
+        self.controlword = np.zeros(len(roles), np.int64)
+        self.torque_permille = np.zeros(len(roles), np.int64)
+        pb, esb = scaling.pb_rated_current_A, scaling.esb_rated_current_A
+        self.rated_A = np.array([pb if r.endswith("_pb") else esb for r in roles])
+        self.esb_drive = np.array([CHANNELS.index(f"{e}_esb") for e in esb_slots], np.int64)
+
+    def arrays(self) -> tuple:
+        """What `take_cycle` takes before the CYCLE's own values."""
+        return (self.state, self.controlword, self.torque_permille, self.stuck,
+                self.refuses_enable, self.rated_A, self.esb_drive)  # fmt: skip
+
+
+@njit(cache=True)
+def take_cycle(state, last_word, torque, stuck, refuses, rated_A, esb_drive, controlword,
+               permille, faulted, i_pb, i_esb):  # fmt: skip
+    """The drives take a CYCLE: its controlword and their torques (‰); a drive in QUICK STOP
+    ACTIVE stops, then disables; those in the `faulted` bit mask (faults on demand) enter
+    FAULT; then the currents they deliver, per joint and ESB slot, into `i_pb`, `i_esb`."""
+    for d in range(state.shape[0]):
+        state[d] = drive_command(state[d], controlword, last_word[d], stuck[d], refuses[d])
+        last_word[d] = controlword
+        torque[d] = permille[d]
+        if state[d] == QUICK_STOP_ACTIVE:
+            state[d] = SWITCH_ON_DISABLED
+        if faulted >> d & 1:
+            state[d] = FAULT
+    for j in range(3):
+        i_pb[j] = drive_current(state[j], torque[j], rated_A[j])
+    for e in range(esb_drive.shape[0]):
+        d = esb_drive[e]
+        i_esb[e] = drive_current(state[d], torque[d], rated_A[d])
 
 
 @njit(cache=True, inline="always")
@@ -102,33 +188,35 @@ def _saturated(value, bits):
 
 
 @njit(cache=True)
-def counts_into(meas, applied, per_unit, esb_index, counts):
+def counts_into(sensed, per_unit, esb_index, counts):
     """What every channel reports, in counts (protocol.py and the EDS give the scaling), one
     row per channel (channels.py: PB joint, motor, joint rate, motor rate, current; ESB slider,
-    tendon force, slider rate, current; the IMU its pitch), for a tick at once: `per_unit` the
-    counts per SI unit in the order of channels.JOINT ..., `esb_index` each channel's ESB slot
-    (−1: none)."""
+    tendon force, slider rate, current; the IMU its pitch), for a tick at once, from what was
+    `sensed` (control.records' flat layout): `per_unit` the counts per SI unit in the order of
+    channels.JOINT ..., `esb_index` each channel's ESB slot (−1: none)."""
     for j in range(3):
-        counts[j, 0] = _saturated(meas.q_rad[j] * per_unit[0], 32)
-        counts[j, 1] = _saturated(meas.motor_rad[j] * per_unit[1], 32)
-        counts[j, 2] = _saturated(meas.qd_radps[j] * per_unit[2], 16)
-        counts[j, 3] = _saturated(meas.motor_radps[j] * per_unit[2], 16)
-        counts[j, 4] = _saturated(applied.i_pb_A[j] * per_unit[6], 16)
+        counts[j, 0] = _saturated(sensed[SENSED_Q + j] * per_unit[0], 32)
+        counts[j, 1] = _saturated(sensed[SENSED_MOTOR + j] * per_unit[1], 32)
+        counts[j, 2] = _saturated(sensed[SENSED_QD + j] * per_unit[2], 16)
+        counts[j, 3] = _saturated(sensed[SENSED_MOTOR_RATE + j] * per_unit[2], 16)
+        counts[j, 4] = _saturated(sensed[SENSED_I_PB + j] * per_unit[6], 16)
     for c in range(3, 5):
         e = esb_index[c]
         if e >= 0:
-            counts[c, 0] = _saturated(meas.slider_m[e] * per_unit[3], 32)
-            counts[c, 1] = _saturated(meas.tendon_force_N[e] * per_unit[4], 32)
-            counts[c, 2] = _saturated(meas.slider_mps[e] * per_unit[5], 16)
-            counts[c, 3] = _saturated(applied.i_esb_A[e] * per_unit[6], 16)
-    counts[5, 0] = _saturated(meas.foot_pitch_rad * per_unit[7], 32)
+            b = SENSED_ESB + 4 * e
+            counts[c, 0] = _saturated(sensed[b] * per_unit[3], 32)
+            counts[c, 1] = _saturated(sensed[b + 1] * per_unit[4], 32)
+            counts[c, 2] = _saturated(sensed[b + 2] * per_unit[5], 16)
+            counts[c, 3] = _saturated(sensed[b + 3] * per_unit[6], 16)
+    counts[5, 0] = _saturated(sensed[SENSED_FOOT_PITCH] * per_unit[7], 32)
 
 
 class SensorCounts:
-    """What the channels of an emulated leg report, in counts: `counts_into` for a tick at
-    once (per channel a tuple of its counts, None for an ESB drive without a tendon here),
-    compiled (or loaded) for the types of `example` (measurements, applied) when given, so that
-    an emulator does not spend its first frames in the compiler."""
+    """What the channels of an emulated leg report, in counts: `counts_into` from `sensed`
+    (what the plant's `period` writes, or `fill` from measurements) into `rows`, per channel
+    a tuple of its counts (None for an ESB drive without a tendon here). Compiled now, so that
+    an emulator does not spend its first frames in the compiler; `example` (measurements,
+    applied): `fill` compiled for their types too."""
 
     def __init__(self, scaling: Scaling, esb_slots: tuple[str, ...], example=None):
         s = scaling
@@ -140,29 +228,33 @@ class SensorCounts:
         self.esb_index = np.full(N_CHANNELS, -1, np.int64)
         for e, slot in enumerate(esb_slots):
             self.esb_index[CHANNELS.index(f"{slot}_esb")] = e
+        self.sensed = np.zeros(sensed_size(len(esb_slots)))
         self.rows = np.zeros((N_CHANNELS, VALUES), np.int64)
         self.present = [
             c < FIRST_ESB or c == IMU_CHANNEL or e >= 0 for c, e in enumerate(self.esb_index)
         ]
-        self._call = None
+        self._count = compiled_call(counts_into, *self._args(self.sensed, self.rows))
+        self._write = None
         if example is not None:
-            self._compile(*example)
+            self._write = compiled_call(write_sensed, *example, self.sensed)
 
-    def _compile(self, meas: Measurements, applied: Applied) -> None:
-        """The compiled call for these types (they stay those of the first measurements)."""
-        args = (meas, applied, self.per_unit, self.esb_index, self.rows)
-        self._call = compiled_call(counts_into, *args)
+    def _args(self, sensed: np.ndarray, rows: np.ndarray) -> tuple:
+        return sensed, self.per_unit, self.esb_index, rows
 
     def __call__(self, meas: Measurements, applied: Applied) -> list[tuple[int, ...] | None]:
         self.fill(meas, applied)
         return self.tuples()
 
     def fill(self, meas: Measurements, applied: Applied) -> None:
-        """Every channel's counts into `rows` (compiled, no Python objects: an emulator's frame
-        can be encoded from them as they are)."""
-        if self._call is None:
-            self._compile(meas, applied)
-        self._call(meas, applied, self.per_unit, self.esb_index, self.rows)
+        """The measurements and currents into `sensed`, then every channel's counts."""
+        write = self._write or write_sensed  # dispatched by type when not compiled ahead
+        write(meas, applied, self.sensed)
+        self.count()
+
+    def count(self) -> None:
+        """Every channel's counts into `rows` from `sensed` as it is (compiled, no Python
+        objects: an emulator's frame can be encoded from them as they are)."""
+        self._count(*self._args(self.sensed, self.rows))
 
     def tuples(self) -> list[tuple[int, ...] | None]:
         """`rows` per channel as a tuple of its counts (None for an ESB without a tendon)."""
@@ -171,20 +263,22 @@ class SensorCounts:
             for c, row in enumerate(self.rows.tolist())
         ]
 
-    def spiked(self, meas: Measurements, applied: Applied, role: str, offset: float):
-        """What `role` reports with `offset` (rad or m) added to its position: a sensor glitch."""
+    def spiked(self, role: str, offset: float) -> tuple[int, ...] | None:
+        """What `role` reports with `offset` (rad or m) added to the position last sensed: a
+        sensor glitch (None for an ESB drive without a tendon here)."""
         c = CHANNELS.index(role)
+        if not self.present[c]:
+            return None
         if c == IMU_CHANNEL:
-            meas = meas._replace(foot_pitch_rad=meas.foot_pitch_rad + offset)
+            position = SENSED_FOOT_PITCH
         elif c < FIRST_ESB:
-            q = meas.q_rad.copy()
-            q[c] += offset
-            meas = meas._replace(q_rad=q)
-        elif self.esb_index[c] >= 0:
-            p = meas.slider_m.copy()
-            p[self.esb_index[c]] += offset
-            meas = meas._replace(slider_m=p)
-        return self(meas, applied)[c]
+            position = SENSED_Q + c
+        else:
+            position = SENSED_ESB + 4 * self.esb_index[c]
+        sensed, rows = self.sensed.copy(), self.rows.copy()
+        sensed[position] += offset
+        self._count(*self._args(sensed, rows))
+        return tuple(rows[c, : WIDTHS[c]].tolist())
 
 
 def plant_commands(
@@ -226,8 +320,12 @@ def node_faults(f: Faults) -> dict[str, set | dict]:
 class EmulatedLeg:
     """What both emulators hold: the hardware config, the plant, the ESB slots, the pace
     (step-locked or real time), the faults on demand (checked against the config), the period,
-    the CPU, the ticks served and the sensors in counts. A subclass adds `_check_faults` and
-    `_setup` (its link), and serves with `run`."""
+    the CPU, the ticks served, the drives' current commands and the sensors in counts. A
+    subclass adds `_check_faults` and `_setup` (its link), and serves with `run`;
+    `whole_cycles`: it steps its plant by `Plant.period` alone, else by observe, actuate and
+    advance."""
+
+    whole_cycles = False
 
     def __init__(
         self,
@@ -246,13 +344,11 @@ class EmulatedLeg:
         self.period_s = 1.0 / hw.timing.rate_Hz
         check_cpu(hw.timing.emulator_cpu, f"{hw_file}: timing.emulator_cpu")
         self.ticks = 0
-        self.applied: Applied | None = None  # the currents of the last period
-        n = len(esb_slots)
-        at_rest = (
-            plant.observe(),
-            plant.actuate(ControlOutput(*(np.zeros(k) for k in (3, n, 3, 3)))),
-        )
-        self.sensor_counts = SensorCounts(hw.scaling, esb_slots, at_rest)  # compiled now
+        self.commands = ControlOutput(*(np.zeros(k) for k in (3, len(esb_slots), 3, 3)))
+        example = None
+        if not self.whole_cycles:  # measurements one by one: their counts compiled now too
+            example = (plant.observe(), plant.actuate(self.commands))
+        self.sensor_counts = SensorCounts(hw.scaling, esb_slots, example)
         self.running = True
         self._setup(hw_file, **link)
 

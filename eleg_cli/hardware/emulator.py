@@ -27,7 +27,7 @@ import canopen
 from canopen.sdo import SdoAbortedError
 
 from eleg_cli.config.hardware import IMU, Node, eds_path
-from eleg_cli.control.records import ControlOutput, Measurements
+from eleg_cli.control.records import Applied, ControlOutput, Measurements
 from eleg_cli.hardware import protocol
 from eleg_cli.hardware.can_bus import HOST_NODE_ID, open_buses
 from eleg_cli.hardware.channels import CHANNELS
@@ -103,6 +103,7 @@ class Emulator(EmulatedLeg):
     def _setup(self, hw_file: Path, buses: dict[str, can.BusABC] | None = None) -> None:
         """`buses`: opened by the caller (tests), else from the config now."""
         hw = self.hw
+        self.applied: Applied | None = None  # the currents of the last period
         self.own_buses = buses is None
         # an slcan bus is an emulated adapter on a pty: the host opens its link, we the other end
         slcan = [b for b in hw.buses if b.interface == "slcan"] if buses is None else []
@@ -328,7 +329,7 @@ class Emulator(EmulatedLeg):
             counts = rows[CHANNELS.index(d.role)]
             spike_tick, spike = f.spike.get(d.role, (-1, 0.0))
             if spike_tick == k:
-                counts = self.sensor_counts.spiked(meas, self.applied, d.role, spike)
+                counts = self.sensor_counts.spiked(d.role, spike)
             if counts is None:  # no tendon here: the drive stays unused
                 continue
             if d.role == IMU:

@@ -24,6 +24,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 
 from eleg_cli.config.hardware import IMU
 from eleg_cli.errors import ConfigError
@@ -33,11 +34,12 @@ from eleg_cli.hardware.cia402 import State
 from eleg_cli.hardware.emulated_drive import (
     EMCY_GENERIC,
     EMCY_SYNC_LOST,
-    Cia402Drive,
+    DriveBank,
     EmulatedLeg,
+    counts_into,
     node_faults,
-    plant_commands,
     refuse_unknown,
+    take_cycle,
 )
 from eleg_cli.hardware.pty_link import claim_link, raw_pty, release_link
 from eleg_cli.hardware.realtime import pin_thread, without_gc_pauses
@@ -50,7 +52,11 @@ CAN_ONLY = ("bus-off", "error-warning", "no-heartbeat")
 
 
 class SerialEmulator(EmulatedLeg):
-    """The emulated bridge at `hw.serial.port`; `run()` until `stop()` is true."""
+    """The emulated bridge at `hw.serial.port`; `run()` until `stop()` is true. Per CYCLE,
+    Python reads and writes the pty and makes three compiled calls: the drives take the
+    CYCLE, the plant steps and samples (`Plant.period`), the STATE is encoded."""
+
+    whole_cycles = True
 
     def _check_faults(self, hw_file: Path) -> None:
         f = self.faults
@@ -72,24 +78,35 @@ class SerialEmulator(EmulatedLeg):
         except BaseException:
             self._close_fds()
             raise
-        self.drives = {role: Cia402Drive(role, self.faults) for role in CHANNELS[:DRIVES]}
+        self.drives = DriveBank(self.faults, self.hw.scaling, self.esb_slots)
         self.reader = FrameReader()
         self.frame_errors = 0  # frames from the host that did not decode
         self.watchdog_s: float | None = None  # from SETUP
         self.last_cycle_time: float | None = None
         self.plant_time: float | None = None  # real time: the instant the plant has reached
         self.spiked: set[str] = set()  # the channels whose spike was sent
-        self.meas = None  # the sensors at the last CYCLE's answer (in counts: sensor_counts.rows)
         self.emcy = (0, NO_EMCY_CHANNEL)  # reported once, in the next STATE
+        self.fault_ticks = bool(self.faults.emcy or self.faults.drive_fault)
         # a STATE frame encoded compiled, from the counts as they are (no fault alters them)
-        present = self.sensor_counts.present
-        self.answering = sum(1 << c for c, here in enumerate(present) if here)
-        self.status = np.zeros(DRIVES, np.int64)
+        counts = self.sensor_counts
+        self.answering = sum(1 << c for c, here in enumerate(counts.present) if here)
+        self.not_sampled = np.zeros(0)  # a CYCLE left unanswered samples nothing
         self.raw = np.zeros(2 * serial_frames.STATE_PAYLOAD, np.uint8)
         self.tx = np.zeros(2 * serial_frames.wire_bytes(serial_frames.STATE), np.uint8)
-        rows = self.sensor_counts.rows
-        example = (0, 0, self.status, 0, 0, rows, self.raw, self.tx)
-        self._write_state = compiled_call(serial_frames.write_state, *example)
+        c = self.commands
+        bank = self.drives.arrays()
+        self._take_cycle = compiled_call(
+            take_cycle, *bank, 0, (0,) * DRIVES, 0, c.i_pb_A, c.i_esb_A
+        )
+        self._take = lambda word, permille, faulted: self._take_cycle(
+            *bank, word, permille, faulted, c.i_pb_A, c.i_esb_A
+        )
+        counted = (counts.sensed, counts.per_unit, counts.esb_index, counts.rows)
+        example = (0, 0, self.drives.state, 0, 0, *counted, self.raw, self.tx)
+        self._answer_cycle = compiled_call(answer_cycle, *example)
+        self._answer = lambda sequence, emcy: self._answer_cycle(
+            sequence, self.answering, self.drives.state, *emcy, *counted, self.raw, self.tx
+        )
 
     def run(self, stop: Callable[[], bool] = lambda: False) -> None:
         """Serve until `stop()`; then remove the link."""
@@ -150,28 +167,20 @@ class SerialEmulator(EmulatedLeg):
             self._send(serial_frames.SETUP_OK, result)
 
     def _cycle(self, sequence: int, controlword: int, *permille: int, answer: bool = True) -> None:
-        """One tick, the bridge's cycle with its drives: the plant moves one period under the
-        torques the drives took at the last cycle, the drives take this CYCLE's controlword and
-        torques (which act from now on: one period after the measurements they answer, as on
-        CiA 402 drives), and the STATE answers with the sensors sampled now and the drives' new
-        states (the host reads it at its next tick); `answer` False: a CYCLE the host has
-        already followed with another, taken by the drives and left unanswered."""
+        """One tick, the bridge's cycle with its drives: the drives take this CYCLE's
+        controlword and torques (which act from now on: one period after the measurements
+        they answer, as on CiA 402 drives), the plant moves one period under the torques they
+        took at the last cycle and is sampled then, with the current of that period, and the
+        STATE answers with those sensors and the drives' new states (the host reads it at its
+        next tick); `answer` False: a CYCLE the host has already followed with another, taken
+        by the drives and left unanswered."""
         now = time.monotonic()
         self.last_cycle_time = now
-        if self.applied is None:
-            self.applied = self.plant.actuate(self._commands())  # zero: nothing enabled yet
-        for _ in range(self._periods_due(now)):
-            self.plant.advance()
-        for role, torque in zip(CHANNELS[:DRIVES], permille, strict=True):
-            d = self.drives[role]
-            d.command(controlword)
-            d.torque_permille = torque
-            if d.state == State.QUICK_STOP_ACTIVE:  # the drive stops, then disables
-                d.state = State.SWITCH_ON_DISABLED
-        self._inject_faults()
-        if answer:
-            self._sample()  # with the current of the last period
-        self.applied = self.plant.actuate(self._commands())
+        due = self._periods_due(now)
+        self._take(controlword, permille, self._inject_faults() if self.fault_ticks else 0)
+        self.plant.period(
+            due, self.commands, self.sensor_counts.sensed if answer else self.not_sampled
+        )
         k, self.ticks = self.ticks, self.ticks + 1
         if answer:
             self._reply(sequence, k)
@@ -191,9 +200,6 @@ class SerialEmulator(EmulatedLeg):
         self.plant_time += due * self.period_s
         return due
 
-    def _commands(self):
-        return plant_commands(self.drives, self.hw.scaling, self.esb_slots)
-
     def _reply(self, sequence: int, k: int) -> None:
         f = self.faults
         if k >= f.bus_silent.get(SERIAL_BUS, 1 << 62):
@@ -210,25 +216,18 @@ class SerialEmulator(EmulatedLeg):
         with contextlib.suppress(OSError):
             os.write(self.master, frame)
 
-    def _sample(self) -> None:
-        """The sensors now, in counts, for the STATE (compiled: this is every cycle's work)."""
-        self.meas = self.plant.observe()
-        self.sensor_counts.fill(self.meas, self.applied)
-
     def _state_frame(self, sequence: int, k: int) -> bytes:
         """The STATE answering CYCLE `sequence` at tick k, on the wire: encoded compiled from
-        the counts as sampled, unless a fault changes what a channel reports (a silent channel,
-        a spike), whose values `_values` composes."""
-        for c, role in enumerate(CHANNELS[:DRIVES]):
-            self.status[c] = int(self.drives[role].state) & 0xFF
+        what was sensed, unless a fault changes what a channel reports (a silent channel, a
+        spike), whose values `_values` composes."""
         emcy, self.emcy = self.emcy, (0, NO_EMCY_CHANNEL)  # reported once
         if self.faults.silent or self.faults.spike:
+            self.sensor_counts.count()
             fresh, values = self._values(k)
-            fields = (sequence, fresh, *self.status.tolist(), *emcy, *values)
+            status = (self.drives.state & 0xFF).tolist()
+            fields = (sequence, fresh, *status, *emcy, *values)
             return serial_frames.encode(serial_frames.STATE, *fields)
-        rows = self.sensor_counts.rows
-        n = self._write_state(sequence, self.answering, self.status, *emcy, rows, self.raw, self.tx)
-        return self.tx[:n].tobytes()
+        return self.tx[: self._answer(sequence, emcy)].tobytes()
 
     def _values(self, k: int) -> tuple[int, list[int]]:
         """A STATE's fresh channels and values at tick k under a silent or spike fault."""
@@ -239,7 +238,7 @@ class SerialEmulator(EmulatedLeg):
             counts = sampled[c]
             spike_tick, spike = f.spike.get(role, (-1, 0.0))
             if 0 <= spike_tick <= k and role not in self.spiked:  # at its tick or next answer
-                counts = self.sensor_counts.spiked(self.meas, self.applied, role, spike)
+                counts = self.sensor_counts.spiked(role, spike)
                 self.spiked.add(role)
             answers = k < f.silent.get(role, 1 << 62)
             if counts is not None and answers:
@@ -249,15 +248,18 @@ class SerialEmulator(EmulatedLeg):
                 values.extend((0,) * WIDTHS[c])
         return fresh, values
 
-    def _inject_faults(self) -> None:
-        f, k = self.faults, self.ticks
+    def _inject_faults(self) -> int:
+        """The faults on demand at this tick: an EMCY to report, and the drives that enter
+        FAULT now (a bit each, for `take_cycle`)."""
+        f, k, faulted = self.faults, self.ticks, 0
         for role, tick in f.emcy.items():
             if tick == k:
                 self.emcy = (EMCY_GENERIC, CHANNELS.index(role))
         for role, tick in f.drive_fault.items():
-            if tick == k and role in self.drives:
-                self.drives[role].state = State.FAULT
+            if tick == k and CHANNELS.index(role) < DRIVES:
+                faulted |= 1 << CHANNELS.index(role)
                 self.emcy = (EMCY_GENERIC, CHANNELS.index(role))
+        return faulted
 
     def _watchdog(self) -> None:
         """Real time: CYCLE frames stopped for the SETUP watchdog → every enabled drive to
@@ -267,15 +269,25 @@ class SerialEmulator(EmulatedLeg):
         now = time.monotonic()
         if now - self.last_cycle_time <= self.watchdog_s:
             return
-        for c, role in enumerate(CHANNELS[:DRIVES]):
-            d = self.drives[role]
-            if d.state == State.OPERATION_ENABLED:
-                d.state = State.FAULT
+        state = self.drives.state
+        for c in range(DRIVES):
+            if state[c] == State.OPERATION_ENABLED:
+                state[c] = State.FAULT
                 self.emcy = (EMCY_SYNC_LOST, c)
-        self.applied = self.plant.actuate(self._commands())
-        self.plant.advance()
-        self._sample()
+        zero = self.commands
+        zero.i_pb_A[:], zero.i_esb_A[:] = 0.0, 0.0
+        self.plant.period(0, zero, self.not_sampled)  # no torque from now on
+        self.plant.period(1, zero, self.sensor_counts.sensed)
         self.last_cycle_time = self.plant_time = now
+
+
+@njit(cache=True)
+def answer_cycle(sequence, fresh, state, emcy_code, emcy_channel, sensed, per_unit, esb_index,
+                 rows, raw, tx):  # fmt: skip
+    """The STATE frame that answers a CYCLE, on the wire in tx; its length: what was sensed in
+    counts (emulated_drive.counts_into), then the frame (serial_frames.write_state)."""
+    counts_into(sensed, per_unit, esb_index, rows)
+    return serial_frames.write_state(sequence, fresh, state, emcy_code, emcy_channel, rows, raw, tx)
 
 
 def corrupted(frame: bytes) -> bytes:

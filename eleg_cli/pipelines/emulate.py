@@ -45,9 +45,10 @@ def build_emulator(
             "about +9°/−12° at the ankle, +14°/−14° at the knee and ±33° at the hip, one "
             "joint at a time",
         ) from None
-    plant.warm_up()
     if hw.serial is not None:
+        plant.warm_up(SerialEmulator.whole_cycles)
         return SerialEmulator(hw, hw_file, plant, esb_slots(config), step_locked, faults)
+    plant.warm_up(Emulator.whole_cycles)
     return Emulator(hw, hw_file, plant, esb_slots(config), step_locked, faults, buses=buses)
 
 

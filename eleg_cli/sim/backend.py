@@ -12,7 +12,14 @@ from numba import njit
 
 from eleg_cli.config.schema import Config
 from eleg_cli.control.controller import control_tick_into, new_control_output
-from eleg_cli.control.records import Applied, ControlOutput, Measurements, Setpoint
+from eleg_cli.control.records import (
+    Applied,
+    ControlOutput,
+    Measurements,
+    Setpoint,
+    sensed_size,
+    write_sensed,
+)
 from eleg_cli.control.safety import BACKEND_FAULT, OK
 from eleg_cli.errors import ModelError
 from eleg_cli.kernel_cache import compiled_call
@@ -176,6 +183,32 @@ def run_ticks_rk4(k0, k1, t, hip, q_ref, qd_ref, pos, vel, substeps, lp, ap, ctl
     )
 
 
+@njit(cache=True, inline="always")
+def emulated_period(due, out, sensed, pos, vel, period, substeps, lp, ap, buffers, advance):
+    """The plant's part of an emulated drive's cycle: `due` periods under the currents the
+    drives deliver (their last commands), then, when `sensed` has room, the sensors and those
+    currents into it (control.records' layout), then the drives take the commands `out`."""
+    a = buffers.applied
+    for _ in range(due):
+        advance(pos, vel, a.i_pb_A, a.i_esb_A, period, substeps, lp, ap, buffers.step)
+    if sensed.size:
+        write_sensed(sense_into(pos, vel, ap, buffers.force), a, sensed)
+    drives(out, vel, ap, a)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def emulated_period_semi(due, out, sensed, pos, vel, period, substeps, lp, ap, buffers):
+    """`emulated_period` with the semi-implicit integrator."""
+    emulated_period(due, out, sensed, pos, vel, period, substeps, lp, ap, buffers,
+                    advance_semi_implicit)  # fmt: skip
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def emulated_period_rk4(due, out, sensed, pos, vel, period, substeps, lp, ap, buffers):
+    """`emulated_period` with the RK4 reference integrator."""
+    emulated_period(due, out, sensed, pos, vel, period, substeps, lp, ap, buffers, advance_rk4)
+
+
 class SimBackend:
     """The plant at rest at the first pose, integrated one control period per `advance`."""
 
@@ -262,13 +295,19 @@ class SimBackend:
             self._buffers.step,
         )
 
-    def warm_up(self) -> None:
-        """Compile (or load) observe, actuate and advance now and call them from here on
-        without numba's type dispatch (each frame of an emulator makes these calls), leaving
-        the state as it was: an emulator must not spend its first SYNCs in the compiler."""
+    def warm_up(self, whole_cycles: bool = False) -> None:
+        """Compile (or load) what an emulator calls every frame, and call it from here on
+        without numba's type dispatch, leaving the state as it was: an emulator must not spend
+        its first frames in the compiler. `whole_cycles`: `period` alone (the serial bridge's
+        cycle is one call); else observe, actuate and advance (the CAN emulator's steps)."""
         n = self.ap.topology.shape[0]
         out = ControlOutput(np.zeros(3), np.zeros(n), np.zeros(3), np.zeros(3))
         a, b = self._buffers.applied, self._buffers.step
+        if whole_cycles:
+            kernel, plant = self._period_kernel()
+            period_ = compiled_call(kernel, 0, out, np.zeros(sensed_size(n)), *plant)
+            self.period = lambda due, out, sensed: period_(due, out, sensed, *plant)
+            return
         sense_ = compiled_call(sense, self.pos, self.vel, self.ap)
         drives_ = compiled_call(drives, out, self.vel, self.ap, a)
         step = (self.period_s, self.substeps, self.lp, self.ap, b)
@@ -276,6 +315,19 @@ class SimBackend:
         self.observe = lambda: sense_(self.pos, self.vel, self.ap)
         self.actuate = lambda out: drives_(out, self.vel, self.ap, a)
         self.advance = lambda: advance_(self.pos, self.vel, a.i_pb_A, a.i_esb_A, *step)
+
+    def period(self, due: int, out: ControlOutput, sensed: np.ndarray) -> None:
+        """An emulated drive's cycle, compiled: `due` periods under the currents delivered,
+        the sensors and those currents into `sensed` (unless it is empty), then the drives take
+        `out` (emulated_period)."""
+        kernel, plant = self._period_kernel()
+        kernel(due, out, sensed, *plant)
+
+    def _period_kernel(self) -> tuple:
+        """`emulated_period` with this run's integrator, and the plant's arguments to it."""
+        kernel = emulated_period_rk4 if self.scheme == SCHEME_RK4 else emulated_period_semi
+        return kernel, (self.pos, self.vel, self.period_s, self.substeps, self.lp, self.ap,
+                        self._buffers)  # fmt: skip
 
     def run_chunk(self, refs, ctl, rows, stop=None):
         """The ticks of one chunk of references on the fused compiled path (a chunk takes
