@@ -202,7 +202,7 @@ class SerialBackend(CyclicBackend):
         if not self.outstanding:
             self._send(self.hold_word)
         self.outstanding = False
-        if self._given_up():
+        if not self.found and self._given_up():  # (one that answered last tick never is)
             deadline = 0.0  # a bridge given up on is not waited for: the stop must not stall
         self.found = self._await_state(deadline)
         if not self.found:
@@ -211,38 +211,45 @@ class SerialBackend(CyclicBackend):
 
     def _await_state(self, deadline: float) -> bool:
         """Read until the STATE of this sequence number is decoded (older ones are stale and
-        dropped; frames that do not decode are counted as bus errors of the link)."""
+        dropped; frames that do not decode are counted as bus errors of the link). What has
+        arrived is read first, without a select (the answer is usually there at the tick);
+        past the deadline, what is there then is the last look."""
         fd, view = self.port.fileno(), memoryview(self.rx)
-        last_look = False
+        readable = False  # select said so: then nothing to read means the other end is gone
         while True:
-            kept, taken, errors = self._take(
-                self.rx, self.rx_bytes, self.raw, self.cycle[SEQUENCE], self.host
-            )
-            self.rx_bytes = kept
-            if kept == RX_BYTES:  # a buffer of bytes without a delimiter: no frame of ours
-                self.rx_bytes, errors = 0, errors + 1
-            if errors:
-                self.bus_errors[SERIAL_BUS] = self.bus_errors.get(SERIAL_BUS, 0) + errors
-            if taken:
-                return True
-            if last_look:
-                return False
-            left = deadline - time.perf_counter()
-            last_look = left <= 0  # past the deadline: what is there now, then no more
             try:
-                ready, _, _ = select.select([fd], [], [], max(left, 0.0))
-                if not ready:
-                    return False
                 read = os.readv(fd, [view[self.rx_bytes :]])
+            except BlockingIOError:
+                read = 0  # nothing yet (pyserial's port reads 0 bytes then, or raises this)
             except OSError as e:
-                read, failure = 0, f"reading the serial bridge failed: {e}"
-            else:
-                failure = "the serial bridge closed the line" if read == 0 else None
-            if failure is not None:  # readable with nothing to read: the other end is gone
-                self._trip(BUS_ERROR, -1, failure)
-                time.sleep(max(deadline - time.perf_counter(), 0.0))
+                return self._lost(f"reading the serial bridge failed: {e}", deadline)
+            if read == 0 and readable:
+                return self._lost("the serial bridge closed the line", deadline)
+            if read and self._decode(read):
+                return True
+            left = deadline - time.perf_counter()
+            readable = left > 0 and bool(select.select([fd], [], [], left)[0])
+            if not readable:
                 return False
-            self.rx_bytes += read
+
+    def _decode(self, read: int) -> bool:
+        """The `read` new bytes with those kept: whether they held the STATE awaited."""
+        self.rx_bytes += read
+        kept, taken, errors = self._take(
+            self.rx, self.rx_bytes, self.raw, self.cycle[SEQUENCE], self.host
+        )
+        self.rx_bytes = kept
+        if kept == RX_BYTES:  # a buffer of bytes without a delimiter: no frame of ours
+            self.rx_bytes, errors = 0, errors + 1
+        if errors:
+            self.bus_errors[SERIAL_BUS] = self.bus_errors.get(SERIAL_BUS, 0) + errors
+        return bool(taken)
+
+    def _lost(self, failure: str, deadline: float) -> bool:
+        """The link failed: a bus error trip, and this tick waits out its deadline."""
+        self._trip(BUS_ERROR, -1, failure)
+        time.sleep(max(deadline - time.perf_counter(), 0.0))
+        return False
 
     def _frames(self, deadline: float) -> list:
         """Commissioning: the frames completed by what arrives until `deadline` (at least one
