@@ -531,3 +531,54 @@ def test_a_safety_count_that_would_switch_its_check_off_is_refused_in_one_line(
     lines = [line for line in res.output.splitlines() if line.strip()]
     assert res.exit_code == 2 and len(lines) == 1, res.output
     assert f"timing.{key}: Input should be less than or equal to 1000" in lines[0]
+
+
+def test_syncs_read_together_move_the_emulated_leg_by_the_wall_clock(monkeypatch):
+    """In real time, SYNCs and RPDOs that reach the CAN emulator together (its process was held
+    up) move the plant by the periods the wall clock has advanced, plus the one period it steps
+    ahead of the next SYNC, not by one period per SYNC on top of the catch-up."""
+    from types import SimpleNamespace
+
+    from eleg_cli.hardware import emulator as can_emulator
+    from eleg_cli.hardware import protocol
+
+    clock = [100.0]
+    monkeypatch.setattr(can_emulator, "time", SimpleNamespace(monotonic=lambda: clock[0]))
+    config, profile = config_and_profile("mono")
+    hw, path = virtual_hardware()
+    emulator = build_emulator(config, profile, hw, path, step_locked=False)
+    moves = [0]
+    advance = emulator.plant.advance
+
+    def counted_advance():
+        moves[0] += 1
+        advance()
+
+    emulator.plant.advance = counted_advance
+    drives = list(emulator.drives.values())
+
+    def tick(counter: int) -> None:
+        for bus in emulator.buses:
+            emulator._dispatch(bus, can.Message(arbitration_id=protocol.SYNC, data=[counter]))
+        for d in drives:
+            rpdo = protocol.RPDO1_LAYOUT.pack(0x0F, 0)
+            emulator._dispatch(
+                d.bus, can.Message(arbitration_id=protocol.RPDO1 + d.node_id, data=rpdo)
+            )
+
+    try:
+        for k in range(5):  # on time: one period each, computed ahead at the RPDOs
+            tick(k)
+            clock[0] += 1e-3
+        assert moves[0] == 5  # at each tick's RPDOs, ahead of the next SYNC
+        moves[0] = 0
+        clock[0] += 3.7e-3  # four SYNCs came in while the emulator was held up
+        for k in range(5, 9):
+            tick(k)
+        assert moves[0] == 5  # to the wall clock (4), then one ahead of the next SYNC
+        moves[0] = 0
+        clock[0] += 1.3e-3  # the next SYNC, on time again
+        tick(9)
+        assert moves[0] == 1
+    finally:
+        emulator.close()

@@ -10,8 +10,9 @@ move to SYNC k + 1 is computed as soon as every drive commanded has its RPDO (at
 the latest), and once SYNC k + 1 has arrived on every bus every drive answers with its TPDOs.
 
 * step-locked: the plant advances one control period per tick; deterministic (CI tests).
-* real-time: the plant advances as many periods as the wall clock says have passed since the
-  last tick, and the drives fault on their own when SYNC or the host heartbeat stops.
+* real-time: the plant follows the wall clock (a SYNC moves it by the periods passed since the
+  instant it has reached, so SYNCs read together after this process was held up move it once),
+  and the drives fault on their own when SYNC or the host heartbeat stops.
 """
 
 import contextlib
@@ -131,6 +132,7 @@ class Emulator(EmulatedLeg):
         self.inbox: queue.Queue = queue.Queue()
         self.sync_seen: dict[str, int | None] = {name: None for name in self.buses}
         self.last_tick_time: float | None = None
+        self.plant_time: float | None = None  # real time: the instant the plant has reached
         self.last_host_heartbeat: float | None = None
         self.prepared: dict | None = None  # the next SYNC's readings, once computed
         self.expected: set[str] = set()  # drives commanded in the last tick
@@ -252,13 +254,11 @@ class Emulator(EmulatedLeg):
         now = time.monotonic()
         if self.prepared is None:
             self._prepare()
-        if not self.step_locked and self.last_tick_time is not None and self.ticks > 0:
-            # the host was late: the leg moved on under the held commands in the meantime
-            behind = round((now - self.last_tick_time) / self.period_s) - 1
-            for _ in range(max(0, behind)):
-                self.plant.advance()
-            if behind > 0:
-                self.prepared = self._readings(self.plant.observe())
+        behind = self._periods_behind(now)
+        for _ in range(behind):  # the leg moved on under the held commands in the meantime
+            self.plant.advance()
+        if behind > 0:
+            self.prepared = self._readings(self.plant.observe())
         self.last_tick_time = now
         readings, self.prepared = self.prepared, None
         if self.faults.late_s:
@@ -277,13 +277,38 @@ class Emulator(EmulatedLeg):
         (or at the SYNC, if a command is missing)."""
         if self.applied is None:
             self.applied = self.plant.actuate(self._commands())  # zero: nothing enabled yet
-        if self.ticks > 0:
+        if self.ticks > 0 and self._steps_ahead():
             self.plant.advance()
         for d in self.drives.values():
             d.apply_latched()
         self._inject_faults()
         self.prepared = self._readings(self.plant.observe())  # the current of the last period
         self.applied = self.plant.actuate(self._commands())
+
+    def _steps_ahead(self) -> bool:
+        """Whether the plant moves one period now, ahead of the next SYNC: always when
+        step-locked; in real time unless it is already a period ahead of the wall clock (SYNCs
+        and RPDOs read together after this process was held up: the SYNC that came first
+        caught the plant up, and the others are answered at that instant)."""
+        if self.step_locked:
+            return True
+        if self.plant_time is None or self.plant_time > time.monotonic() + 0.5 * self.period_s:
+            return False
+        self.plant_time += self.period_s
+        return True
+
+    def _periods_behind(self, now: float) -> int:
+        """Real time, at a SYNC: the periods the wall clock is ahead of the plant (the host was
+        late, or this process was held up), by which the plant moves on; the first SYNC starts
+        the plant's clock. 0 when step-locked."""
+        if self.step_locked:
+            return 0
+        if self.plant_time is None:
+            self.plant_time = now
+            return 0
+        behind = max(round((now - self.plant_time) / self.period_s), 0)
+        self.plant_time += behind * self.period_s
+        return behind
 
     def _latch(self, d: "EmulatedDrive", data: bytes) -> None:
         d.latched = protocol.RPDO1_LAYOUT.unpack(data)
@@ -388,5 +413,5 @@ class Emulator(EmulatedLeg):
                 # a leg whose drives are off still falls under gravity: keep integrating
                 self.applied = self.plant.actuate(self._commands())
                 self.plant.advance()
-                self.last_tick_time = now
+                self.last_tick_time = self.plant_time = now
                 self.prepared = None
