@@ -3,7 +3,6 @@
 import signal
 import subprocess
 import sys
-import tempfile
 import time
 from collections.abc import Callable
 from contextlib import contextmanager
@@ -25,22 +24,20 @@ ELEG = str(Path(sys.executable).with_name("eleg"))
 
 
 def pytest_sessionstart(session):
-    """On a cold kernel cache (a fresh clone), compile the simulator's kernels, both
-    integrators at once, before the workers start: else each xdist worker, and each Dask
-    worker of a sweep test, compiles the same kernels at the same time, on two cores."""
+    """On a cold kernel cache (a fresh clone), compile every kernel the tests use before the
+    workers start, in two processes at once (both integrators; the serial and CAN emulators
+    and run-hardware ticks): else each xdist worker, each subprocess and each Dask worker of a
+    sweep test compiles the same kernels at the same time, on two cores."""
     if hasattr(session.config, "workerinput") or not kernel_cache.is_cold():
         return
-    with tempfile.TemporaryDirectory() as out:
-        warming = [
-            subprocess.Popen(
-                [ELEG, "simulate", "--config", "mono", "--duration", "0.01", "--out", out, *more],
-                stdout=subprocess.DEVNULL,
-                stderr=subprocess.DEVNULL,
-            )
-            for more in ((), ("--set", "simulation.integrator=rk4"))
-        ]
-        for process in warming:
-            process.wait()
+    warm = Path(__file__).with_name("warm_kernels.py")
+    warming = [
+        subprocess.Popen([sys.executable, str(warm), *group], stdout=subprocess.DEVNULL)
+        for group in (("semi-implicit-euler", "eleg-serial"), ("rk4", "eleg-virtual"))
+    ]
+    for process in warming:
+        if process.wait() != 0:
+            raise RuntimeError(f"compiling the kernels failed: {process.args}")
 
 
 def config_and_profile(name, overrides=(), profile=None):

@@ -98,10 +98,17 @@ def test_report_never_writes_into_a_directory_that_has_files(short_runs, tmp_pat
     assert (out / "figures" / "tracking.png").read_bytes() == b"my own figure"
 
 
-def test_report_only_reads_its_runs_even_read_only_ones(tmp_path):
-    """Found by the property suite: report wrote each run's analysis/ tables, outside --out."""
-    res = invoke("simulate", "--config", "mono", "--duration", "2", "--out", tmp_path, "--json")
+def test_report_only_reads_its_runs_even_read_only_ones_and_escapes_them(tmp_path):
+    """Found by the property suite: report wrote each run's analysis/ tables, outside --out.
+    What a run says reaches the page escaped: a name edited into metadata.json by hand (the
+    command line refuses it at the door)."""
+    name = "bi'><img src=x onerror=alert(1)>"
+    res = invoke("simulate", "--config", "bi", "--set", f'name="{name}"', "--out", tmp_path)
+    assert res.exit_code == 2 and "expected a plain name" in res.output
+    res = invoke("simulate", "--config", "bi", "--duration", "2", "--out", tmp_path, "--json")
     run = Path(json.loads(res.output)["run_dir"])
+    meta = json.loads((run / "metadata.json").read_text())
+    (run / "metadata.json").write_text(json.dumps({**meta, "name": name}))
     before = {p: p.read_bytes() for p in run.rglob("*") if p.is_file()}
     for p in [run, *run.rglob("*")]:
         p.chmod(0o555 if p.is_dir() else 0o444)
@@ -113,43 +120,8 @@ def test_report_only_reads_its_runs_even_read_only_ones(tmp_path):
     assert res.exit_code == 0, res.output
     assert {p: p.read_bytes() for p in run.rglob("*") if p.is_file()} == before
     assert not (run / "analysis").exists()
-
-
-def test_run_names_reach_the_report_escaped(tmp_path):
-    name = "bi'><img src=x onerror=alert(1)>"
-    res = invoke("simulate", "--config", "bi", "--set", f'name="{name}"', "--out", tmp_path)
-    assert res.exit_code == 2 and "expected a plain name" in res.output  # refused at the door
-    res = invoke(
-        "simulate", "--config", "bi", "--duration", "2", "--out", tmp_path / "runs", "--json"
-    )
-    run = Path(json.loads(res.output)["run_dir"])
-    meta = json.loads((run / "metadata.json").read_text())  # a run directory edited by hand
-    (run / "metadata.json").write_text(json.dumps({**meta, "name": name}))
-    res = invoke("report", run, "--out", tmp_path / "report")
-    assert res.exit_code == 0, res.output
     page = (tmp_path / "report" / "report.html").read_text()
     assert "onerror=alert(1)>" not in page and "<img src=x" not in page
-
-
-def test_report_of_two_runs_of_one_config_shows_their_difference(tmp_path):
-    paths = []
-    for gain in ("3e-7", "1e-6"):
-        res = invoke(
-            "simulate",
-            "--config",
-            "bi",
-            "--duration",
-            "4",
-            "--out",
-            tmp_path / "runs",
-            "--set",
-            f"control.pretension.gain={gain}",
-            "--json",
-        )
-        paths.append(json.loads(res.output)["run_dir"])
-    res = invoke("report", *paths, "--out", tmp_path / "report")
-    assert res.exit_code == 0, res.output
-    assert "Comparison of two bi runs" in (tmp_path / "report" / "report.html").read_text()
 
 
 def test_report_of_an_optimize_run_draws_its_landscapes(tmp_path):
@@ -325,7 +297,7 @@ def test_a_log_chunk_that_fails_its_crc_is_an_error_not_a_shorter_log(short_runs
 
 def test_a_report_says_where_its_numbers_come_from_and_a_single_run_stands_alone(tmp_path):
     """Provenance (runs, versions, revision, dates, commands, config differences); one run
-    alone has no 'reductions' against itself."""
+    alone has no 'reductions' against itself; two runs of one config are compared as such."""
     runs = []
     for gain in ("3e-7", "1e-6"):
         result = CliRunner().invoke(
@@ -355,7 +327,7 @@ def test_a_report_says_where_its_numbers_come_from_and_a_single_run_stands_alone
     both = CliRunner().invoke(cli, ["report", *runs, "--out", str(tmp_path / "two")])
     assert both.exit_code == 0, both.output
     page = (tmp_path / "two" / "report.html").read_text()
-    assert "Reductions against" in page
+    assert "Reductions against" in page and "Comparison of two mono runs" in page
     diff = page[page.index("configs differ") :]
     assert "control.pretension.gain" in diff and "3e-07" in diff and "1e-06" in diff
     assert "n/a" in page and ">None<" not in page  # the squat mean of a 1 s run

@@ -705,16 +705,16 @@ def test_the_emulated_channels_report_the_documented_counts(rng):
     assert SensorCounts(s, ("knee",))(m, a._replace(i_esb_A=a.i_esb_A[:1]))[3] is None
 
 
-@pytest.mark.parametrize("integrator", ["semi-implicit-euler", "rk4"])
-def test_the_bridges_compiled_plant_cycle_is_the_can_emulators_steps(rng, integrator):
+def test_the_bridges_compiled_plant_cycle_is_the_can_emulators_steps(rng):
     """`Plant.period` (the serial bridge's one call) and the CAN emulator's steps one by one
     (advance × due, observe, the currents of the last period, actuate) give the same sensed
-    values and the same plant, bit for bit, over cycles that skip periods and sample or not."""
+    values and the same plant, bit for bit, over cycles that skip periods and sample or not
+    (with the default integrator: RK4's twin is the same function with RK4's step)."""
     from eleg_cli.control.records import ControlOutput, sensed_size, write_sensed
     from eleg_cli.pipelines.emulate import references_for
     from eleg_cli.sim.backend import SimBackend
 
-    config, profile = config_and_profile("bi", [f"simulation.integrator={integrator!r}"])
+    config, profile = config_and_profile("bi")
     q0 = references_for(config, profile, None).chunk(0, 1).q_ref_rad[0]
     bridge, steps = SimBackend(config, q0), SimBackend(config, q0)
     bridge.warm_up(whole_cycles=True)
