@@ -46,6 +46,19 @@ def config_and_profile(name, overrides=(), profile=None):
     return config, prof
 
 
+def real_time_emulator_on_a_fake_clock(monkeypatch, module, hw, path):
+    """(emulator, clock): the mono leg's emulator of `hw` in real time, whose `module`
+    (serial_emulator or emulator) reads the wall clock from clock[0] (s), as a test sets it."""
+    from types import SimpleNamespace
+
+    from eleg_cli.pipelines.emulate import build_emulator
+
+    clock = [100.0]
+    monkeypatch.setattr(module, "time", SimpleNamespace(monotonic=lambda: clock[0]))
+    config, profile = config_and_profile("mono")
+    return build_emulator(config, profile, hw, path, step_locked=False), clock
+
+
 def simulate(name, duration_s=None, overrides=(), profile=None):
     """Run a shipped config in memory; returns (Simulation, SimResult, DataFrame)."""
     config, prof = config_and_profile(name, overrides, profile)

@@ -19,7 +19,11 @@ import pandas as pd
 import pytest
 from can.interfaces.virtual import VirtualBus
 from click.testing import CliRunner
-from conftest import assert_logged_pitch_is_the_simulated_foot, config_and_profile
+from conftest import (
+    assert_logged_pitch_is_the_simulated_foot,
+    config_and_profile,
+    real_time_emulator_on_a_fake_clock,
+)
 from pydantic import ValidationError
 
 from eleg_cli import names
@@ -537,16 +541,12 @@ def test_syncs_read_together_move_the_emulated_leg_by_the_wall_clock(monkeypatch
     """In real time, SYNCs and RPDOs that reach the CAN emulator together (its process was held
     up) move the plant by the periods the wall clock has advanced, plus the one period it steps
     ahead of the next SYNC, not by one period per SYNC on top of the catch-up."""
-    from types import SimpleNamespace
-
     from eleg_cli.hardware import emulator as can_emulator
     from eleg_cli.hardware import protocol
 
-    clock = [100.0]
-    monkeypatch.setattr(can_emulator, "time", SimpleNamespace(monotonic=lambda: clock[0]))
-    config, profile = config_and_profile("mono")
-    hw, path = virtual_hardware()
-    emulator = build_emulator(config, profile, hw, path, step_locked=False)
+    emulator, clock = real_time_emulator_on_a_fake_clock(
+        monkeypatch, can_emulator, *virtual_hardware()
+    )
     moves = [0]
     advance = emulator.plant.advance
 

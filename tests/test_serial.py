@@ -14,14 +14,18 @@ import uuid
 from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 import pandas as pd
 import pytest
 from click.testing import CliRunner
 from cobs import cobs
-from conftest import ELEG, assert_logged_pitch_is_the_simulated_foot, config_and_profile
+from conftest import (
+    ELEG,
+    assert_logged_pitch_is_the_simulated_foot,
+    config_and_profile,
+    real_time_emulator_on_a_fake_clock,
+)
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from pydantic import ValidationError
@@ -464,11 +468,8 @@ def test_cycles_read_together_get_one_answer_and_the_leg_moves_in_wall_time(monk
     drives, and only the last is answered: the host waits only for the STATE that echoes its
     last CYCLE, and answering the older ones first would delay that one. The plant moves by the
     periods the wall clock has advanced, not by one per frame."""
-    clock = [100.0]
-    monkeypatch.setattr(serial_emulator, "time", SimpleNamespace(monotonic=lambda: clock[0]))
-    config, profile = config_and_profile("mono")
     hw, path = serial_hardware()
-    emulator = build_emulator(config, profile, hw, path, step_locked=False)
+    emulator, clock = real_time_emulator_on_a_fake_clock(monkeypatch, serial_emulator, hw, path)
     moves = [0]
     period = emulator.plant.period
 
