@@ -169,11 +169,11 @@ class SerialEmulator(EmulatedLeg):
     def _cycle(self, sequence: int, controlword: int, *permille: int, answer: bool = True) -> None:
         """One tick, the bridge's cycle with its drives: the drives take this CYCLE's
         controlword and torques (which act from now on: one period after the measurements
-        they answer, as on CiA 402 drives), the plant moves one period under the torques they
-        took at the last cycle and is sampled then, with the current of that period, and the
-        STATE answers with those sensors and the drives' new states (the host reads it at its
-        next tick); `answer` False: a CYCLE the host has already followed with another, taken
-        by the drives and left unanswered."""
+        they answer, as on CiA 402 drives), the plant moves one period (in real time, the
+        periods due) under the torques they took at the last cycle and is sampled then, with
+        the current of that period, and the STATE answers with those sensors and the drives'
+        new states (the host reads it at its next tick); `answer` False: a CYCLE the host has
+        already followed with another, taken by the drives and left unanswered."""
         now = time.monotonic()
         self.last_cycle_time = now
         due = self._periods_due(now)
