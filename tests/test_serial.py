@@ -512,6 +512,11 @@ def test_cycles_read_together_get_one_answer_and_the_leg_moves_in_wall_time(monk
         ("bus-off:serial@5", "bus-off is a CAN fault"),
         ("bus-silent:a@5", "'a' is not a bus of"),
         ("identity:nosuch=0x5", "'nosuch' is not a node"),
+        ("drive-fault:imu@5", "drive-fault: 'imu' is not a drive of"),  # it would do nothing
+        ("stuck-fault:imu", "stuck-fault: 'imu' is not a drive of"),
+        ("refuse-enable:imu", "refuse-enable: 'imu' is not a drive of"),
+        ("identity:ankle_pb=0x5", "identity: 'ankle_pb' is not a target"),
+        ("reject-mapping:knee_pb", "reject-mapping: 'knee_pb' is not a target"),
     ],
 )
 def test_a_fault_the_bridge_cannot_have_is_refused(tmp_path, spec, words):

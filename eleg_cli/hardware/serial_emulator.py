@@ -37,7 +37,6 @@ from eleg_cli.hardware.emulated_drive import (
     DriveBank,
     EmulatedLeg,
     counts_into,
-    node_faults,
     refuse_unknown,
     take_cycle,
 )
@@ -66,9 +65,20 @@ class SerialEmulator(EmulatedLeg):
             if target:
                 raise ConfigError("--fault", f"{kind} is a CAN fault; {hw_file} is a serial bridge")
         refuse_unknown({"bus-silent": f.bus_silent}, [SERIAL_BUS], "bus", hw_file)
-        by_role = {"silent": f.silent, "emcy": f.emcy, "drive-fault": f.drive_fault}
-        refuse_unknown(by_role | {"spike": f.spike}, list(CHANNELS), "channel", hw_file)
-        refuse_unknown(node_faults(f), [*CHANNELS, BRIDGE], "channel", hw_file)
+        by_channel = {"silent": f.silent, "emcy": f.emcy, "spike": f.spike}
+        refuse_unknown(by_channel, list(CHANNELS), "channel", hw_file)
+        # a drive's state machine: the IMU has none (aimed at it, these would do nothing)
+        by_drive = {
+            "drive-fault": f.drive_fault,
+            "stuck-fault": f.stuck_in_fault,
+            "refuse-enable": f.refuse_enable,
+        }
+        refuse_unknown(by_drive, list(CHANNELS[:DRIVES]), "drive", hw_file)
+        # the bridge answers HELLO and SETUP for all its channels at once
+        of_bridge = {"identity": f.identity, "reject-mapping": f.reject_mapping}
+        refuse_unknown(
+            of_bridge, [BRIDGE], "target (one bridge answers for every channel)", hw_file
+        )
 
     def _setup(self, hw_file: Path) -> None:
         self.link = Path(self.hw.serial.port)
