@@ -10,6 +10,7 @@ before numba is imported; a NUMBA_CACHE_DIR the user chose is left alone.
 
 import hashlib
 import os
+import types
 from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parent
@@ -51,3 +52,25 @@ def compiled_call(dispatcher, *args):
     dispatcher.compile(signature)
     overload = dispatcher.overloads.get(signature)
     return getattr(overload, "entry_point", dispatcher)
+
+
+def interpreted(kernel):
+    """A numba kernel as plain Python: its own source run by the interpreter, every kernel it
+    calls interpreted too. For calls made once per run (the rest state's solve), where the
+    first compile would cost seconds and the interpreted call costs milliseconds."""
+    from numba.core.dispatcher import Dispatcher
+
+    if kernel in _interpreted:
+        return _interpreted[kernel]
+    f = kernel.py_func
+    scope = dict(f.__globals__)
+    function = types.FunctionType(f.__code__, scope, f.__name__, f.__defaults__, f.__closure__)
+    function.__doc__ = f.__doc__
+    _interpreted[kernel] = function
+    for name, value in f.__globals__.items():
+        if isinstance(value, Dispatcher):
+            scope[name] = interpreted(value)
+    return function
+
+
+_interpreted: dict = {}

@@ -61,3 +61,55 @@ def test_two_checkouts_of_the_same_source_have_kernel_caches_of_their_own(tmp_pa
     a, b = (cache_dir_of(tmp_path / name, tmp_path / "cache") for name in ("a", "b"))
     assert a != b
     assert cache_dir_of(tmp_path / "a", tmp_path / "cache") == a
+
+
+def test_an_interpreted_kernel_computes_what_the_compiled_one_does():
+    """`interpreted` runs a kernel's own source in Python, with the kernels it calls
+    interpreted too: the same numbers, to the last bit here."""
+    import numpy as np
+    from conftest import config_and_profile
+
+    from eleg_cli.kernel_cache import interpreted
+    from eleg_cli.model import actuators, leg
+    from eleg_cli.model.params import actuator_params, leg_params
+
+    config, _ = config_and_profile("bi")
+    lp, ap = leg_params(config), actuator_params(config)
+    rng = np.random.default_rng(3)
+    for q in rng.uniform(-0.6, 0.6, (20, 6)):
+        qd = rng.uniform(-2.0, 2.0, 6)
+        np.testing.assert_array_equal(
+            interpreted(leg.gravity_force)(q, lp), leg.gravity_force(q, lp)
+        )
+        for got, want in zip(
+            interpreted(leg.contact_points)(q, qd, lp), leg.contact_points(q, qd, lp), strict=True
+        ):
+            np.testing.assert_array_equal(got, want)
+        args = (q[:2], qd[:2], ap.tendon_stiffness, ap.tendon_damping)
+        F = interpreted(actuators.tendon_forces)(*args)
+        np.testing.assert_array_equal(F, actuators.tendon_forces(*args))
+        np.testing.assert_array_equal(
+            interpreted(actuators.esb_joint_torques)(F, ap.topology),
+            actuators.esb_joint_torques(F, ap.topology),
+        )
+
+
+def test_building_a_simulated_leg_compiles_nothing():
+    """Its rest state is solved once per run, interpreted: on a cold cache those kernels
+    would cost a first run 2 s of compiling (issue 27). A fresh interpreter, so that no other
+    test's compile counts."""
+    probe = (
+        "import json\n"
+        "from numba.core.dispatcher import Dispatcher\n"
+        "from eleg_cli.config.loader import load_config\n"
+        "from eleg_cli.model import actuators, leg, plant, smallmath\n"
+        "from eleg_cli.sim.backend import SimBackend\n"
+        "config, _ = load_config('bi', [])\n"
+        "backend = SimBackend(config, (0.0, 0.3, -0.3))\n"
+        "assert backend.pretension_m.shape == (2,)\n"
+        "print(json.dumps([n for m in (actuators, leg, plant, smallmath)\n"
+        "    for n, f in vars(m).items() if isinstance(f, Dispatcher) and f.signatures]))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().splitlines()[-1] == "[]"

@@ -7,8 +7,16 @@ SEA motors at their static deflection, ESB pretensions that make the tendons car
 import numpy as np
 from scipy.optimize import fsolve, nnls
 
-from eleg_cli.model.actuators import esb_joint_torques, tendon_forces
-from eleg_cli.model.leg import N_JOINTS, N_Q, contact_forces, contact_points, gravity_force
+from eleg_cli.kernel_cache import interpreted
+from eleg_cli.model import actuators, leg
+from eleg_cli.model.leg import N_JOINTS, N_Q
+
+# solved once per run: interpreted, so that a first run does not compile them (2 s)
+gravity_force = interpreted(leg.gravity_force)
+contact_points = interpreted(leg.contact_points)
+contact_forces = interpreted(leg.contact_forces)
+tendon_forces = interpreted(actuators.tendon_forces)
+esb_joint_torques = interpreted(actuators.esb_joint_torques)
 
 
 def settle_foot(q_joints: np.ndarray, lp, x_ankle_m: float = 0.0) -> np.ndarray:
