@@ -41,7 +41,7 @@ def test_a_simulation_imports_neither_pandas_nor_matplotlib(tmp_path):
 
 
 def test_a_first_run_on_a_cold_kernel_cache_says_it_is_compiling(tmp_path):
-    """Before the imports and the compile (15 s to a minute), so a first run does not look
+    """Before the imports and the compile (10 to 30 s), so a first run does not look
     like a hang; `--help` never says it."""
     import os
     import subprocess
@@ -85,3 +85,23 @@ def test_an_emulated_plant_compiles_only_the_integrator_it_uses(integrator, used
     compiled = json.loads(out.stdout.strip().splitlines()[-1])
     assert compiled[f"advance_{unused}"] == compiled[f"step_{unused}"] == 0, compiled
     assert compiled[f"advance_{used}"] == 1, compiled
+
+
+@pytest.mark.slow
+def test_a_first_run_compiles_only_the_kernels_it_runs(tmp_path):
+    """On an empty cache `simulate` compiles its one integrator's fused loop and what it calls:
+    not RK4's, nor the rest state's kernels, which it interprets (issue 27)."""
+    import os
+    from pathlib import Path
+
+    kernels = tmp_path / "kernels"
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(kernels)}
+    eleg = str(Path(sys.executable).with_name("eleg"))
+    args = ["simulate", "--config", "mono", "--duration", "0.01", "--out", str(tmp_path)]
+    subprocess.run([eleg, *args], env=env, capture_output=True, check=True)
+    compiled = {p.name.split("-")[0] for p in kernels.rglob("*.nbi")}
+    assert "backend.run_ticks_semi_implicit" in compiled, compiled
+    assert "plant.step_semi_implicit" in compiled, compiled
+    assert not [name for name in compiled if "rk4" in name], compiled
+    rest_state = {"leg.gravity_force", "leg.link_chain", "leg.contact_points", "plant.split_state"}
+    assert not compiled & rest_state, compiled

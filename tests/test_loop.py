@@ -14,9 +14,13 @@ from eleg_cli.errors import ConfigError
 from eleg_cli.sim.simulator import Simulation
 
 
-@pytest.mark.parametrize("name", ["sea", "bi"])
-def test_generic_loop_and_fused_fast_path_give_identical_samples(name):
-    config, profile = config_and_profile(name)
+@pytest.mark.parametrize(
+    ("name", "integrator"),
+    [("sea", "semi-implicit-euler"), ("bi", "semi-implicit-euler"), ("bi", "rk4")],
+)
+def test_generic_loop_and_fused_fast_path_give_identical_samples(name, integrator):
+    """Each integrator's fused loop is a kernel of its own (`backend.RUN_TICKS`)."""
+    config, profile = config_and_profile(name, [f"simulation.integrator={integrator}"])
     fused = Simulation(config, profile, 3.0).run()
     generic = Simulation(config, profile, 3.0).run(fused=False)
     assert fused.completed and generic.completed

@@ -251,7 +251,9 @@ def _acceleration(pos, vel, i_pb, i_esb, lp, ap):
     return solve_spd(M, f)
 
 
-@njit(cache=True)
+# RK4 allocates its stages, so it keeps numba's reference counting (`_nrt=True`) when a loop
+# compiled without it calls it: a callee takes its caller's setting unless it names its own.
+@njit(cache=True, _nrt=True)
 def step_rk4(pos, vel, i_pb, i_esb, h, lp, ap):
     """One classic RK4 step in place; the reference integrator (use h ≤ 0.1 ms)."""
     a1 = _acceleration(pos, vel, i_pb, i_esb, lp, ap)

@@ -20,10 +20,10 @@ from eleg_cli.control.records import (
     sensed_size,
     write_sensed,
 )
-from eleg_cli.control.safety import BACKEND_FAULT, OK
+from eleg_cli.control.safety import BACKEND_FAULT, OK, measurement_fault
 from eleg_cli.errors import ModelError
-from eleg_cli.kernel_cache import compiled_call
-from eleg_cli.loop import check_and_record
+from eleg_cli.kernel_cache import compiled_call, interpreted
+from eleg_cli.loop import record_measured
 from eleg_cli.model.actuators import tendon_force
 from eleg_cli.model.electrical import drive_output
 from eleg_cli.model.equilibrium import rest_state
@@ -40,6 +40,7 @@ from eleg_cli.model.plant import (
 )
 
 DIVERGED = BACKEND_FAULT  # the plant's state became NaN or inf
+_split_state = interpreted(split_state)  # from Python: slicing needs no compile
 
 
 @njit(cache=True, inline="always")
@@ -136,77 +137,78 @@ def record_truth(row, pos, vel, lp):
     row[10] = moment / load if load > 0.0 else np.nan
 
 
-@njit(cache=True, inline="always")
-def tick_loop(k0, k1, t, hip, q_ref, qd_ref, pos, vel, substeps, lp, ap, ctl, buffers, rows, step):
-    """The fused fast path: ticks k0..k1−1 of observe → control → actuate → record → advance
-    in one compiled loop, rows[k − k0] per tick, into `buffers` (`TickBuffers`), the plant
-    advanced by `step` (an `advance_*` of model/plant.py). Returns (next k, fault code, index)."""
-    cp, cs, limits, ap_log = ctl  # unpacked once: passing the whole tuple costs refcounts
-    applied, out, force, ws = buffers
-    p_ref = cs.pretension_ref
-    for k in range(k0, k1):
-        meas = sense_into(pos, vel, ap, force)
-        code, index = plant_fault(pos, vel)
-        sp = Setpoint(q_ref[k], qd_ref[k])
-        control_tick_into(meas, sp, cp, cs, out)
-        drives(out, vel, ap, applied)
-        row = rows[k - k0]
-        c, trip, trip_index = check_and_record(
-            row, t[k], hip[k], sp, meas, out, applied, p_ref, ap_log, limits
-        )
-        record_truth(row[c:], pos, vel, lp)
-        if code == OK:
-            code, index = trip, trip_index
-        if code != OK:
-            return k + 1, code, index
-        step(pos, vel, applied.i_pb_A, applied.i_esb_A, cp.period_s, substeps, lp, ap, ws)
-    return k1, OK, -1
+def _fused_loop(scheme: int):
+    """`run_ticks` for one integrator. `scheme` is a constant of the kernel, so numba drops the
+    other integrator's branch before it compiles: a run compiles only the integrator it uses."""
+
+    def run_ticks(k0, k1, t, hip, q_ref, qd_ref, pos, vel, substeps, lp, ap, ctl, buffers, rows):
+        """The fused fast path: ticks k0..k1−1 of observe → control → actuate → record →
+        advance in one compiled loop, rows[k − k0] per tick, into `buffers` (`TickBuffers`).
+        Returns (next k, fault code, index)."""
+        cp, cs, limits, ap_log = ctl  # unpacked once: passing the whole tuple costs refcounts
+        applied, out, force, ws = buffers
+        p_ref = cs.pretension_ref
+        for k in range(k0, k1):
+            meas = sense_into(pos, vel, ap, force)
+            code, index = plant_fault(pos, vel)
+            sp = Setpoint(q_ref[k], qd_ref[k])
+            control_tick_into(meas, sp, cp, cs, out)
+            drives(out, vel, ap, applied)
+            row = rows[k - k0]
+            c = record_measured(row, t[k], hip[k], sp, meas, out, applied, p_ref, ap_log)
+            record_truth(row[c:], pos, vel, lp)
+            if code == OK:
+                code, index = measurement_fault(meas, limits)
+            if code != OK:
+                return k + 1, code, index
+            i_pb, i_esb, h = applied.i_pb_A, applied.i_esb_A, cp.period_s
+            if scheme == SCHEME_RK4:
+                advance_rk4(pos, vel, i_pb, i_esb, h, substeps, lp, ap, ws)
+            else:
+                advance_semi_implicit(pos, vel, i_pb, i_esb, h, substeps, lp, ap, ws)
+        return k1, OK, -1
+
+    return _kernel(run_ticks, scheme)
 
 
-# The semi-implicit loop holds views of the arrays it is given and allocates nothing, so it is
-# compiled without numba's reference counting (`_nrt=False`): an atomic increment and
-# decrement for every view and tuple field it touches were two thirds of a tick. An allocation
-# slipping into it is a compile error, not a slowdown. Division by zero gives inf/NaN as in
-# NumPy, for the finiteness checks to report. The RK4 reference allocates, so keeps them.
-@njit(cache=True, nogil=True, error_model="numpy", _nrt=False)
-def run_ticks(k0, k1, t, hip, q_ref, qd_ref, pos, vel, substeps, lp, ap, ctl, buffers, rows):
-    """`tick_loop` with the semi-implicit integrator."""
-    return tick_loop(k0, k1, t, hip, q_ref, qd_ref, pos, vel, substeps, lp, ap, ctl, buffers,
-                     rows, advance_semi_implicit)  # fmt: skip
+def _emulated_period(scheme: int):
+    """`period` for one integrator (see `_fused_loop`)."""
+
+    def period(due, out, sensed, pos, vel, period_s, substeps, lp, ap, buffers):
+        """The plant's part of an emulated drive's cycle: `due` periods under the currents the
+        drives deliver (their last commands), then, when `sensed` has room, the sensors and
+        those currents into it (control.records' layout), then the drives take the commands
+        `out`."""
+        a, ws = buffers.applied, buffers.step
+        for _ in range(due):
+            if scheme == SCHEME_RK4:
+                advance_rk4(pos, vel, a.i_pb_A, a.i_esb_A, period_s, substeps, lp, ap, ws)
+            else:
+                advance_semi_implicit(pos, vel, a.i_pb_A, a.i_esb_A, period_s, substeps, lp, ap, ws)
+        if sensed.size:
+            write_sensed(sense_into(pos, vel, ap, buffers.force), a, sensed)
+        drives(out, vel, ap, a)
+
+    return _kernel(period, scheme)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
-def run_ticks_rk4(k0, k1, t, hip, q_ref, qd_ref, pos, vel, substeps, lp, ap, ctl, buffers, rows):
-    """`tick_loop` with the RK4 reference integrator."""
-    return tick_loop(
-        k0, k1, t, hip, q_ref, qd_ref, pos, vel, substeps, lp, ap, ctl, buffers, rows, advance_rk4
-    )
+def _kernel(function, scheme: int):
+    """`function` compiled for `scheme`, cached under a name of its own.
+
+    Compiled without numba's reference counting (`_nrt=False`): the loop holds views of the
+    arrays it is given and allocates nothing, and an atomic increment and decrement for every
+    view and tuple field it touches were two thirds of a tick. An allocation slipping in is a
+    compile error, not a slowdown (RK4's step, which allocates, keeps its own). Division by
+    zero gives inf/NaN as in NumPy, for the finiteness checks to report. The pieces are called
+    in the body, not through an inlined helper: numba copies an inlined body whole into its
+    caller, and one helper holding them all cost 3 s of a first run's compile (issue 27)."""
+    function.__qualname__ = f"{function.__name__}_{SCHEME_NAMES[scheme]}"
+    return njit(cache=True, nogil=True, error_model="numpy", _nrt=False)(function)
 
 
-@njit(cache=True, inline="always")
-def emulated_period(due, out, sensed, pos, vel, period, substeps, lp, ap, buffers, advance):
-    """The plant's part of an emulated drive's cycle: `due` periods under the currents the
-    drives deliver (their last commands), then, when `sensed` has room, the sensors and those
-    currents into it (control.records' layout), then the drives take the commands `out`."""
-    a = buffers.applied
-    for _ in range(due):
-        advance(pos, vel, a.i_pb_A, a.i_esb_A, period, substeps, lp, ap, buffers.step)
-    if sensed.size:
-        write_sensed(sense_into(pos, vel, ap, buffers.force), a, sensed)
-    drives(out, vel, ap, a)
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def emulated_period_semi(due, out, sensed, pos, vel, period, substeps, lp, ap, buffers):
-    """`emulated_period` with the semi-implicit integrator."""
-    emulated_period(due, out, sensed, pos, vel, period, substeps, lp, ap, buffers,
-                    advance_semi_implicit)  # fmt: skip
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def emulated_period_rk4(due, out, sensed, pos, vel, period, substeps, lp, ap, buffers):
-    """`emulated_period` with the RK4 reference integrator."""
-    emulated_period(due, out, sensed, pos, vel, period, substeps, lp, ap, buffers, advance_rk4)
+SCHEME_NAMES = {SCHEME_SEMI_IMPLICIT: "semi_implicit", SCHEME_RK4: "rk4"}
+RUN_TICKS = {scheme: _fused_loop(scheme) for scheme in SCHEME_NAMES}
+EMULATED_PERIOD = {scheme: _emulated_period(scheme) for scheme in SCHEME_NAMES}
 
 
 class SimBackend:
@@ -262,7 +264,7 @@ class SimBackend:
 
     @property
     def pretension_m(self) -> np.ndarray:
-        return split_state(self.pos, self.vel)[4]
+        return _split_state(self.pos, self.vel)[4]
 
     def observe(self) -> Measurements:
         return sense(self.pos, self.vel, self.ap)
@@ -304,7 +306,7 @@ class SimBackend:
         out = ControlOutput(np.zeros(3), np.zeros(n), np.zeros(3), np.zeros(3))
         a, b = self._buffers.applied, self._buffers.step
         if whole_cycles:
-            kernel, plant = self._period_kernel()
+            kernel, plant = EMULATED_PERIOD[self.scheme], self._plant()
             period_ = compiled_call(kernel, 0, out, np.zeros(sensed_size(n)), *plant)
             self.period = lambda due, out, sensed: period_(due, out, sensed, *plant)
             return
@@ -320,20 +322,17 @@ class SimBackend:
         """An emulated drive's cycle, compiled: `due` periods under the currents delivered,
         the sensors and those currents into `sensed` (unless it is empty), then the drives take
         `out` (emulated_period)."""
-        kernel, plant = self._period_kernel()
-        kernel(due, out, sensed, *plant)
+        EMULATED_PERIOD[self.scheme](due, out, sensed, *self._plant())
 
-    def _period_kernel(self) -> tuple:
-        """`emulated_period` with this run's integrator, and the plant's arguments to it."""
-        kernel = emulated_period_rk4 if self.scheme == SCHEME_RK4 else emulated_period_semi
-        return kernel, (self.pos, self.vel, self.period_s, self.substeps, self.lp, self.ap,
-                        self._buffers)  # fmt: skip
+    def _plant(self) -> tuple:
+        """The plant's arguments to its `EMULATED_PERIOD` kernel."""
+        return (self.pos, self.vel, self.period_s, self.substeps, self.lp, self.ap,
+                self._buffers)  # fmt: skip
 
     def run_chunk(self, refs, ctl, rows, stop=None):
         """The ticks of one chunk of references on the fused compiled path (a chunk takes
         milliseconds: `stop` is asked between chunks)."""
-        fused = run_ticks_rk4 if self.scheme == SCHEME_RK4 else run_ticks
-        return fused(
+        return RUN_TICKS[self.scheme](
             0,
             refs.t_s.size,
             refs.t_s,
