@@ -16,7 +16,6 @@ from dataclasses import dataclass
 import can
 import canopen
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
-from numba import njit
 
 from eleg_cli.config.hardware import IMU, eds_path
 from eleg_cli.hardware import cia402, protocol
@@ -39,13 +38,6 @@ class Drive:
     fresh: bool = False
     tp1: tuple | None = None
     tp2: tuple | None = None
-
-
-@njit(cache=True)
-def can_tick(k, refs, scale, now_s, h, ctl, out, row):
-    """The host's tick on CAN: host_tick on the TPDOs' counts already in `h`; the RPDOs' target
-    torques are h.permille, which Python packs and sends."""
-    return host_tick(k, refs, scale, now_s, h, ctl, out, row)
 
 
 class CanopenBackend(CyclicBackend):
@@ -317,7 +309,7 @@ class CanopenBackend(CyclicBackend):
             h.status[c] = status
 
     def _tick_function(self):
-        return can_tick
+        return host_tick  # on CAN, Python packs the RPDOs' torques from h.permille
 
     def _tick_head(self) -> tuple:
         return ()

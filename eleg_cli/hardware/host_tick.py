@@ -15,7 +15,7 @@ from numba import njit
 
 from eleg_cli.control.controller import control_tick_into
 from eleg_cli.control.records import Applied, Measurements, Setpoint
-from eleg_cli.control.safety import BACKEND_FAULT, OK
+from eleg_cli.control.safety import BACKEND_FAULT, OK, measurement_fault
 from eleg_cli.hardware.channels import (
     CURRENT,
     DRIVES,
@@ -32,7 +32,7 @@ from eleg_cli.hardware.channels import (
     VALUES,
 )
 from eleg_cli.hardware.cia402 import State, state_code
-from eleg_cli.loop import check_and_record
+from eleg_cli.loop import record_measured
 from eleg_cli.motor import winding_voltage
 
 STALE, EMCY, DRIVE_FAULT, HEARTBEAT_LOST, BUS_ERROR, DEADLINES, CURRENT_FAULT, DEFLECTION = range(
@@ -239,7 +239,11 @@ def delivered(h, ap):
     return Applied(h.i_pb, h.v_pb, h.i_esb, h.v_esb)
 
 
-@njit(cache=True, inline="always")
+# Compiled on its own, not inlined: both transports' ticks share it (and its cache entry), and
+# numba copies an inlined body whole into each caller, which cost seconds of a first compile.
+# It allocates nothing and returns scalars, so it runs without numba's reference counting:
+# no atomic increment and decrement for each array it touches, and half the code to compile.
+@njit(cache=True, _nrt=False)
 def host_tick(k, refs, scale, now_s, h, ctl, out, row):
     """One tick of the running leg, after the transport put its counts in `h`: measure, check,
     control (`simulate`'s controller), command, record `row` (the measured columns, then
@@ -253,11 +257,9 @@ def host_tick(k, refs, scale, now_s, h, ctl, out, row):
     control_tick_into(meas, sp, cp, cs, out)
     command(h, out, scale)
     applied = delivered(h, ap)
-    c, trip, trip_index = check_and_record(
-        row, t[k], hip[k], sp, meas, out, applied, cs.pretension_ref, ap, limits
-    )
+    c = record_measured(row, t[k], hip[k], sp, meas, out, applied, cs.pretension_ref, ap)
     for i in range(4):
         row[c + i] = h.timing[i]
     if h.flags[FAULT_CODE] != OK:
         return h.flags[FAULT_CODE], h.flags[FAULT_INDEX]
-    return trip, trip_index
+    return measurement_fault(meas, limits)
