@@ -38,7 +38,7 @@ COMPILING = ("simulate", "optimize", "sweep", "run-hardware", "emulate")  # use 
 # analyze, report) clean up after a KeyboardInterrupt
 TAKE_SIGNALS = ("simulate", "sweep", "identify", "run-hardware", "emulate")
 COLD_START = (
-    "eleg: compiling the model for this machine, once (15 s to a minute); later runs load it "
+    "eleg: compiling the model for this machine, once (10 to 30 s); later runs load it "
     "from the cache in about a second"
 )
 
