@@ -1,7 +1,8 @@
 """The one control loop every backend runs: observe → control → actuate → record → advance.
 
 `run_loop` drives any `Backend` tick by tick. A backend may also offer `run_chunk`, its ticks
-of one chunk built from the same compiled pieces (`control_tick_into`, `check_and_record`):
+of one chunk built from the same compiled pieces (`control_tick_into`, `record_measured`,
+`measurement_fault`):
 the simulator's fused loop, or a hardware backend's compiled tick between reading and writing
 its link; the loop then hands it whole chunks. Either way the loop, not the backend, decides
 when to stop: at the end of the references, on a fault, or when `stop` is set (a signal).

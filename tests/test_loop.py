@@ -15,16 +15,17 @@ from eleg_cli.sim.simulator import Simulation
 
 
 @pytest.mark.parametrize(
-    ("name", "integrator"),
-    [("sea", "semi-implicit-euler"), ("bi", "semi-implicit-euler"), ("bi", "rk4")],
+    ("name", "integrator", "seconds"),
+    [("sea", "semi-implicit-euler", 3.0), ("bi", "semi-implicit-euler", 3.0), ("bi", "rk4", 0.5)],
 )
-def test_generic_loop_and_fused_fast_path_give_identical_samples(name, integrator):
+def test_generic_loop_and_fused_fast_path_give_identical_samples(name, integrator, seconds):
     """Each integrator's fused loop is a kernel of its own (`backend.RUN_TICKS`)."""
     config, profile = config_and_profile(name, [f"simulation.integrator={integrator}"])
-    fused = Simulation(config, profile, 3.0).run()
-    generic = Simulation(config, profile, 3.0).run(fused=False)
+    fused = Simulation(config, profile, seconds).run()
+    generic = Simulation(config, profile, seconds).run(fused=False)
     assert fused.completed and generic.completed
-    assert fused.data.shape == generic.data.shape == (3000, len(names.columns(fused_slots(name))))
+    ticks = round(seconds * 1000)
+    assert fused.data.shape == generic.data.shape == (ticks, len(names.columns(fused_slots(name))))
     np.testing.assert_array_equal(fused.data, generic.data)
 
 

@@ -14,8 +14,11 @@ import numpy as np
 
 from eleg_cli import names
 from eleg_cli.config.loader import load_config, load_hardware, load_profile, resolve_profile_path
+from eleg_cli.model.leg import gravity_force
+from eleg_cli.model.plant import mechanical_energy
 from eleg_cli.pipelines.emulate import build_emulator
 from eleg_cli.pipelines.run_hardware import hardware_backend, new_controller
+from eleg_cli.sim.backend import SimBackend
 from eleg_cli.sim.simulator import Simulation
 
 
@@ -29,10 +32,20 @@ def on_links_of_its_own(hw):
     return hw.model_copy(update={"buses": buses})
 
 
+def model_kernels(config) -> None:
+    """What tests and `optimize` call from Python besides a run: the plant's energy and the
+    leg's gravity force."""
+    backend = SimBackend(config, np.zeros(3))
+    mechanical_energy(backend.pos, backend.vel, backend.lp, backend.ap)
+    gravity_force(backend.pos[:6], backend.lp)
+
+
 def main(integrator: str, hardware: str) -> None:
     config, path = load_config("mono", [f"simulation.integrator={integrator!r}"])
     profile = load_profile(resolve_profile_path(config, path, None))
     Simulation(config, profile, 0.01).run()
+    if integrator != "rk4":  # the shorter of the two groups
+        model_kernels(config)
     config, path = load_config("mono", [])
     hw, hw_file = load_hardware(hardware)
     hw = on_links_of_its_own(hw)
