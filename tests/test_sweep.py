@@ -185,10 +185,42 @@ def test_a_worker_killed_mid_sweep_costs_nothing(tmp_path):
             )
     assert killed
     df = pd.read_parquet(outcome.run.path / S.RESULTS)
-    assert sorted(df["point"]) == list(range(10))  # each point once
+    assert sorted(df["point"]) == list(range(10)), outcome.reason  # each point once
     assert (df["status"] == "completed").all(), df["failure_reason"].dropna().tolist()
     alone = S.run_point(plan.config(plan.points[7]), plan.profiles["mono"], plan.duration_s)
     assert df.set_index("point").loc[7, "energy_consumed_J"] == alone["energy_consumed_J"]
+
+
+@pytest.mark.parametrize("unfetchable_times", [1, 3])
+def test_a_finished_point_whose_result_cannot_be_fetched_is_run_again(
+    tmp_path, monkeypatch, unfetchable_times
+):
+    """What Dask can do after a worker dies (the CI hang of 2026-12-23): a point it says has
+    finished, whose result never comes. The point runs again under a new key; after
+    FETCH_ATTEMPTS runs without a result it counts as lost, for --resume, and the sweep ends."""
+    from eleg_cli.pipelines.sweep import run as sweep_run
+
+    fetch = sweep_run._fetch
+    refused = []
+
+    def fetch_or_not(client, future):
+        if future.key.split("-point-")[1].startswith("1") and len(refused) < unfetchable_times:
+            refused.append(future.key)
+            return None, False
+        return fetch(client, future)
+
+    monkeypatch.setattr(sweep_run, "_fetch", fetch_or_not)
+    plan = S.plan_sweep(["mono"], [f"{GAIN}=[1e-7, 2e-7, 3e-7]"], [], duration_s=0.2)
+    outcome = S.run_sweep(plan, RunSettings(tmp_path, ["test"]), S.SweepOptions(workers=1))
+    df = pd.read_parquet(outcome.run.path / S.RESULTS)
+    suffixes = [key.split("-point-")[1] for key in refused]
+    if unfetchable_times < sweep_run.FETCH_ATTEMPTS:
+        assert suffixes == ["1"]
+        assert outcome.status == "completed" and sorted(df["point"]) == [0, 1, 2]
+    else:
+        assert suffixes == ["1", "1-attempt-2", "1-attempt-3"]
+        assert outcome.status == "failed" and "--resume runs them" in outcome.reason
+        assert 1 not in set(df["point"])
 
 
 def test_a_failed_point_is_recorded_with_its_reason_and_the_sweep_goes_on(tmp_path):

@@ -277,12 +277,19 @@ def _finish(run: RunDir, plan: SweepPlan, status: str, reason, wall_s: float) ->
 
 
 IN_FLIGHT_PER_THREAD = 4  # points queued per worker thread: busy workers, memory flat in points
+FETCH_TIMEOUT_S = 10.0  # for a finished point's result; a result is a dict of a few numbers
+FETCH_ATTEMPTS = 3  # runs of a point whose result cannot be fetched, before it counts as lost
 
 
 def _gather(client, plan, todo, writer, stop, on_result, keep_runs) -> tuple[str, str | None]:
     """Submit the points a few per worker at a time and write each result as it arrives;
     (status, reason) at the end. A point Dask loses (a scheduler gone, a cancelled task) is
-    not written, so that --resume runs it, and no more are submitted after one is lost."""
+    not written, so that --resume runs it, and no more are submitted after one is lost.
+
+    `as_completed` says which points finished; their results are fetched here (`_fetch`). Its
+    own fetching (`with_results`) waited forever for two results after a worker died, both in
+    memory on a live worker (a CI run of 2026-12-23; dask/distributed#6074). A point whose
+    result cannot be fetched is run again, up to FETCH_ATTEMPTS times."""
     from distributed import as_completed
     from distributed.scheduler import KilledWorker
 
@@ -291,33 +298,39 @@ def _gather(client, plan, todo, writer, stop, on_result, keep_runs) -> tuple[str
     prefix = writer.directory.parent.name
     window = IN_FLIGHT_PER_THREAD * max(1, sum(client.nthreads().values()))
     queue, in_flight = iter(todo), {}
-    # results are gathered by as_completed itself, on the client's loop (errors as values)
-    pending = as_completed([], with_results=True, raise_errors=False)
+    pending = as_completed([])
     finished, lost = 0, []
+
+    def submit(p, attempt=1):
+        args = (plan.config(p), profiles[p.config_name], plan.duration_s, runs_dir, plan.plant(p))
+        key = f"{prefix}-point-{p.index}" + (f"-attempt-{attempt}" if attempt > 1 else "")
+        f = client.submit(run_point, *args, key=key, pure=False)
+        in_flight[f.key] = (f, p, attempt)
+        pending.add(f)
+
     while True:
         while not lost and len(in_flight) < window and (p := next(queue, None)) is not None:
-            args = (
-                plan.config(p),
-                profiles[p.config_name],
-                plan.duration_s,
-                runs_dir,
-                plan.plant(p),
-            )
-            f = client.submit(run_point, *args, key=f"{prefix}-point-{p.index}", pure=False)
-            in_flight[f.key] = (f, p)
-            pending.add(f)
+            submit(p)
         if pending.is_empty():
             break
         if stop():
-            client.cancel([f for f, _ in in_flight.values()])
+            client.cancel([f for f, _, _ in in_flight.values()])
             return "aborted", (
                 f"interrupted by {stop.reason} after {finished} of {len(todo)} points"
             )
         if not pending.has_ready():
             time.sleep(0.05)
             continue
-        for f, result in pending.next_batch(block=False):
-            _, point = in_flight.pop(f.key)
+        for f in pending.next_batch(block=False):
+            _, point, attempt = in_flight.pop(f.key)
+            result, fetched = _fetch(client, f)
+            if not fetched:
+                f.release()
+                if attempt < FETCH_ATTEMPTS:
+                    submit(point, attempt + 1)
+                else:
+                    lost.append(f"no result of point {point.index} in {attempt} runs")
+                continue
             if isinstance(result, KilledWorker):  # the point itself kills its workers
                 result = _lost(f"the workers running it died ({result})")
             elif isinstance(result, BaseException):  # Dask's failure, not the point's
@@ -334,6 +347,30 @@ def _gather(client, plan, todo, writer, stop, on_result, keep_runs) -> tuple[str
             f"{missing} of {len(todo)} points did not run ({lost[0]}): --resume runs them"
         )
     return "completed", None
+
+
+def _fetch(client, future) -> tuple[object, bool]:
+    """(result, True) for a finished point, fetched straight from the worker holding it (not
+    through the scheduler, whose gathers hung in a CI run); (exception, True) for a task that
+    raised (KilledWorker) or that Dask cancelled; (None, False) when a finished point's result
+    could not be fetched: its worker died meanwhile (the point is then lost or being rerun),
+    or nothing came in FETCH_TIMEOUT_S."""
+    from concurrent.futures import CancelledError
+
+    status = future.status
+    try:
+        if status == "error":
+            return future.exception(timeout=FETCH_TIMEOUT_S), True
+        if status == "cancelled":
+            return CancelledError("Dask cancelled it"), True
+        if status == "finished":
+            gathered = client.sync(
+                client._gather, [future], direct=True, callback_timeout=FETCH_TIMEOUT_S
+            )
+            return gathered[0], True
+    except Exception:  # noqa: BLE001 - whatever kept it, the point runs again
+        pass
+    return None, False
 
 
 def _lost(reason: str) -> dict:
