@@ -350,26 +350,31 @@ def _gather(client, plan, todo, writer, stop, on_result, keep_runs) -> tuple[str
 
 
 def _fetch(client, future) -> tuple[object, bool]:
-    """(result, True) for a finished point, fetched straight from the worker holding it (not
-    through the scheduler, whose gathers hung in a CI run); (exception, True) for a task that
-    raised (KilledWorker) or that Dask cancelled; (None, False) when a finished point's result
-    could not be fetched: its worker died meanwhile (the point is then lost or being rerun),
-    or nothing came in FETCH_TIMEOUT_S."""
+    """(result, True) for a finished point; (exception, True) for a task that raised
+    (KilledWorker) or that Dask cancelled; (None, False) when a finished point's result could
+    not be fetched: its worker died meanwhile (the point is then lost or being rerun), or
+    nothing came in FETCH_TIMEOUT_S, through the scheduler (as Dask fetches: a remote
+    cluster's workers may be out of the client's reach) nor straight from the worker holding
+    it (the scheduler's gathers hung in a CI run)."""
     from concurrent.futures import CancelledError
 
     status = future.status
-    try:
-        if status == "error":
+    if status == "error":
+        try:
             return future.exception(timeout=FETCH_TIMEOUT_S), True
-        if status == "cancelled":
-            return CancelledError("Dask cancelled it"), True
-        if status == "finished":
-            gathered = client.sync(
-                client._gather, [future], direct=True, callback_timeout=FETCH_TIMEOUT_S
-            )
+        except Exception:  # noqa: BLE001 - whatever kept it, the point runs again
+            return None, False
+    if status == "cancelled":
+        return CancelledError("Dask cancelled it"), True
+    if status == "finished":
+        for direct in (False, True):
+            try:
+                gathered = client.sync(
+                    client._gather, [future], direct=direct, callback_timeout=FETCH_TIMEOUT_S
+                )
+            except Exception:  # noqa: BLE001 - whatever kept it: the other way, then again
+                continue
             return gathered[0], True
-    except Exception:  # noqa: BLE001 - whatever kept it, the point runs again
-        pass
     return None, False
 
 
