@@ -20,7 +20,9 @@ eleg process takes), and eleg as above, with its consumed energy against `eleg s
 
 Lateness is measured as run-hardware measures it (`tick_lateness_s`): commands sent minus the
 tick's deadline, and a loop that falls behind starts afresh instead of catching up in a burst.
-CAN needs root: it runs inside a loopback-only network namespace that it makes itself.
+Each row also gives the share of the CPUs' time the hypervisor stole while it ran (/proc/stat):
+on a VM that share, not the code, decides whether a 1 kHz loop holds. CAN needs root: it runs
+inside a loopback-only network namespace that it makes itself.
 
 usage: [sudo] .venv/bin/python benchmarks/bench_realtime.py [SECONDS] [HARDWARE]
 """
@@ -187,16 +189,35 @@ def host(kind, hw, seconds: float) -> np.ndarray:
     return lateness
 
 
+def cpu_jiffies() -> tuple[int, int]:
+    """(stolen, all) jiffies of this VM's CPUs so far (/proc/stat: user … steal; guest time is
+    counted in user). Stolen: time the hypervisor gave to someone else while a CPU had work."""
+    with open("/proc/stat") as f:
+        ticks = [int(x) for x in f.readline().split()[1:9]]
+    return ticks[7], sum(ticks)
+
+
+def with_steal(call: Callable[[], Any]) -> tuple[Any, float]:
+    """call()'s result, and the share of the CPUs' time the hypervisor stole meanwhile [%]:
+    a floor that trips where this is high is tripped by the machine."""
+    stolen, total = cpu_jiffies()
+    result = call()
+    stolen_after, total_after = cpu_jiffies()
+    return result, 100 * (stolen_after - stolen) / max(total_after - total, 1)
+
+
 def floor(kind, hw, seconds: float) -> np.ndarray:
     return beside(device, (kind, hw), lambda: host(kind, hw, seconds))
 
 
 def viewer(port: int, received: list[int]) -> threading.Thread:
     """A Foxglove WebSocket client subscribed to every topic of ws://127.0.0.1:port until the
-    server closes; `received[0]` counts its messages."""
+    server closes; `received[0]` counts its messages. It runs at idle priority, as a viewer
+    on the leg's own computer should: what it costs to decode is the viewer's, not eleg's."""
     import websockets
 
     async def watch() -> None:
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))  # this thread only
         for _ in range(1200):  # the server starts after commissioning
             try:
                 ws = await websockets.connect(
@@ -362,13 +383,15 @@ def pty_floor(hw, seconds: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         os.close(slave)
 
 
-def row(name: str, lateness: np.ndarray, period: float, raw_p50: float, note: str = "") -> str:
+def row(
+    name: str, lateness: np.ndarray, period: float, raw_p50: float, steal: float, note: str = ""
+) -> str:
     us = lateness * 1e6
     p50, p90, p99 = np.percentile(us, [50, 90, 99])
     late = 100 * np.mean(lateness > 0.5 * period)
     return (
         f"| {name} | {us.size} | {p50:.0f} | {p90:.0f} | {p99:.0f} | {late:.1f} | "
-        f"{p50 / raw_p50:.1f} | {note} |"
+        f"{p50 / raw_p50:.1f} | {steal:.1f} | {note} |"
     )
 
 
@@ -394,14 +417,14 @@ def live_cost(watched: np.ndarray, alone: np.ndarray) -> str:
 
 TABLE_HEAD = (
     "| loop | ticks | lateness p50 [µs] | p90 [µs] | p99 [µs] | later than half a period [%] "
-    "| p50 / floor | |\n|---|---|---|---|---|---|---|---|"
+    "| p50 / floor | stolen by the hypervisor [%] | |\n|---|---|---|---|---|---|---|---|---|"
 )
 
 
 def serial_main(hw, hw_name: str, seconds: float) -> None:
     period = 1.0 / hw.timing.rate_Hz
-    bare, missing, bare_work = pty_floor(hw, seconds)
-    timing, outcome, summary = eleg_run(hw_name, seconds)
+    (bare, missing, bare_work), floor_steal = with_steal(lambda: pty_floor(hw, seconds))
+    (timing, outcome, summary), steal = with_steal(lambda: eleg_run(hw_name, seconds))
     ours, work = timing["tick_lateness_s"].to_numpy(), timing["host_work_s"].to_numpy()
     sizes = [serial_frames.wire_bytes(k) for k in (serial_frames.CYCLE, serial_frames.STATE)]
     print(
@@ -412,13 +435,14 @@ def serial_main(hw, hw_name: str, seconds: float) -> None:
     floor_p50 = np.percentile(bare, 50) * 1e6
     stale = hw.timing.stale_ticks_max
     note = first_run(missing, stale, period, "answers missing", "the stale-feedback trip")
-    print(row("pty, bare exchange", bare, period, floor_p50, note))
-    print(row("eleg", ours, period, floor_p50, outcome))
-    watched, watched_outcome, _ = eleg_run(hw_name, seconds, live=True)
-    watched_lateness = watched["tick_lateness_s"].to_numpy()
-    print(
-        row("eleg --live, a viewer attached", watched_lateness, period, floor_p50, watched_outcome)
+    print(row("pty, bare exchange", bare, period, floor_p50, floor_steal, note))
+    print(row("eleg", ours, period, floor_p50, steal, outcome))
+    (watched, watched_outcome, _), live_steal = with_steal(
+        lambda: eleg_run(hw_name, seconds, live=True)
     )
+    watched_lateness = watched["tick_lateness_s"].to_numpy()
+    name = "eleg --live, a viewer attached"
+    print(row(name, watched_lateness, period, floor_p50, live_steal, watched_outcome))
     print(ratios(ours, bare, period))
     print(energy_against_simulate(summary))
     print(live_cost(watched_lateness, ours))
@@ -452,22 +476,28 @@ def main() -> None:
     if not hw.buses or any(b.interface != "udp_multicast" for b in hw.buses):
         raise SystemExit(f"{hw_name}: needs [[buses]], every one of them udp_multicast")
     period = 1.0 / hw.timing.rate_Hz
-    raw = floor(RawLink, hw, seconds)
-    pycan = floor(CanLink, hw, seconds)
-    timing, outcome, summary = eleg_run(hw_name, seconds)
+    raw, raw_steal = with_steal(lambda: floor(RawLink, hw, seconds))
+    pycan, pycan_steal = with_steal(lambda: floor(CanLink, hw, seconds))
+    (timing, outcome, summary), steal = with_steal(lambda: eleg_run(hw_name, seconds))
     ours = timing["tick_lateness_s"].to_numpy()
     raw_p50 = np.percentile(raw, 50) * 1e6
     frames = f"{len(hw.buses)} SYNC, {2 * len(hw.nodes)} TPDO, {len(hw.nodes)} RPDO a tick"
     print(f"{hw_name}: {frames} at {hw.timing.rate_Hz:.0f} Hz, up to {seconds:g} s each")
     print(TABLE_HEAD.replace("p50 / floor", "p50 / raw sockets"))
     late = hw.timing.missed_deadlines_max
-    for name, floor_ in (("raw sockets", raw), ("python-can", pycan)):
+    for name, floor_, floor_steal in (
+        ("raw sockets", raw, raw_steal),
+        ("python-can", pycan, pycan_steal),
+    ):
         note = first_run(floor_ > 0.5 * period, late, period, "late", "the missed-deadlines trip")
-        print(row(name, floor_, period, raw_p50, note))
-    print(row("eleg", ours, period, raw_p50, outcome))
-    watched, watched_outcome, _ = eleg_run(hw_name, seconds, live=True)
+        print(row(name, floor_, period, raw_p50, floor_steal, note))
+    print(row("eleg", ours, period, raw_p50, steal, outcome))
+    (watched, watched_outcome, _), live_steal = with_steal(
+        lambda: eleg_run(hw_name, seconds, live=True)
+    )
     watched_lateness = watched["tick_lateness_s"].to_numpy()
-    print(row("eleg --live, a viewer attached", watched_lateness, period, raw_p50, watched_outcome))
+    name = "eleg --live, a viewer attached"
+    print(row(name, watched_lateness, period, raw_p50, live_steal, watched_outcome))
     print(ratios(ours, pycan, period).replace("floor", "python-can"))
     print(energy_against_simulate(summary))
     print(live_cost(watched_lateness, ours))

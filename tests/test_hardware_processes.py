@@ -172,10 +172,12 @@ def test_bench_realtime_measures_raw_sockets_python_can_and_eleg_side_by_side():
     rows = [line.split("|")[1:-1] for line in done.stdout.splitlines() if line.startswith("| ")]
     header, table = rows[0], rows[1:]
     assert "later than half a period [%]" in header[5]
+    assert "stolen by the hypervisor [%]" in header[7]
     live = "eleg --live, a viewer attached"
     assert [r[0].strip() for r in table] == ["raw sockets", "python-can", "eleg", live]
     assert [int(r[1]) for r in table[:2]] == [300, 300] and int(table[2][1]) > 0
     assert all(0.0 <= float(r[5]) <= 100.0 for r in table)
+    assert all(0.0 <= float(r[7]) <= 100.0 for r in table)  # stolen by the hypervisor
     assert_a_viewer_watched(table[3], done.stdout)
 
 
@@ -204,6 +206,7 @@ def test_bench_realtime_measures_the_bare_pty_exchange_and_eleg_side_by_side(tmp
     assert int(table[0][1]) == 300 and int(table[1][1]) > 0
     assert_a_viewer_watched(table[2], done.stdout)
     assert all(0.0 <= float(r[5]) <= 100.0 for r in table)
+    assert all(0.0 <= float(r[7]) <= 100.0 for r in table)  # stolen by the hypervisor
     assert re.search(
         r"eleg / floor: lateness p50 [\d.]+, p99 [\d.]+, late ticks [\d.]+", done.stdout
     )
