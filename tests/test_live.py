@@ -356,6 +356,13 @@ def test_the_shipped_foxglove_layout_plots_only_fields_the_run_serves(watched):
     assert {"/eleg/energy", "/eleg/actuators", "/eleg/joints"} <= {p.split(".")[0] for p in plotted}
     (urdf,) = [v for k, v in panels.items() if k.startswith("3D!")]
     assert urdf["layers"]["urdf"]["topic"] == "/robot_description" and "/tf" in urdf["topics"]
+    # what opening it in a viewer found: the frames' label settings where the 3D panel reads
+    # them (the panel's own `transforms` holds per-frame settings), and a camera that looks
+    # across the x–z plane the leg bends in, not along it
+    assert urdf["scene"]["transforms"]["showLabel"] is False
+    assert all(key.startswith("frame:") for key in urdf.get("transforms", {}))
+    assert urdf["cameraState"]["thetaOffset"] % 180 == 0
+    assert all(panel.get("foxglovePanelTitle") for panel in panels.values())
     (log,) = [v for k, v in panels.items() if k.startswith("RosOut!")]
     assert log["topicToRender"] == "/rosout"
     # every panel is placed in the layout tree
