@@ -1,15 +1,18 @@
 """What a 1 kHz loop in Python needs from the interpreter and the kernel: no garbage-collector
-pauses, sleeps that end on time, and a CPU of its own.
+pauses, sleeps that end on time, and a CPU of its own, which its process's other threads stay
+off.
 
 A full collection of a process holding numpy, pyarrow and numba takes milliseconds, several
 control periods. The loops allocate no reference cycles per tick, so collecting is switched off
 for their duration (after one collection, with the survivors frozen out of later ones).
 """
 
+import contextlib
 import ctypes
 import ctypes.util
 import gc
 import os
+import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 
@@ -67,3 +70,29 @@ def cpus_except(cpu: int | None) -> set[int] | None:
         return None
     rest = os.sched_getaffinity(0) - {cpu}
     return rest or None
+
+
+@contextmanager
+def helpers_kept_off(cpu: int | None) -> Iterator[None]:
+    """For its duration, every other thread of this process runs off `cpu` (the loop's; None:
+    anywhere) and at idle priority (SCHED_IDLE), then as before where the kernel allows it
+    (leaving SCHED_IDLE needs root or RLIMIT_NICE). They were started before the loop pinned
+    itself, so they may run on its CPU: pyarrow's jemalloc purger holds one for 4-5 ms at a
+    time, several deadlines."""
+    me, rest = threading.get_native_id(), cpus_except(cpu)
+    saved = {}
+    for task in map(int, os.listdir("/proc/self/task")):
+        if task == me:
+            continue
+        with contextlib.suppress(OSError):  # a thread may end meanwhile
+            saved[task] = os.sched_getaffinity(task), os.sched_getscheduler(task)
+            if rest:
+                os.sched_setaffinity(task, rest)
+            os.sched_setscheduler(task, os.SCHED_IDLE, os.sched_param(0))
+    try:
+        yield
+    finally:
+        for task, (cpus, policy) in saved.items():
+            with contextlib.suppress(OSError):
+                os.sched_setaffinity(task, cpus)
+                os.sched_setscheduler(task, policy, os.sched_param(0))

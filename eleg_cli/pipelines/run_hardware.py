@@ -3,6 +3,7 @@ through the backend of its transport (CANopen, or the serial bridge), recorded i
 run directory as a simulation."""
 
 from collections.abc import Callable
+from contextlib import nullcontext
 from dataclasses import dataclass, field, replace
 from functools import partial
 from pathlib import Path
@@ -24,7 +25,7 @@ from eleg_cli.hardware.cyclic import (
     DRIVE_FAULTS,
     CommissioningError,
 )
-from eleg_cli.hardware.realtime import cpus_except, without_gc_pauses
+from eleg_cli.hardware.realtime import cpus_except, helpers_kept_off, without_gc_pauses
 from eleg_cli.loop import (
     Controller,
     controlled_stop,
@@ -129,13 +130,15 @@ def run_hardware(
         # asked before the run directory exists: a signal at the question ends the command
         if not options.confirm():
             raise CommissioningError("not confirmed: the drives were not enabled")
-        record = HardwareRecord(
-            dump_toml(hw), {"name": hw.name, **report}, cpus_except(hw.timing.loop_cpu)
-        )
+        loop_cpu = hw.timing.loop_cpu
+        record = HardwareRecord(dump_toml(hw), {"name": hw.name, **report}, cpus_except(loop_cpu))
         with without_gc_pauses():  # from before enabling: a collection takes ~ the watchdog
             with RecordedRun(config, profile, backend, settings, refs.n_ticks, record) as rec:
                 rec.extra["bus_errors"] = backend.bus_errors  # error frames recovered from
-                _run(backend, config, hw, refs, rec)
+                # in real time the loop's CPU is its own (step-locked, nothing is moved)
+                real_time = nullcontext() if options.step_locked else helpers_kept_off(loop_cpu)
+                with real_time:
+                    _run(backend, config, hw, refs, rec)
         return HardwareOutcome(rec.run, rec.summary, rec.status, rec.reason, rec.exit_code, report)
     finally:
         backend.close()
