@@ -8,6 +8,7 @@ checkout of the same tree compiles its own, and its directory must look cold to 
 before numba is imported; a NUMBA_CACHE_DIR the user chose is left alone.
 """
 
+import functools
 import hashlib
 import os
 import types
@@ -16,8 +17,10 @@ from pathlib import Path
 PACKAGE = Path(__file__).resolve().parent
 
 
+@functools.cache
 def source_digest() -> str:
-    """A short hash of where the package lies and of every .py file in it (paths, contents)."""
+    """A short hash of where the package lies and of every .py file in it (paths, contents),
+    once per process."""
     h = hashlib.sha256(str(PACKAGE).encode())
     for path in sorted(PACKAGE.rglob("*.py")):
         h.update(str(path.relative_to(PACKAGE)).encode())

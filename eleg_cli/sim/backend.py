@@ -26,7 +26,6 @@ from eleg_cli.kernel_cache import compiled_call, interpreted
 from eleg_cli.loop import record_measured
 from eleg_cli.model.actuators import tendon_force
 from eleg_cli.model.electrical import drive_output
-from eleg_cli.model.equilibrium import rest_state
 from eleg_cli.model.leg import N_JOINTS, N_Q, contact_force, contact_point
 from eleg_cli.model.params import actuator_params, esb_slots, leg_params
 from eleg_cli.model.plant import (
@@ -38,6 +37,7 @@ from eleg_cli.model.plant import (
     new_step_scratch,
     split_state,
 )
+from eleg_cli.sim.rest_cache import rest_state
 
 DIVERGED = BACKEND_FAULT  # the plant's state became NaN or inf
 _split_state = interpreted(split_state)  # from Python: slicing needs no compile
