@@ -409,6 +409,14 @@ def ratios(ours: np.ndarray, floor_: np.ndarray, period: float) -> str:
     )
 
 
+def watched_row(hw_name: str, seconds: float, period: float, floor_p50: float) -> np.ndarray:
+    """eleg --live with a viewer attached, printed as a row; its lateness."""
+    (watched, outcome, _), steal = with_steal(lambda: eleg_run(hw_name, seconds, live=True))
+    lateness = watched["tick_lateness_s"].to_numpy()
+    print(row("eleg --live, a viewer attached", lateness, period, floor_p50, steal, outcome))
+    return lateness
+
+
 def live_cost(watched: np.ndarray, alone: np.ndarray) -> str:
     """What a viewer costs: eleg --live against eleg, p50 and p99 lateness."""
     p50, p99 = np.percentile(watched, [50, 99]) / np.percentile(alone, [50, 99])
@@ -437,12 +445,7 @@ def serial_main(hw, hw_name: str, seconds: float) -> None:
     note = first_run(missing, stale, period, "answers missing", "the stale-feedback trip")
     print(row("pty, bare exchange", bare, period, floor_p50, floor_steal, note))
     print(row("eleg", ours, period, floor_p50, steal, outcome))
-    (watched, watched_outcome, _), live_steal = with_steal(
-        lambda: eleg_run(hw_name, seconds, live=True)
-    )
-    watched_lateness = watched["tick_lateness_s"].to_numpy()
-    name = "eleg --live, a viewer attached"
-    print(row(name, watched_lateness, period, floor_p50, live_steal, watched_outcome))
+    watched_lateness = watched_row(hw_name, seconds, period, floor_p50)
     print(ratios(ours, bare, period))
     print(energy_against_simulate(summary))
     print(live_cost(watched_lateness, ours))
@@ -492,12 +495,7 @@ def main() -> None:
         note = first_run(floor_ > 0.5 * period, late, period, "late", "the missed-deadlines trip")
         print(row(name, floor_, period, raw_p50, floor_steal, note))
     print(row("eleg", ours, period, raw_p50, steal, outcome))
-    (watched, watched_outcome, _), live_steal = with_steal(
-        lambda: eleg_run(hw_name, seconds, live=True)
-    )
-    watched_lateness = watched["tick_lateness_s"].to_numpy()
-    name = "eleg --live, a viewer attached"
-    print(row(name, watched_lateness, period, raw_p50, live_steal, watched_outcome))
+    watched_lateness = watched_row(hw_name, seconds, period, raw_p50)
     print(ratios(ours, pycan, period).replace("floor", "python-can"))
     print(energy_against_simulate(summary))
     print(live_cost(watched_lateness, ours))

@@ -47,3 +47,12 @@ def test_without_a_loop_cpu_the_helpers_only_yield(helper):
     cpus = os.sched_getaffinity(helper)
     with helpers_kept_off(None):
         assert scheduling(helper) == (cpus, os.SCHED_IDLE)
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="a real-time policy needs root")
+def test_a_helper_that_ran_in_real_time_gets_its_priority_back(helper):
+    os.sched_setscheduler(helper, os.SCHED_FIFO, os.sched_param(5))
+    with helpers_kept_off(None):
+        assert os.sched_getscheduler(helper) == os.SCHED_IDLE
+    assert os.sched_getscheduler(helper) == os.SCHED_FIFO
+    assert os.sched_getparam(helper).sched_priority == 5

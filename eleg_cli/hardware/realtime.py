@@ -7,14 +7,13 @@ control periods. The loops allocate no reference cycles per tick, so collecting 
 for their duration (after one collection, with the survivors frozen out of later ones).
 """
 
-import contextlib
 import ctypes
 import ctypes.util
 import gc
 import os
 import threading
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 
 from eleg_cli.errors import ElegError
 
@@ -84,15 +83,16 @@ def helpers_kept_off(cpu: int | None) -> Iterator[None]:
     for task in map(int, os.listdir("/proc/self/task")):
         if task == me:
             continue
-        with contextlib.suppress(OSError):  # a thread may end meanwhile
-            saved[task] = os.sched_getaffinity(task), os.sched_getscheduler(task)
+        with suppress(OSError):  # a thread may end meanwhile
+            saved[task] = (os.sched_getaffinity(task), os.sched_getscheduler(task),
+                           os.sched_getparam(task))  # fmt: skip
             if rest:
                 os.sched_setaffinity(task, rest)
             os.sched_setscheduler(task, os.SCHED_IDLE, os.sched_param(0))
     try:
         yield
     finally:
-        for task, (cpus, policy) in saved.items():
-            with contextlib.suppress(OSError):
+        for task, (cpus, policy, param) in saved.items():
+            with suppress(OSError):
                 os.sched_setaffinity(task, cpus)
-                os.sched_setscheduler(task, policy, os.sched_param(0))
+                os.sched_setscheduler(task, policy, param)
