@@ -172,6 +172,10 @@ def test_optimize_prints_the_parameter_table(tmp_path):
     "args, words",
     [
         (["--config", "mono", "--set", "optimize.cop_margin_m=0.2"], ["no pose", "cop_margin_m"]),
+        (  # found by the property suite: no grid pose has an upright trunk in this hip range
+            ["--config", "mono", "--set", "leg.joint_limits_deg.hip=[66.0, 67.0]"],
+            ["mono: leg.joint_limits_deg.hip: no pose", "[66.0, 67.0]°"],
+        ),
         (
             ["--config", "mono", "--set", "optimize.bounds.stiffness_N_per_m=[75000, 2000]"],
             ["optimize.bounds.stiffness_N_per_m", "low < high"],

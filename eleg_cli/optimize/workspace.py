@@ -27,6 +27,10 @@ class EmptyWorkspace(ValueError):
     """No pose of the grid satisfies the limits and the CoP condition."""
 
 
+class NoPoseWithinTheHipLimits(EmptyWorkspace):
+    """No pose of the grid keeps the trunk upright with the hip inside its limits."""
+
+
 class WorkspaceTooLarge(ValueError):
     """The grid has more poses than the budget allows (refused before it is built)."""
 
@@ -47,6 +51,12 @@ def build_workspace(
     Q1, Q2 = np.meshgrid(q1, q2, indexing="ij")
     q = np.column_stack([Q1.ravel(), Q2.ravel(), -(Q1 + Q2).ravel()])
     hip_ok = (q[:, 2] >= lp.q_min[2]) & (q[:, 2] <= lp.q_max[2])
+    if not hip_ok.any():
+        raise NoPoseWithinTheHipLimits(
+            f"no pose of the {q1.size}×{q2.size} grid (step {step_rad} rad) keeps the trunk "
+            f"upright (hip = −(ankle + knee)) with the hip inside [{np.degrees(lp.q_min[2]):.1f}, "
+            f"{np.degrees(lp.q_max[2]):.1f}]°"
+        )
     q = q[hip_ok]
     G = static_gravity(q, lp)
     weight = float(np.sum(lp.masses)) * lp.g
