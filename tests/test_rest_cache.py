@@ -78,6 +78,16 @@ def test_a_leg_that_has_no_rest_state_is_refused_every_time_and_never_kept(cache
     assert not cache.exists()
 
 
+def test_a_rest_state_beyond_floats_is_returned_as_solved_and_never_kept(cache, leg):
+    lp, ap, margin = leg
+    soft = ap._replace(pb_stiffness=ap.pb_stiffness * 1e-320)  # motors at ±inf
+    with np.errstate(over="ignore", divide="ignore"):
+        pos, _ = rest_cache.rest_state(POSE, lp, soft, margin)
+        solved, _ = equilibrium.rest_state(POSE, lp, soft, margin)
+    assert not np.isfinite(pos).all() and pos.tobytes() == solved.tobytes()
+    assert not cache.exists()
+
+
 def test_a_second_run_of_a_leg_imports_no_solver(tmp_path):
     """What the cache is for: a fresh interpreter that builds a leg solved before never imports
     scipy.optimize (half a second of a warm `simulate`), and has the same state."""

@@ -31,6 +31,8 @@ def rest_state(q_joints, lp, ap, margin_m: float = 0.0) -> tuple[np.ndarray, np.
     from eleg_cli.model.equilibrium import rest_state as solve
 
     pos, vel = solve(q_joints, lp, ap, margin_m)
+    if not np.isfinite(pos).all():  # (a hostile config's): never read back, so not kept
+        return pos, vel
     with contextlib.suppress(OSError):  # read-only or full: the next run solves it again
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, partial = tempfile.mkstemp(suffix=".tmp", dir=path.parent)
