@@ -185,6 +185,10 @@ def test_a_run_that_falls_is_failed_with_its_samples_kept(tmp_path):
         (["--duration", "0"], ["--duration"]),
         (["--duration", "nan"], ["--duration", "finite"]),
         (["--duration", "inf"], ["--duration", "finite"]),
+        (  # found by the property suite: which period, of which config
+            ["--set", "simulation.control_period_s=0.0625", "--duration", "0.02"],
+            ["--duration: 0.02 s", "config mono", "simulation.control_period_s = 0.0625 s"],
+        ),
     ],
 )
 def test_bad_input_is_a_one_line_error_and_no_run(tmp_path, args, words):

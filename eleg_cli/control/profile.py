@@ -213,7 +213,11 @@ def references_for(config: Config, profile: Profile, duration_s: float | None) -
         if refs.n_ticks == 0:
             period = config.simulation.control_period_s
             if duration_s is not None and duration_s < profile.duration_s:
-                raise ConfigError("--duration", f"{duration_s} s is shorter than one period")
+                raise ConfigError(
+                    "--duration",
+                    f"{duration_s:g} s is shorter than one control period of config "
+                    f"{config.name} (simulation.control_period_s = {period:g} s)",
+                )
             raise ConfigError(
                 f"profile {profile.name} on config {config.name}",
                 f"the profile lasts {profile.duration_s:g} s, less than one control period "
