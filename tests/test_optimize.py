@@ -176,6 +176,10 @@ def test_optimize_prints_the_parameter_table(tmp_path):
             ["--config", "mono", "--set", "leg.joint_limits_deg.hip=[66.0, 67.0]"],
             ["mono: leg.joint_limits_deg.hip: no pose", "[66.0, 67.0]°"],
         ),
+        (  # found by the property suite: one ankle angle, poses on a line (qhull failed)
+            ["--config", "mono", "--set", "leg.joint_limits_deg.ankle=[-1.0, 0.0]"],
+            ["mono: optimize.grid_step_rad:", "on one line", "a smaller step"],
+        ),
         (
             ["--config", "mono", "--set", "optimize.bounds.stiffness_N_per_m=[75000, 2000]"],
             ["optimize.bounds.stiffness_N_per_m", "low < high"],

@@ -31,6 +31,10 @@ class NoPoseWithinTheHipLimits(EmptyWorkspace):
     """No pose of the grid keeps the trunk upright with the hip inside its limits."""
 
 
+class FlatWorkspace(EmptyWorkspace):
+    """The kept poses lie on one line of the (q1, q2) plane: no surface to design over."""
+
+
 class WorkspaceTooLarge(ValueError):
     """The grid has more poses than the budget allows (refused before it is built)."""
 
@@ -69,6 +73,13 @@ def build_workspace(
         raise EmptyWorkspace(
             f"no pose of the {q1.size}×{q2.size} grid (step {step_rad} rad) has its static CoP "
             f"inside [{support[0]:.3f}, {support[1]:.3f}] m of the ankle"
+        )
+    kept = q[keep, :2]
+    if len(kept) < 3 or np.linalg.matrix_rank(kept - kept.mean(axis=0), tol=1e-9) < 2:
+        raise FlatWorkspace(
+            f"the {len(kept)} poses of the {q1.size}×{q2.size} grid (step {step_rad} rad) whose "
+            "static CoP lies over the foot are on one line of (ankle, knee): a design needs a "
+            "surface of poses (a smaller step, or wider joint limits)"
         )
     return Workspace(q[keep], G[keep], cop[keep], q1, q2, grid_cop.reshape(Q1.shape), support)
 

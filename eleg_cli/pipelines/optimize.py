@@ -23,6 +23,7 @@ from eleg_cli.optimize.design import (
 )
 from eleg_cli.optimize.workspace import (
     EmptyWorkspace,
+    FlatWorkspace,
     NoPoseWithinTheHipLimits,
     Workspace,
     WorkspaceTooLarge,
@@ -90,6 +91,8 @@ def run_optimize(config: Config, out_root: Path, command: list[str]) -> Optimize
             f"{e}: raise optimize.grid_step_rad (or optimize.max_poses)",
             "optimize.max_poses",
         ) from None
+    except FlatWorkspace as e:
+        raise ConfigError(config.name, str(e), "optimize.grid_step_rad") from None
     except NoPoseWithinTheHipLimits as e:
         raise ConfigError(config.name, str(e), "leg.joint_limits_deg.hip") from None
     except EmptyWorkspace as e:
