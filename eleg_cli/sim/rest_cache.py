@@ -22,12 +22,9 @@ def rest_state(q_joints, lp, ap, margin_m: float = 0.0) -> tuple[np.ndarray, np.
     at rest at these joint angles, solved once for each leg and pose, then read."""
     q_joints = np.asarray(q_joints, dtype=float)
     path = entry(q_joints, lp, ap, margin_m)
-    try:
-        pos = np.load(path, allow_pickle=False)
-        if pos.dtype == np.float64 and pos.ndim == 1 and np.isfinite(pos).all():
-            return pos, np.zeros_like(pos)
-    except (OSError, ValueError, EOFError):  # not there yet, unreadable or torn: solve it
-        pass
+    kept = _kept(path)
+    if kept is not None:
+        return kept, np.zeros_like(kept)
     from eleg_cli.model.equilibrium import rest_state as solve
 
     pos, vel = solve(q_joints, lp, ap, margin_m)
@@ -44,6 +41,16 @@ def rest_state(q_joints, lp, ap, margin_m: float = 0.0) -> tuple[np.ndarray, np.
             with contextlib.suppress(FileNotFoundError):
                 os.unlink(partial)
     return pos, vel
+
+
+def _kept(path: Path) -> np.ndarray | None:
+    """The positions kept at `path`; None if there are none yet, or they are unreadable, torn
+    or not a rest state (then the state is solved again and the entry replaced)."""
+    with contextlib.suppress(OSError, ValueError, EOFError):
+        pos = np.load(path, allow_pickle=False)
+        if pos.dtype == np.float64 and pos.ndim == 1 and np.isfinite(pos).all():
+            return pos
+    return None
 
 
 def entry(q_joints: np.ndarray, lp, ap, margin_m: float) -> Path:
