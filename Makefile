@@ -3,6 +3,8 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 ELEG := $(VENV)/bin/eleg
 PYTHON ?= python3
+# uv installs into the venv (pip bootstraps it): a cold install in ~10 s where pip took ~80 s
+PIP := VIRTUAL_ENV=$(abspath $(VENV)) $(VENV)/bin/uv pip
 
 .PHONY: install install-dev demo test test-slow lint docs bench bench-realtime clean
 
@@ -11,15 +13,15 @@ install: $(VENV)/.installed
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e .
+	$(PY) -m pip install -q uv
+	$(PIP) install -q -e .
 	touch $@
 
 # plus the test and lint tools (the dev extra: pytest, hypothesis, Pinocchio, Playwright, ...)
 install-dev: $(VENV)/.installed-dev
 
 $(VENV)/.installed-dev: $(VENV)/.installed
-	$(PY) -m pip install -q -e '.[dev]'
+	$(PIP) install -q -e '.[dev]'
 	touch $@
 
 # the main job: design the tendons, simulate the three configurations, compare them; the
@@ -55,12 +57,12 @@ lint: install-dev
 
 # the documentation site into site/; a warning (a broken link, a missing anchor) fails it
 docs: install
-	$(PY) -m pip install -q -e '.[docs]'
+	$(PIP) install -q -e '.[docs]'
 	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict --quiet
 	@echo "docs: site/index.html"
 
 bench: install-dev
-	$(PY) -m pip install -q -e '.[dev,bench]'
+	$(PIP) install -q -e '.[dev,bench]'
 	$(PY) benchmarks/bench_simulate.py
 	$(PY) benchmarks/bench_sweep.py
 	$(PY) benchmarks/bench_identify.py
