@@ -3,8 +3,10 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 ELEG := $(VENV)/bin/eleg
 PYTHON ?= python3
-# uv installs into the venv (pip bootstraps it): a cold install in ~10 s where pip took ~80 s
-PIP := VIRTUAL_ENV=$(abspath $(VENV)) $(VENV)/bin/uv pip
+# uv installs into the venv (pip bootstraps it): a cold install in ~25 s where pip took ~80 s;
+# compiled to bytecode as pip does, or every start compiles what it imports where
+# PYTHONDONTWRITEBYTECODE is set
+PIP := UV_COMPILE_BYTECODE=1 VIRTUAL_ENV=$(abspath $(VENV)) $(VENV)/bin/uv pip
 
 .PHONY: install install-dev demo test test-slow lint docs bench bench-realtime clean
 
