@@ -19,7 +19,7 @@ from eleg_cli.pipelines.analyze import RunAnalysis, analyze_runs, profile_sample
 from eleg_cli.pipelines.sweep import is_sweep, sweep_table
 from eleg_cli.report import figures, sweep_figures
 from eleg_cli.report.landscapes import torque_landscapes
-from eleg_cli.report.output import Figure, Section, render_html, save_figure
+from eleg_cli.report.output import Figure, FigureSaver, Section, render_html
 from eleg_cli.store.layout import read_text, write_atomic
 from eleg_cli.store.recorder import describe_os_error
 from eleg_cli.store.rundir import git_revision
@@ -91,12 +91,23 @@ def build_report(paths: list[Path], out_dir: Path) -> ReportOutcome:
 def _build(runs, sweeps, sim_paths, opt_runs, out_dir: Path) -> list[str]:
     """Every figure and the page into `out_dir`; the figures' file names."""
     fig_dir = out_dir / "figures"
+    with FigureSaver(fig_dir) as saver:
+        sections, written = _sections(runs, sweeps, sim_paths, opt_runs, saver)
+        saver.wait()
+    page = render_html("eleg report", sections, fig_dir)
+    write_atomic(out_dir / "report.html", page)
+    return written
+
+
+def _sections(runs, sweeps, sim_paths, opt_runs, saver: FigureSaver):
+    """The report's sections, each figure handed to `saver` as it is drawn; and the figures'
+    file names."""
     sections: list[Section] = []
     written: list[str] = []
 
     def add(fig, stem: str, caption: str) -> Figure:
         stem = file_stem(stem, {n.rsplit(".", 1)[0] for n in written})
-        written.extend(save_figure(fig, fig_dir, stem))
+        written.extend(saver.save(fig, stem))
         return Figure(stem, caption)
 
     if sim_paths:
@@ -119,9 +130,7 @@ def _build(runs, sweeps, sim_paths, opt_runs, out_dir: Path) -> list[str]:
     if not sections:
         raise RunError("nothing to report")
     sections.append(provenance_section(runs, sweeps))
-    page = render_html("eleg report", sections, fig_dir)
-    write_atomic(out_dir / "report.html", page)
-    return written
+    return sections, written
 
 
 def _run_sections(results: list[RunAnalysis], baseline: str, add) -> list[Section]:

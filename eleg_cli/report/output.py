@@ -1,8 +1,15 @@
-"""Writing figures (PNG + SVG) and the self-contained HTML report."""
+"""Writing figures (PNG + SVG + PDF) and the self-contained HTML report."""
 
 import base64
+import ctypes
 import html
 import io
+import multiprocessing
+import os
+import pickle
+import signal
+import sys
+from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from urllib.parse import quote
@@ -16,20 +23,93 @@ import pandas as pd  # noqa: E402
 from eleg_cli.store.layout import write_atomic  # noqa: E402
 
 PNG_DPI = 300  # print resolution at the size the figure is drawn (3.5 or 7.2 in wide)
+FORMATS = ("png", "svg", "pdf")
 
 
 def save_figure(fig, directory: Path, stem: str) -> list[str]:
     """Write PNG (300 dpi), SVG (text as text) and PDF; returns the file names."""
     directory.mkdir(parents=True, exist_ok=True)
-    names = []
-    for ext in ("png", "svg", "pdf"):
+    return _write_formats(fig, directory, stem)
+
+
+def _write_formats(fig, directory: Path, stem: str) -> list[str]:
+    """`save_figure` into a directory that exists (it is never created here: a worker of
+    `FigureSaver` must not bring back a report directory that was removed)."""
+    for ext in FORMATS:
         image = io.BytesIO()  # drawn whole first: a file that exists is complete
         fig.savefig(image, format=ext, dpi=PNG_DPI)
         write_atomic(directory / f"{stem}.{ext}", image.getvalue())
-        names.append(f"{stem}.{ext}")
         fig.set_layout_engine("none")  # laid out once: the same layout in every format
     plt.close(fig)
-    return names
+    return [f"{stem}.{ext}" for ext in FORMATS]
+
+
+class FigureSaver:
+    """`save_figure` on worker processes, one per core, while the caller draws the next
+    figure: rendering three formats at 300 dpi is most of a report's time, and one figure's
+    rendering does not depend on another's. A figure travels pickled (matplotlib's own
+    format for that; the PNG is the same to the byte). `wait` raises the first error of a
+    worker (a full disk: the OSError itself); leaving the block waits for the workers, so that
+    nothing is written into the directory after it."""
+
+    def __init__(self, directory: Path, workers: int | None = None):
+        self.directory = directory
+        directory.mkdir(parents=True, exist_ok=True)
+        workers = workers or min(usable_cores(), 4)
+        self._pool = None
+        if workers > 1:
+            spawn = multiprocessing.get_context("spawn")  # no fork of a threaded process
+            self._pool = ProcessPoolExecutor(
+                workers, spawn, initializer=_start_worker, initargs=(os.getpid(),)
+            )
+            for _ in range(workers):  # started now: their imports overlap the caller's work
+                self._pool.submit(int)
+        self._pending: list[Future] = []
+
+    def save(self, fig, stem: str) -> list[str]:
+        """Queue `fig` for writing as `stem`.png|svg|pdf; returns the file names."""
+        if self._pool is None:
+            return _write_formats(fig, self.directory, stem)
+        blob = pickle.dumps(fig)
+        plt.close(fig)
+        self._pending.append(self._pool.submit(_save_pickled, blob, self.directory, stem))
+        return [f"{stem}.{ext}" for ext in FORMATS]
+
+    def wait(self) -> None:
+        """Every figure queued is written; the first error of a worker is raised."""
+        for future in self._pending:
+            future.result()
+
+    def __enter__(self) -> "FigureSaver":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+
+
+def usable_cores() -> int:
+    """The cores this process may run on."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
+def _start_worker(command_pid: int) -> None:
+    """A worker of `FigureSaver`: the report's style; Ctrl-C is for the command, which ends the
+    workers itself; and on Linux it dies with the command, even one killed by SIGKILL (a
+    pool's worker would otherwise wait for work forever)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if sys.platform.startswith("linux"):
+        PR_SET_PDEATHSIG = 1
+        ctypes.CDLL(None).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+        if os.getppid() != command_pid:  # the command ended before the line above
+            os._exit(1)
+    from eleg_cli.report import figures  # noqa: F401 - its rcParams: fonts, sizes, SVG text
+
+
+def _save_pickled(blob: bytes, directory: Path, stem: str) -> list[str]:
+    return _write_formats(pickle.loads(blob), directory, stem)
 
 
 @dataclass
