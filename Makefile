@@ -27,7 +27,9 @@ $(VENV)/.installed-dev: $(VENV)/.installed
 	touch $@
 
 # the main job: design the tendons, simulate the three configurations, compare them; the
-# independent steps run side by side (one per core), their output printed in order
+# independent steps run side by side (one per core), their output printed in order. SEA-only is
+# simulated beside the two designs: on a fresh install it compiles the model meanwhile, and
+# mono and bi then load it instead of compiling it too
 DEMO := runs/demo-$(shell date -u +%Y%m%dT%H%M%S)
 RUN_DIR = $(PY) -c "import json, sys; print(json.load(sys.stdin)['run_dir'])"
 demo: install
@@ -35,11 +37,12 @@ demo: install
 	@set -e; \
 	$(ELEG) optimize --config mono --out $(DEMO) > $(DEMO)/.optimize-mono.log & a=$$!; \
 	$(ELEG) optimize --config bi --out $(DEMO) > $(DEMO)/.optimize-bi.log & b=$$!; \
-	wait $$a; wait $$b; cat $(DEMO)/.optimize-mono.log $(DEMO)/.optimize-bi.log
+	$(ELEG) simulate --config sea --out $(DEMO) --json > $(DEMO)/.sea.json & s=$$!; \
+	wait $$a; wait $$b; wait $$s; cat $(DEMO)/.optimize-mono.log $(DEMO)/.optimize-bi.log
 	@set -e; \
-	for c in sea mono bi; do $(ELEG) simulate --config $$c --out $(DEMO) --json > $(DEMO)/.$$c.json & \
+	for c in mono bi; do $(ELEG) simulate --config $$c --out $(DEMO) --json > $(DEMO)/.$$c.json & \
 	  eval "p_$$c=$$!"; done; \
-	wait $$p_sea; wait $$p_mono; wait $$p_bi; \
+	wait $$p_mono; wait $$p_bi; \
 	for c in sea mono bi; do $(RUN_DIR) < $(DEMO)/.$$c.json; done > $(DEMO).runs
 	$(ELEG) analyze $$(cat $(DEMO).runs)
 	$(ELEG) report $$(cat $(DEMO).runs) $(DEMO)/*_optimize --out $(DEMO)/report
