@@ -40,6 +40,17 @@ def pytest_sessionstart(session):
             raise RuntimeError(f"compiling the kernels failed: {process.args}")
 
 
+@pytest.fixture(autouse=True)
+def figures_saved_in_process(monkeypatch):
+    """A report made inside a test's own process saves its figures itself: the suite's
+    workers already keep both cores busy, so a report's pool of savers would only add its
+    start-up (27 CPU-s over test_cli_analyze_report.py). The pool is tested on its own
+    (test_report_workers.py), and every `eleg report` a test starts as a process uses it."""
+    from eleg_cli.report import output
+
+    monkeypatch.setattr(output, "MAX_WORKERS", 1)
+
+
 def config_and_profile(name, overrides=(), profile=None):
     config, path = load_config(name, overrides)
     prof = load_profile(Path(profile) if profile else resolve_profile_path(config, path, None))

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import matplotlib.pyplot as plt
 import pytest
+from conftest import wait_until
 
 from eleg_cli.report import figures  # noqa: F401 - the report's style, as a worker has it
 from eleg_cli.report.output import FigureSaver, save_figure
@@ -83,6 +84,12 @@ def alive(pid: int) -> bool:
     return state != "Z"
 
 
+def default_sigint() -> None:
+    """Ctrl-C as a terminal's foreground command has it: a test runner's worker may ignore
+    SIGINT, and a child inherits that (then Python installs no KeyboardInterrupt)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def report_once_saving(run: str, out: Path) -> tuple[subprocess.Popen, set[int]]:
     """`eleg report` started in a session of its own, returned once a worker has written a
     figure (more are still to come), with its child processes then."""
@@ -92,12 +99,10 @@ def report_once_saving(run: str, out: Path) -> tuple[subprocess.Popen, set[int]]
         stderr=subprocess.PIPE,
         text=True,
         start_new_session=True,
+        preexec_fn=default_sigint,
     )
-    deadline = time.monotonic() + 120
-    while not list(out.parent.glob(f".{out.name}.*.partial/figures/*.png")):
-        assert proc.poll() is None, proc.communicate()
-        assert time.monotonic() < deadline, "no figure was written"
-        time.sleep(0.02)
+    figure = f".{out.name}.*.partial/figures/*.png"
+    wait_until(lambda: any(out.parent.glob(figure)), proc, "a figure was written")
     return proc, children(proc.pid)
 
 

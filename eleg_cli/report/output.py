@@ -24,6 +24,7 @@ from eleg_cli.store.layout import write_atomic  # noqa: E402
 
 PNG_DPI = 300  # print resolution at the size the figure is drawn (3.5 or 7.2 in wide)
 FORMATS = ("png", "svg", "pdf")
+MAX_WORKERS = 4  # processes saving figures: one per core, at most this many
 
 
 def save_figure(fig, directory: Path, stem: str) -> list[str]:
@@ -55,7 +56,7 @@ class FigureSaver:
     def __init__(self, directory: Path, workers: int | None = None):
         self.directory = directory
         directory.mkdir(parents=True, exist_ok=True)
-        workers = workers or min(usable_cores(), 4)
+        workers = workers or min(usable_cores(), MAX_WORKERS)
         self._pool = None
         if workers > 1:
             spawn = multiprocessing.get_context("spawn")  # no fork of a threaded process
