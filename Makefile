@@ -3,7 +3,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 ELEG := $(VENV)/bin/eleg
 PYTHON ?= python3
-# uv installs into the venv (pip bootstraps it): a cold install in ~25 s where pip took ~80 s;
+# uv installs into the venv (pip bootstraps it): a cold install in ~35 s where pip took ~85 s;
 # compiled to bytecode as pip does, or every start compiles what it imports where
 # PYTHONDONTWRITEBYTECODE is set
 PIP := UV_COMPILE_BYTECODE=1 VIRTUAL_ENV=$(abspath $(VENV)) $(VENV)/bin/uv pip

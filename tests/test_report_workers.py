@@ -40,6 +40,16 @@ def test_a_figure_saved_by_a_worker_is_the_one_saved_here(tmp_path):
     assert (there / "f.pdf").read_bytes().startswith(b"%PDF")
 
 
+def test_a_figure_that_cannot_be_pickled_is_saved_by_the_command_itself(tmp_path):
+    fig = a_figure()
+    fig.axes[0].unpicklable = lambda: None  # e.g. a callback a figure keeps
+    with FigureSaver(tmp_path, workers=2) as saver:
+        saver.save(fig, "f")
+        saver.wait()
+    assert (tmp_path / "f.png").read_bytes().startswith(b"\x89PNG")
+    assert {p.name for p in tmp_path.iterdir()} == {"f.png", "f.svg", "f.pdf"}
+
+
 def test_a_worker_that_cannot_write_raises_its_oserror_and_recreates_nothing(tmp_path):
     directory = tmp_path / "figures"
     with FigureSaver(directory, workers=2) as saver:

@@ -69,9 +69,12 @@ class FigureSaver:
 
     def save(self, fig, stem: str) -> list[str]:
         """Queue `fig` for writing as `stem`.png|svg|pdf; returns the file names."""
-        if self._pool is None:
+        try:
+            blob = pickle.dumps(fig) if self._pool is not None else None
+        except Exception:  # noqa: BLE001 - an artist that cannot travel: saved here instead
+            blob = None
+        if blob is None:
             return _write_formats(fig, self.directory, stem)
-        blob = pickle.dumps(fig)
         plt.close(fig)
         self._pending.append(self._pool.submit(_save_pickled, blob, self.directory, stem))
         return [f"{stem}.{ext}" for ext in FORMATS]
