@@ -203,14 +203,19 @@ def main() -> None:
         print(f"| {what} | {ratio:.2f} | {target} |")
 
 
-def first_run_seconds() -> tuple[float, float]:
+def first_run_seconds(rounds: int = 3) -> tuple[float, float]:
     """Wall time (s) of `eleg simulate --config mono` on an empty kernel cache (what a new
-    install meets: it compiles), and of the same command run again (it loads the cache)."""
-    with tempfile.TemporaryDirectory() as tmp:
-        env = {**os.environ, "XDG_CACHE_HOME": tmp}
-        env.pop("NUMBA_CACHE_DIR", None)
-        cmd = [str(ELEG), "simulate", "--config", "mono", "--out", str(Path(tmp) / "runs")]
-        return wall(cmd, env=env), wall(cmd, env=env)
+    install meets: it compiles), and of the same command run again (it loads the cache):
+    medians of `rounds`, each on a cache of its own (one round of each varied by 1.5×)."""
+    cold, warm = [], []
+    for _ in range(rounds):
+        with tempfile.TemporaryDirectory() as tmp:
+            env = {**os.environ, "XDG_CACHE_HOME": tmp}
+            env.pop("NUMBA_CACHE_DIR", None)
+            cmd = [str(ELEG), "simulate", "--config", "mono", "--out", str(Path(tmp) / "runs")]
+            cold.append(wall(cmd, env=env))
+            warm.append(wall(cmd, env=env))
+    return statistics.median(cold), statistics.median(warm)
 
 
 def demo_seconds() -> float:

@@ -57,6 +57,106 @@ def compiled_call(dispatcher, *args):
     return getattr(overload, "entry_point", dispatcher)
 
 
+def is_cached(dispatcher) -> bool:
+    """Whether numba's cache holds an index of `dispatcher`'s kernels (any signature); True
+    where that cannot be told, so that nothing is compiled twice on a guess."""
+    try:
+        return os.path.exists(dispatcher._cache._cache_file._index_path)
+    except AttributeError:  # a numba whose cache is laid out otherwise, or no cache at all
+        return True
+
+
+def compile_aside(dispatcher, *args) -> None:
+    """Start compiling `dispatcher` for the types of `args` into the cache, in a child process
+    on the other core, unless it is compiled or cached already; this process's first compile
+    of it (its own, or a caller's that needs it) then waits for the child and loads the result.
+    A first run's compile is the integrator's step and the loop around it, one after the other
+    on one core: with the step aside, the set-up, the loop's first passes and its other kernels
+    happen meanwhile. If the child fails, this process compiles the kernel itself."""
+    global _compiler
+    if dispatcher.overloads or "compile" in vars(dispatcher) or is_cached(dispatcher):
+        return
+    import pickle
+
+    child, _compiler = _compiler or _start_child(), None
+    if child is None:  # no process to be had: this one compiles it
+        return
+    f = dispatcher.py_func
+    try:
+        with child.stdin:
+            pickle.dump((f.__module__, f.__qualname__, args), child.stdin)
+    except BrokenPipeError:  # the child ended already: this process compiles it itself
+        child.wait()
+        return
+
+    def compile_after_child(signature):
+        del dispatcher.compile  # back to numba's own, which loads what the child cached
+        child.wait()
+        return dispatcher.compile(signature)
+
+    dispatcher.compile = compile_after_child
+
+
+def start_compiler() -> None:
+    """Start `compile_aside`'s child now, at the start of a command that will compile on a
+    cold cache: it imports numba and readies its compiler (about a second) while the command
+    starts, and then waits for what to compile."""
+    global _compiler
+    _compiler = _compiler or _start_child()
+
+
+_compiler = None  # the child `start_compiler` started, until `compile_aside` uses it
+
+# the child: this very package (not one its working directory would put first), which it
+# imports only once it dies with this process and ignores Ctrl-C (the command's to handle)
+CHILD = (
+    "import sys; sys.path.insert(0, {path!r}); "
+    "from eleg_cli.child_process import die_with_parent; die_with_parent({pid}); "
+    "from eleg_cli import kernel_cache; kernel_cache.compile_piped()"
+)
+
+
+def _start_child():
+    """The child of `compile_aside`, None if the system will not start one."""
+    import subprocess
+    import sys
+
+    try:
+        return subprocess.Popen(
+            [sys.executable, "-P", "-c", CHILD.format(path=str(PACKAGE.parent), pid=os.getpid())],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+    except OSError:  # out of processes or memory: the command compiles on its own
+        return None
+
+
+def compile_piped() -> None:
+    """The child of `compile_aside`: ready numba's compiler (its first compile in a process
+    loads its typing and lowering tables), then compile the kernel named on stdin for its
+    arguments; nothing if stdin closes first. Ends without the interpreter's teardown, which
+    the command would wait for (0.3 s)."""
+    import importlib
+    import pickle
+    import sys
+
+    import numpy as np
+    from numba import njit, typeof
+
+    njit(lambda a: a[0] + 1.0)(np.zeros(1))
+    try:
+        module, name, args = pickle.load(sys.stdin.buffer)
+    except EOFError:
+        return
+    kernel = getattr(importlib.import_module(module), name)
+    try:
+        kernel.compile(tuple(typeof(a) for a in args))
+    except BaseException:
+        os._exit(1)
+    os._exit(0)  # the kernel is in the cache: the command need not wait for numba's teardown
+
+
 def interpreted(kernel):
     """A numba kernel as plain Python: its own source run by the interpreter, every kernel it
     calls interpreted too. For calls made once per run (the rest state's solve), where the

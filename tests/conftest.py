@@ -94,6 +94,35 @@ def wait_until(
         time.sleep(0.02)
 
 
+def children(pid: int) -> set[int]:
+    """The processes whose parent is `pid` (from /proc)."""
+    found = set()
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:  # it ended meanwhile
+            continue
+        if int(fields[1]) == pid:
+            found.add(int(stat.parent.name))
+    return found
+
+
+def alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def wait_until_gone(pids: set[int]) -> set[int]:
+    """The processes of `pids` still alive after they were given a minute to end."""
+    deadline = time.monotonic() + 60
+    while {p for p in pids if alive(p)} and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return {p for p in pids if alive(p)}
+
+
 def serving(err: Path) -> Callable[[], bool]:
     """Whether the `eleg emulate` whose stderr is `err` has started to serve."""
     return lambda: "emulating" in err.read_text()

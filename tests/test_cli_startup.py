@@ -90,15 +90,22 @@ def test_an_emulated_plant_compiles_only_the_integrator_it_uses(integrator, used
 @pytest.mark.slow
 def test_a_first_run_compiles_only_the_kernels_it_runs(tmp_path):
     """On an empty cache `simulate` compiles its one integrator's fused loop and what it calls:
-    not RK4's, nor the rest state's kernels, which it interprets (issue 27)."""
+    not RK4's, nor the rest state's kernels, which it interprets (issue 27). Its step compiled
+    in a child process (kernel_cache.compile_aside), it computes what the next, warm run does,
+    to the bit."""
     import os
     from pathlib import Path
 
     kernels = tmp_path / "kernels"
     env = {**os.environ, "NUMBA_CACHE_DIR": str(kernels)}
     eleg = str(Path(sys.executable).with_name("eleg"))
-    args = ["simulate", "--config", "mono", "--duration", "0.01", "--out", str(tmp_path)]
-    subprocess.run([eleg, *args], env=env, capture_output=True, check=True)
+    args = ["simulate", "--config", "mono", "--duration", "1", "--out", str(tmp_path), "--json"]
+    cold, warm = (
+        json.loads(subprocess.run([eleg, *args], env=env, capture_output=True, check=True).stdout)
+        for _ in range(2)
+    )
+    assert cold["energy_consumed_J"] == warm["energy_consumed_J"] > 0
+    assert cold["energy_consumed_by_motor_J"] == warm["energy_consumed_by_motor_J"]
     compiled = {p.name.split("-")[0] for p in kernels.rglob("*.nbi")}
     assert "backend.run_ticks_semi_implicit" in compiled, compiled
     assert "plant.step_semi_implicit" in compiled, compiled

@@ -2,13 +2,18 @@
 by a hash of every source file (numba itself checks only the file of the kernel, not the files
 of what it inlines). Checked in fresh interpreters on a copy of the package."""
 
+import importlib
 import os
 import shutil
 import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+from conftest import children, wait_until, wait_until_gone
+
 import eleg_cli
+from eleg_cli import kernel_cache
 
 PROBE = "import os, eleg_cli; print(eleg_cli.__file__); print(os.environ['NUMBA_CACHE_DIR'])"
 
@@ -113,3 +118,67 @@ def test_building_a_simulated_leg_compiles_nothing():
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip().splitlines()[-1] == "[]"
+
+
+KERNEL = """from numba import njit
+
+
+@njit(cache=True)
+def twice(x):
+    return 2.0 * x
+"""
+
+
+@pytest.fixture
+def aside_kernel(tmp_path, monkeypatch):
+    """A cached kernel in a module of its own, on an empty cache that a child process of this
+    one finds too."""
+    import numba.core.config
+
+    name = f"aside_kernel_{tmp_path.name}"
+    (tmp_path / f"{name}.py").write_text(KERNEL)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setenv("PYTHONPATH", str(tmp_path))
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.setattr(numba.core.config, "CACHE_DIR", str(tmp_path / "cache"))
+    yield importlib.import_module(name)
+    sys.modules.pop(name)
+
+
+def test_a_kernel_compiled_aside_is_the_child_s_compile_loaded(aside_kernel):
+    kernel_cache.compile_aside(aside_kernel.twice, 1.5)
+    assert aside_kernel.twice(1.5) == 3.0  # waits for the child, then loads its kernel
+    stats = aside_kernel.twice.stats
+    assert (stats.cache_hits.total(), stats.cache_misses.total()) == (1, 0)
+    assert "compile" not in vars(aside_kernel.twice)  # numba's own compile again
+
+
+def test_a_child_that_fails_leaves_the_compile_to_the_command(aside_kernel, monkeypatch):
+    monkeypatch.setattr(kernel_cache, "CHILD", "import sys; sys.exit(3)")
+    kernel_cache.compile_aside(aside_kernel.twice, 1.5)
+    assert aside_kernel.twice(1.5) == 3.0
+    stats = aside_kernel.twice.stats
+    assert (stats.cache_hits.total(), stats.cache_misses.total()) == (0, 1)  # compiled here
+
+
+def test_a_kernel_compiled_already_starts_no_child(aside_kernel, monkeypatch):
+    monkeypatch.setattr(kernel_cache, "_start_child", lambda: pytest.fail("a child started"))
+    aside_kernel.twice(1.0)
+    kernel_cache.compile_aside(aside_kernel.twice, 1.5)
+    assert "compile" not in vars(aside_kernel.twice)
+
+
+def test_a_killed_first_run_takes_its_compiling_child_with_it(tmp_path):
+    """A first `simulate` compiles in two processes (kernel_cache.compile_aside); killed, it
+    leaves neither behind, nor a run directory."""
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    env["XDG_CACHE_HOME"] = str(tmp_path / "cache")  # empty: nothing compiled yet
+    eleg = str(Path(sys.executable).with_name("eleg"))
+    args = ["simulate", "--config", "mono", "--duration", "0.01", "--out", str(tmp_path / "runs")]
+    proc = subprocess.Popen([eleg, *args], env=env, stderr=subprocess.PIPE)
+    wait_until(lambda: children(proc.pid), proc, "its compiling child started")
+    helpers = children(proc.pid)
+    proc.kill()
+    proc.communicate()
+    assert wait_until_gone(helpers) == set()
+    assert not list((tmp_path / "runs").glob("*"))

@@ -7,12 +7,11 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import matplotlib.pyplot as plt
 import pytest
-from conftest import wait_until
+from conftest import children, wait_until, wait_until_gone
 
 from eleg_cli.report import figures  # noqa: F401 - the report's style, as a worker has it
 from eleg_cli.report.output import FigureSaver, save_figure
@@ -73,27 +72,6 @@ def bi_run(tmp_path_factory) -> str:
     return json.loads(done.stdout)["run_dir"]
 
 
-def children(pid: int) -> set[int]:
-    """The processes whose parent is `pid` (from /proc)."""
-    found = set()
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except OSError:  # it ended meanwhile
-            continue
-        if int(fields[1]) == pid:
-            found.add(int(stat.parent.name))
-    return found
-
-
-def alive(pid: int) -> bool:
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except OSError:
-        return False
-    return state != "Z"
-
-
 def default_sigint() -> None:
     """Ctrl-C as a terminal's foreground command has it: a test runner's worker may ignore
     SIGINT, and a child inherits that (then Python installs no KeyboardInterrupt)."""
@@ -114,14 +92,6 @@ def report_once_saving(run: str, out: Path) -> tuple[subprocess.Popen, set[int]]
     figure = f".{out.name}.*.partial/figures/*.png"
     wait_until(lambda: any(out.parent.glob(figure)), proc, "a figure was written")
     return proc, children(proc.pid)
-
-
-def wait_until_gone(pids: set[int]) -> set[int]:
-    """The processes of `pids` still alive after they were given a minute to end."""
-    deadline = time.monotonic() + 60
-    while {p for p in pids if alive(p)} and time.monotonic() < deadline:
-        time.sleep(0.05)
-    return {p for p in pids if alive(p)}
 
 
 def test_ctrl_c_ends_the_report_and_its_workers_and_leaves_nothing(bi_run, tmp_path):

@@ -33,7 +33,8 @@ def address_space_limit() -> int | None:
     return None if soft == resource.RLIM_INFINITY else soft
 
 
-COMPILING = ("simulate", "optimize", "sweep", "run-hardware", "emulate")  # use numba's kernels
+COMPILING = ("simulate", "optimize", "sweep", "identify", "run-hardware", "emulate")  # numba's
+SIMULATING = ("simulate", "identify", "emulate")  # integrate the plant in this process
 # the commands that handle the signals themselves (`signal_stop`); the others (optimize,
 # analyze, report) clean up after a KeyboardInterrupt
 TAKE_SIGNALS = ("simulate", "sweep", "identify", "run-hardware", "emulate")
@@ -45,13 +46,16 @@ COLD_START = (
 
 def announce_compiling(argv: list[str]) -> None:
     """One line on stderr before a command that compiles on a cold kernel cache, so that a
-    first run does not look like a hang."""
+    first run does not look like a hang; a command that simulates starts its compiler's
+    helper process too, which then gets ready while the command starts."""
     from eleg_cli import kernel_cache
 
     helping = any(a in ("-h", "--help", "--version") for a in argv)
     if len(argv) > 1 and argv[1] in COMPILING and not helping and kernel_cache.is_cold():
         sys.stderr.write(COLD_START + "\n")
         sys.stderr.flush()
+        if argv[1] in SIMULATING:  # its compile is in two halves (kernel_cache.compile_aside)
+            kernel_cache.start_compiler()
 
 
 def exit_without_teardown(code) -> NoReturn:

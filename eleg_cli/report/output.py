@@ -1,14 +1,11 @@
 """Writing figures (PNG + SVG + PDF) and the self-contained HTML report."""
 
 import base64
-import ctypes
 import html
 import io
 import multiprocessing
 import os
 import pickle
-import signal
-import sys
 from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,6 +17,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from eleg_cli.child_process import die_with_parent  # noqa: E402
 from eleg_cli.store.layout import write_atomic  # noqa: E402
 
 PNG_DPI = 300  # print resolution at the size the figure is drawn (3.5 or 7.2 in wide)
@@ -100,15 +98,9 @@ def usable_cores() -> int:
 
 
 def _start_worker(command_pid: int) -> None:
-    """A worker of `FigureSaver`: the report's style; Ctrl-C is for the command, which ends the
-    workers itself; and on Linux it dies with the command, even one killed by SIGKILL (a
-    pool's worker would otherwise wait for work forever)."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    if sys.platform.startswith("linux"):
-        PR_SET_PDEATHSIG = 1
-        ctypes.CDLL(None).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
-        if os.getppid() != command_pid:  # the command ended before the line above
-            os._exit(1)
+    """A worker of `FigureSaver`: it dies with the command (a pool's worker would otherwise
+    wait for work forever) and draws in the report's style."""
+    die_with_parent(command_pid)
     from eleg_cli.report import figures  # noqa: F401 - its rcParams: fonts, sizes, SVG text
 
 

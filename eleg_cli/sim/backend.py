@@ -22,7 +22,7 @@ from eleg_cli.control.records import (
 )
 from eleg_cli.control.safety import BACKEND_FAULT, OK, measurement_fault
 from eleg_cli.errors import ModelError
-from eleg_cli.kernel_cache import compiled_call, interpreted
+from eleg_cli.kernel_cache import compile_aside, compiled_call, interpreted
 from eleg_cli.loop import record_measured
 from eleg_cli.model.actuators import tendon_force
 from eleg_cli.model.electrical import drive_output
@@ -36,6 +36,8 @@ from eleg_cli.model.plant import (
     advance_semi_implicit,
     new_step_scratch,
     split_state,
+    step_rk4,
+    step_semi_implicit,
 )
 from eleg_cli.sim.rest_cache import rest_state
 
@@ -228,6 +230,9 @@ class SimBackend:
         # the one a run uses is compiled (RK4's was most of an emulator's first start)
         self._advance = advance_rk4 if self.scheme == SCHEME_RK4 else advance_semi_implicit
         self.substeps = sim.substeps
+        n = self.ap.topology.shape[0]
+        self._buffers = new_tick_buffers(n)
+        self._compile_step_aside(n)
         try:
             self.pos, self.vel = rest_state(
                 initial_q_rad, self.lp, self.ap, config.control.pretension.range_margin_m
@@ -238,7 +243,17 @@ class SimBackend:
                 f"config {config.name}: leg: {detail} (look at the masses, lengths and the "
                 "contact model of this config)"
             ) from None
-        self._buffers = new_tick_buffers(self.ap.topology.shape[0])
+
+    def _compile_step_aside(self, n_esb: int) -> None:
+        """On a first run, the integrator's step compiles in a child process while this one
+        sets up and compiles the loop around it (kernel_cache.compile_aside)."""
+        state = np.zeros(N_Q + N_JOINTS + n_esb)
+        h = self.period_s / self.substeps
+        step = (state, state, np.zeros(N_JOINTS), np.zeros(n_esb), h, self.lp, self.ap)
+        if self.scheme == SCHEME_RK4:
+            compile_aside(step_rk4, *step)
+        else:
+            compile_aside(step_semi_implicit, *step, self._buffers.step)
 
     # a simulated leg has no link to open and no drives to switch on or off
     def open(self) -> None:
