@@ -9,7 +9,7 @@ import sys
 def die_with_parent(parent_pid: int) -> None:
     """Ctrl-C is for the command, which ends its helpers itself; and on Linux the helper dies
     with the command, even one killed by SIGKILL. Call it first thing in the helper (a pool's
-    initializer, a `preexec_fn`)."""
+    initializer, the first line of a child's program)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     if sys.platform.startswith("linux"):
         PR_SET_PDEATHSIG = 1
