@@ -57,6 +57,35 @@ def compiled_call(dispatcher, *args):
     return getattr(overload, "entry_point", dispatcher)
 
 
+def compile_with_callee(kernel, args: tuple, callee, callee_args: tuple) -> None:
+    """Compile `kernel` for the types of `args` followed by `callee` (a numba kernel that
+    returns nothing) as a first-class function of `callee_args`' types, which a call then
+    passes as its last argument; then compile (or load) `callee` for those types.
+
+    The kernel compiles against the callee's signature alone, so that on a first run the two
+    compile at once (the callee in compile_aside's child), and neither's code is compiled again
+    into the other's. It calls the callee through a pointer with numba's own calling
+    convention: as fast as a call by name, and the callee's errors propagate. `kernel` compiles
+    only here, never on a call (numba's mode for explicit signatures): a call would otherwise
+    compile a specialisation for the callee itself instead of taking it as a first-class
+    function. `callee` is compiled by its arguments' types alone, as a call by name and
+    compile_aside's child compile it: numba caches a kernel under the signature it was asked
+    for, and a signature with its return type would be an entry of its own."""
+    from numba import typeof
+    from numba.core import types as numba_types
+
+    callee_types = tuple(typeof(a) for a in callee_args)
+    callee_type = numba_types.FunctionType(numba_types.none(*callee_types))
+    signature = (*(typeof(a) for a in args), callee_type)
+    if signature not in kernel.overloads:
+        kernel.disable_compile(False)
+        try:
+            kernel.compile(signature)
+        finally:
+            kernel.disable_compile(bool(kernel.signatures))
+    callee.compile(callee_types)
+
+
 def is_cached(dispatcher) -> bool:
     """Whether numba's cache holds an index of `dispatcher`'s kernels (any signature); True
     where that cannot be told, so that nothing is compiled twice on a guess."""

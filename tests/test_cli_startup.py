@@ -107,7 +107,7 @@ def test_a_first_run_compiles_only_the_kernels_it_runs(tmp_path):
     assert cold["energy_consumed_J"] == warm["energy_consumed_J"] > 0
     assert cold["energy_consumed_by_motor_J"] == warm["energy_consumed_by_motor_J"]
     compiled = {p.name.split("-")[0] for p in kernels.rglob("*.nbi")}
-    assert "backend.run_ticks_semi_implicit" in compiled, compiled
+    assert "backend.run_ticks" in compiled, compiled
     assert "plant.step_semi_implicit" in compiled, compiled
     assert not [name for name in compiled if "rk4" in name], compiled
     rest_state = {"leg.gravity_force", "leg.link_chain", "leg.contact_points", "plant.split_state"}

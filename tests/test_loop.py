@@ -19,7 +19,7 @@ from eleg_cli.sim.simulator import Simulation
     [("sea", "semi-implicit-euler", 3.0), ("bi", "semi-implicit-euler", 3.0), ("bi", "rk4", 0.5)],
 )
 def test_generic_loop_and_fused_fast_path_give_identical_samples(name, integrator, seconds):
-    """Each integrator's fused loop is a kernel of its own (`backend.RUN_TICKS`)."""
+    """Both integrators run in one fused loop (`backend.run_ticks`), which takes the step."""
     config, profile = config_and_profile(name, [f"simulation.integrator={integrator}"])
     fused = Simulation(config, profile, seconds).run()
     generic = Simulation(config, profile, seconds).run(fused=False)

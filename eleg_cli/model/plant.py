@@ -254,8 +254,9 @@ def _acceleration(pos, vel, i_pb, i_esb, lp, ap):
 # RK4 allocates its stages, so it keeps numba's reference counting (`_nrt=True`) when a loop
 # compiled without it calls it: a callee takes its caller's setting unless it names its own.
 @njit(cache=True, _nrt=True)
-def step_rk4(pos, vel, i_pb, i_esb, h, lp, ap):
-    """One classic RK4 step in place; the reference integrator (use h ≤ 0.1 ms)."""
+def step_rk4(pos, vel, i_pb, i_esb, h, lp, ap, ws=None):
+    """One classic RK4 step in place; the reference integrator (use h ≤ 0.1 ms). `ws` is
+    unused: both steps take the same arguments, so that one loop calls either."""
     a1 = _acceleration(pos, vel, i_pb, i_esb, lp, ap)
     p2 = pos + 0.5 * h * vel
     v2 = vel + 0.5 * h * a1
@@ -284,7 +285,7 @@ def advance_rk4(pos, vel, i_pb, i_esb, period, substeps, lp, ap, ws):
     """`advance_semi_implicit` with RK4 steps, the reference (`ws` unused)."""
     h = period / substeps
     for _ in range(substeps):
-        step_rk4(pos, vel, i_pb, i_esb, h, lp, ap)
+        step_rk4(pos, vel, i_pb, i_esb, h, lp, ap, ws)
 
 
 @njit(cache=True)

@@ -22,7 +22,7 @@ from eleg_cli.control.records import (
 )
 from eleg_cli.control.safety import BACKEND_FAULT, OK, measurement_fault
 from eleg_cli.errors import ModelError
-from eleg_cli.kernel_cache import compile_aside, compiled_call, interpreted
+from eleg_cli.kernel_cache import compile_aside, compile_with_callee, compiled_call, interpreted
 from eleg_cli.loop import record_measured
 from eleg_cli.model.actuators import tendon_force
 from eleg_cli.model.electrical import drive_output
@@ -139,42 +139,55 @@ def record_truth(row, pos, vel, lp):
     row[10] = moment / load if load > 0.0 else np.nan
 
 
-def _fused_loop(scheme: int):
-    """`run_ticks` for one integrator. `scheme` is a constant of the kernel, so numba drops the
-    other integrator's branch before it compiles: a run compiles only the integrator it uses."""
+def _kernel(function):
+    """`function` compiled as a loop kernel, with neither reference counting nor a C wrapper.
 
-    def run_ticks(k0, k1, t, hip, q_ref, qd_ref, pos, vel, substeps, lp, ap, ctl, buffers, rows):
-        """The fused fast path: ticks k0..k1−1 of observe → control → actuate → record →
-        advance in one compiled loop, rows[k − k0] per tick, into `buffers` (`TickBuffers`).
-        Returns (next k, fault code, index)."""
-        cp, cs, limits, ap_log = ctl  # unpacked once: passing the whole tuple costs refcounts
-        applied, out, force, ws = buffers
-        p_ref = cs.pretension_ref
-        for k in range(k0, k1):
-            meas = sense_into(pos, vel, ap, force)
-            code, index = plant_fault(pos, vel)
-            sp = Setpoint(q_ref[k], qd_ref[k])
-            control_tick_into(meas, sp, cp, cs, out)
-            drives(out, vel, ap, applied)
-            row = rows[k - k0]
-            c = record_measured(row, t[k], hip[k], sp, meas, out, applied, p_ref, ap_log)
-            record_truth(row[c:], pos, vel, lp)
-            if code == OK:
-                code, index = measurement_fault(meas, limits)
-            if code != OK:
-                return k + 1, code, index
-            i_pb, i_esb, h = applied.i_pb_A, applied.i_esb_A, cp.period_s
-            if scheme == SCHEME_RK4:
-                advance_rk4(pos, vel, i_pb, i_esb, h, substeps, lp, ap, ws)
-            else:
-                advance_semi_implicit(pos, vel, i_pb, i_esb, h, substeps, lp, ap, ws)
-        return k1, OK, -1
+    Without numba's reference counting (`_nrt=False`): the loop holds views of the arrays it
+    is given and allocates nothing, and an atomic increment and decrement for every view and
+    tuple field it touches were two thirds of a tick. An allocation slipping in is a compile
+    error, not a slowdown (RK4's step, which allocates, keeps its own). Division by zero gives
+    inf/NaN as in NumPy, for the finiteness checks to report. No C-callable wrapper: only
+    Python calls these (it was a tenth of the loop's compile). The pieces are called in the
+    body, not through an inlined helper: numba copies an inlined body whole into its caller,
+    and one helper holding them all cost 3 s of a first run's compile (issue 27)."""
+    options = {"error_model": "numpy", "_nrt": False, "no_cfunc_wrapper": True}
+    return njit(cache=True, nogil=True, **options)(function)
 
-    return _kernel(run_ticks, scheme)
+
+@_kernel
+def run_ticks(k0, k1, t, hip, q_ref, qd_ref, pos, vel, substeps, lp, ap, ctl, buffers, rows, step):
+    """The fused fast path: ticks k0..k1−1 of observe → control → actuate → record → advance
+    in one compiled loop, rows[k − k0] per tick, into `buffers` (`TickBuffers`), advanced by
+    `substeps` calls of the integrator's `step` a tick. Returns (next k, fault code, index).
+
+    `step` is an argument, not a name (SimBackend.run_chunk, kernel_cache.compile_with_callee):
+    the loop compiles without it, while a first run compiles the step in a child process, and
+    either integrator runs in the same loop."""
+    cp, cs, limits, ap_log = ctl  # unpacked once: passing the whole tuple costs refcounts
+    applied, out, force, ws = buffers
+    p_ref = cs.pretension_ref
+    h = cp.period_s / substeps
+    for k in range(k0, k1):
+        meas = sense_into(pos, vel, ap, force)
+        code, index = plant_fault(pos, vel)
+        sp = Setpoint(q_ref[k], qd_ref[k])
+        control_tick_into(meas, sp, cp, cs, out)
+        drives(out, vel, ap, applied)
+        row = rows[k - k0]
+        c = record_measured(row, t[k], hip[k], sp, meas, out, applied, p_ref, ap_log)
+        record_truth(row[c:], pos, vel, lp)
+        if code == OK:
+            code, index = measurement_fault(meas, limits)
+        if code != OK:
+            return k + 1, code, index
+        for _ in range(substeps):
+            step(pos, vel, applied.i_pb_A, applied.i_esb_A, h, lp, ap, ws)
+    return k1, OK, -1
 
 
 def _emulated_period(scheme: int):
-    """`period` for one integrator (see `_fused_loop`)."""
+    """`period` for one integrator, a constant of the kernel: numba drops the other
+    integrator's branch before it compiles, so an emulator compiles only the step it uses."""
 
     def period(due, out, sensed, pos, vel, period_s, substeps, lp, ap, buffers):
         """The plant's part of an emulated drive's cycle: `due` periods under the currents the
@@ -191,25 +204,11 @@ def _emulated_period(scheme: int):
             write_sensed(sense_into(pos, vel, ap, buffers.force), a, sensed)
         drives(out, vel, ap, a)
 
-    return _kernel(period, scheme)
-
-
-def _kernel(function, scheme: int):
-    """`function` compiled for `scheme`, cached under a name of its own.
-
-    Compiled without numba's reference counting (`_nrt=False`): the loop holds views of the
-    arrays it is given and allocates nothing, and an atomic increment and decrement for every
-    view and tuple field it touches were two thirds of a tick. An allocation slipping in is a
-    compile error, not a slowdown (RK4's step, which allocates, keeps its own). Division by
-    zero gives inf/NaN as in NumPy, for the finiteness checks to report. The pieces are called
-    in the body, not through an inlined helper: numba copies an inlined body whole into its
-    caller, and one helper holding them all cost 3 s of a first run's compile (issue 27)."""
-    function.__qualname__ = f"{function.__name__}_{SCHEME_NAMES[scheme]}"
-    return njit(cache=True, nogil=True, error_model="numpy", _nrt=False)(function)
+    period.__qualname__ = f"period_{SCHEME_NAMES[scheme]}"  # cached under a name of its own
+    return _kernel(period)
 
 
 SCHEME_NAMES = {SCHEME_SEMI_IMPLICIT: "semi_implicit", SCHEME_RK4: "rk4"}
-RUN_TICKS = {scheme: _fused_loop(scheme) for scheme in SCHEME_NAMES}
 EMULATED_PERIOD = {scheme: _emulated_period(scheme) for scheme in SCHEME_NAMES}
 
 
@@ -226,13 +225,23 @@ class SimBackend:
         sim = config.simulation
         self.period_s = sim.control_period_s
         self.scheme = SCHEME_RK4 if sim.integrator == "rk4" else SCHEME_SEMI_IMPLICIT
-        # the integrator's own kernel, called from Python (where `inline` has no effect): only
-        # the one a run uses is compiled (RK4's was most of an emulator's first start)
-        self._advance = advance_rk4 if self.scheme == SCHEME_RK4 else advance_semi_implicit
+        # the integrator's own kernels, called from Python (where `inline` has no effect) and
+        # by the fused loop: only the one a run uses is compiled (RK4's was most of an
+        # emulator's first start)
+        rk4 = self.scheme == SCHEME_RK4
+        self._advance = advance_rk4 if rk4 else advance_semi_implicit
+        self._step = step_rk4 if rk4 else step_semi_implicit
         self.substeps = sim.substeps
         n = self.ap.topology.shape[0]
         self._buffers = new_tick_buffers(n)
-        self._compile_step_aside(n)
+        # arguments of the types the fused loop calls the step with
+        state, a = np.zeros(N_Q + N_JOINTS + n), self._buffers.applied
+        h = self.period_s / self.substeps
+        self._step_args = (state, state, a.i_pb_A, a.i_esb_A, h, self.lp, self.ap,
+                           self._buffers.step)  # fmt: skip
+        # on a first run the step compiles in a child process meanwhile (compile_aside)
+        compile_aside(self._step, *self._step_args)
+        self._loop_compiled = False
         try:
             self.pos, self.vel = rest_state(
                 initial_q_rad, self.lp, self.ap, config.control.pretension.range_margin_m
@@ -243,17 +252,6 @@ class SimBackend:
                 f"config {config.name}: leg: {detail} (look at the masses, lengths and the "
                 "contact model of this config)"
             ) from None
-
-    def _compile_step_aside(self, n_esb: int) -> None:
-        """On a first run, the integrator's step compiles in a child process while this one
-        sets up and compiles the loop around it (kernel_cache.compile_aside)."""
-        state = np.zeros(N_Q + N_JOINTS + n_esb)
-        h = self.period_s / self.substeps
-        step = (state, state, np.zeros(N_JOINTS), np.zeros(n_esb), h, self.lp, self.ap)
-        if self.scheme == SCHEME_RK4:
-            compile_aside(step_rk4, *step)
-        else:
-            compile_aside(step_semi_implicit, *step, self._buffers.step)
 
     # a simulated leg has no link to open and no drives to switch on or off
     def open(self) -> None:
@@ -347,7 +345,7 @@ class SimBackend:
     def run_chunk(self, refs, ctl, rows, stop=None):
         """The ticks of one chunk of references on the fused compiled path (a chunk takes
         milliseconds: `stop` is asked between chunks)."""
-        return RUN_TICKS[self.scheme](
+        args = (
             0,
             refs.t_s.size,
             refs.t_s,
@@ -363,3 +361,7 @@ class SimBackend:
             self._buffers,
             rows,
         )
+        if not self._loop_compiled:  # or loaded: the types of a backend's arguments are fixed
+            compile_with_callee(run_ticks, args, self._step, self._step_args)
+            self._loop_compiled = True
+        return run_ticks(*args, self._step)
