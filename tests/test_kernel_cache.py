@@ -126,6 +126,18 @@ KERNEL = """from numba import njit
 @njit(cache=True)
 def twice(x):
     return 2.0 * x
+
+
+@njit(cache=True)
+def double_into(x, out):
+    if x[0] < 0.0:
+        raise ValueError("a negative x")
+    out[0] = 2.0 * x[0]
+
+
+@njit(cache=True)
+def apply(x, out, f):
+    f(x, out)
 """
 
 
@@ -182,3 +194,57 @@ def test_a_killed_first_run_takes_its_compiling_child_with_it(tmp_path):
     proc.communicate()
     assert wait_until_gone(helpers) == set()
     assert not list((tmp_path / "runs").glob("*"))
+
+
+def test_a_kernel_compiles_against_its_callee_s_signature_alone(aside_kernel):
+    """`compile_with_callee` compiles the kernel before it asks for the callee (on a first run
+    the child compiles the callee meanwhile); a call then passes the callee and compiles
+    nothing more, and a call with other types is refused rather than compiled."""
+    import numpy as np
+
+    m, x, out = aside_kernel, np.ones(1), np.zeros(1)
+    kernels_when_the_callee_compiles = []
+
+    def callee_compile(signature):
+        kernels_when_the_callee_compiles.append(len(m.apply.overloads))
+        del m.double_into.compile
+        return m.double_into.compile(signature)
+
+    m.double_into.compile = callee_compile
+    kernel_cache.compile_with_callee(m.apply, (x, out), m.double_into, (x, out))
+    assert kernels_when_the_callee_compiles == [1]
+    m.apply(x, out, m.double_into)
+    assert out[0] == 2.0
+    assert (len(m.apply.overloads), len(m.double_into.overloads)) == (1, 1)
+    with pytest.raises(TypeError):
+        m.apply(np.ones(1, dtype=np.int64), out, m.double_into)
+    with pytest.raises(ValueError, match="a negative x"):  # the callee's errors propagate
+        m.apply(-x, out, m.double_into)
+
+
+def test_a_callee_compiled_aside_is_loaded_and_a_warm_process_compiles_neither(aside_kernel):
+    """The child compiles the callee under the signature the command loads it by, and so does
+    the command: numba files a kernel under the signature it was asked for, and one asked for
+    with its return type (as a first-class function's is) would miss the child's entry, and
+    every warm run's."""
+    import numpy as np
+
+    m, x, out = aside_kernel, np.ones(1), np.zeros(1)
+    kernel_cache.compile_aside(m.double_into, x, out)
+    kernel_cache.compile_with_callee(m.apply, (x, out), m.double_into, (x, out))
+    m.apply(x, out, m.double_into)
+    callee = m.double_into.stats
+    assert (callee.cache_hits.total(), callee.cache_misses.total()) == (1, 0)
+    probe = (
+        "import numpy as np\n"
+        f"import {m.__name__} as m\n"
+        "from eleg_cli import kernel_cache\n"
+        "x, out = np.ones(1), np.zeros(1)\n"
+        "kernel_cache.compile_with_callee(m.apply, (x, out), m.double_into, (x, out))\n"
+        "m.apply(x, out, m.double_into)\n"
+        "misses = (k.stats.cache_misses.total() for k in (m.apply, m.double_into))\n"
+        "print(out[0], *misses)"
+    )
+    warm = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True)
+    assert warm.returncode == 0, warm.stderr
+    assert warm.stdout.split() == ["2.0", "0", "0"]
