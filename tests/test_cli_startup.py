@@ -41,7 +41,7 @@ def test_a_simulation_imports_neither_pandas_nor_matplotlib(tmp_path):
 
 
 def test_a_first_run_on_a_cold_kernel_cache_says_it_is_compiling(tmp_path):
-    """Before the imports and the compile (10 to 30 s), so a first run does not look
+    """Before the imports and the compile (5 to 30 s), so a first run does not look
     like a hang; `--help` never says it."""
     import os
     import subprocess

@@ -39,7 +39,7 @@ SIMULATING = ("simulate", "identify", "emulate")  # integrate the plant in this 
 # analyze, report) clean up after a KeyboardInterrupt
 TAKE_SIGNALS = ("simulate", "sweep", "identify", "run-hardware", "emulate")
 COLD_START = (
-    "eleg: compiling the model for this machine, once (10 to 30 s); later runs load it "
+    "eleg: compiling the model for this machine, once (5 to 30 s); later runs load it "
     "from the cache in about a second"
 )
 

@@ -147,7 +147,7 @@ def _kernel(function):
     tuple field it touches were two thirds of a tick. An allocation slipping in is a compile
     error, not a slowdown (RK4's step, which allocates, keeps its own). Division by zero gives
     inf/NaN as in NumPy, for the finiteness checks to report. No C-callable wrapper: only
-    Python calls these (it was a tenth of the loop's compile). The pieces are called in the
+    Python calls these (5 to 10 % of the loop's compile). The pieces are called in the
     body, not through an inlined helper: numba copies an inlined body whole into its caller,
     and one helper holding them all cost 3 s of a first run's compile (issue 27)."""
     options = {"error_model": "numpy", "_nrt": False, "no_cfunc_wrapper": True}
