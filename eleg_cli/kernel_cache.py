@@ -99,9 +99,10 @@ def compile_aside(dispatcher, *args) -> None:
     """Start compiling `dispatcher` for the types of `args` into the cache, in a child process
     on the other core, unless it is compiled or cached already; this process's first compile
     of it (its own, or a caller's that needs it) then waits for the child and loads the result.
-    A first run's compile is the integrator's step and the loop around it, one after the other
-    on one core: with the step aside, the set-up, the loop's first passes and its other kernels
-    happen meanwhile. If the child fails, this process compiles the kernel itself."""
+    A first run compiles the integrator's step and the loop that calls it: with the step aside,
+    the set-up and the loop's whole compile happen meanwhile (the loop takes the step as a
+    first-class function, `compile_with_callee`). If the child fails, this process compiles the
+    kernel itself."""
     global _compiler
     if dispatcher.overloads or "compile" in vars(dispatcher) or is_cached(dispatcher):
         return
